@@ -1,0 +1,35 @@
+//! What every lbcs binary does the same way: log setup and turning a result into an exit code.
+
+use crate::error::{CommandResult, exit};
+
+/// Sets up `tracing` on stderr. `RUST_LOG` wins when set; otherwise `-v` raises and `-q`
+/// lowers the level from `info`.
+pub fn init_logging(verbose: u8, quiet: u8) {
+    use tracing_subscriber::EnvFilter;
+    let level = match i16::from(verbose) - i16::from(quiet) {
+        i16::MIN..=-2 => "error",
+        -1 => "warn",
+        0 => "info",
+        1 => "debug",
+        _ => "trace",
+    };
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(level));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .without_time()
+        .try_init();
+}
+
+/// Prints a failure's message and exits with the code of the result.
+pub fn exit_with(result: CommandResult) -> ! {
+    let code = match result {
+        Ok(code) => code,
+        Err(f) => {
+            eprintln!("{}", f.message);
+            f.code
+        }
+    };
+    std::process::exit(if code == exit::OK { 0 } else { code })
+}

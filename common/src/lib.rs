@@ -1,0 +1,10 @@
+//! lbcs-common: everything the lbcs processes share — the LbCS model and its gradient
+//! ([`model`]), scenarios ([`scenario`]), integrators ([`integrate`]), the run directory
+//! ([`rundir`]), and the errors and exit codes ([`error`]).
+
+pub mod cli;
+pub mod error;
+pub mod integrate;
+pub mod model;
+pub mod rundir;
+pub mod scenario;

@@ -1,0 +1,133 @@
+//! lbcs-world: the command users run. It validates scenarios, evaluates the model, integrates
+//! the reference in one process, and (with `run`) spawns and supervises a distributed run.
+
+mod reference;
+mod report;
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+use lbcs::error::{CommandResult, exit};
+use lbcs::scenario::{self, Overrides, Resolved};
+
+#[derive(Parser, Debug)]
+#[command(name = "lbcs-world", version, about = "Run LbCS swarm scenarios: reference, distributed run, checks")]
+struct Cli {
+    /// More log output (-v debug, -vv trace). RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Less log output.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    quiet: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Integrate the scenario in one process (no IPC) and write the run directory.
+    Reference(RunArgs),
+    /// Print L, ∇L and the parts at the start configuration as JSON.
+    Eval {
+        /// Scenario file (default: the embedded paper scenario).
+        scenario: Option<PathBuf>,
+    },
+    /// Validate a scenario file and say what it describes.
+    Check {
+        /// Scenario file.
+        scenario: PathBuf,
+    },
+    /// Print the default (paper) scenario with comments.
+    Scenario,
+}
+
+#[derive(Args, Debug)]
+struct RunArgs {
+    /// Scenario file (default: the embedded paper scenario).
+    scenario: Option<PathBuf>,
+    /// Run directory (default: runs/<name>-<UTC timestamp>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Step size (initial step for dopri5).
+    #[arg(long, allow_negative_numbers = true)]
+    dt: Option<f64>,
+    /// Simulated end time.
+    #[arg(long = "t-end", allow_negative_numbers = true)]
+    t_end: Option<f64>,
+    /// euler | rk4 | dopri5.
+    #[arg(long)]
+    integrator: Option<String>,
+    /// Fault to inject, e.g. "kill agent:red at_step=500" (repeatable).
+    #[arg(long = "fault")]
+    faults: Vec<String>,
+    /// never | on-failure.
+    #[arg(long)]
+    restart: Option<String>,
+    /// Rounds the agents may run ahead of the monitor (1 = strict barrier).
+    #[arg(long)]
+    window: Option<u64>,
+    /// Print summary.json on stdout instead of the human summary.
+    #[arg(long)]
+    json: bool,
+}
+
+impl RunArgs {
+    fn overrides(&self) -> Overrides {
+        Overrides {
+            dt: self.dt,
+            t_end: self.t_end,
+            integrator: self.integrator.clone(),
+            restart: self.restart.clone(),
+            window: self.window,
+            faults: self.faults.clone(),
+        }
+    }
+
+    fn load(&self) -> Result<Resolved, lbcs::error::Failure> {
+        scenario::load(self.scenario.as_deref(), &self.overrides())
+    }
+
+    fn out_dir(&self, resolved: &Resolved) -> PathBuf {
+        self.out
+            .clone()
+            .unwrap_or_else(|| lbcs::rundir::default_run_dir(&resolved.scenario.name))
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    lbcs::cli::init_logging(cli.verbose, cli.quiet);
+    lbcs::cli::exit_with(dispatch(cli.command));
+}
+
+fn dispatch(command: Command) -> CommandResult {
+    match command {
+        Command::Scenario => {
+            print!("{}", scenario::PAPER_TOML);
+            Ok(exit::OK)
+        }
+        Command::Check { scenario: path } => {
+            let r = scenario::load(Some(&path), &Overrides::default())?;
+            println!("{}", report::describe(&r, &path.display().to_string()));
+            Ok(exit::OK)
+        }
+        Command::Eval { scenario: path } => {
+            let r = scenario::load(path.as_deref(), &Overrides::default())?;
+            println!("{}", report::eval_json(&r));
+            Ok(exit::OK)
+        }
+        Command::Reference(args) => {
+            let r = args.load()?;
+            if !r.scenario.fault.is_empty() {
+                tracing::warn!(
+                    "reference runs no processes: its {} fault(s) are ignored",
+                    r.scenario.fault.len()
+                );
+            }
+            let out = args.out_dir(&r);
+            let summary = reference::run(&r, &out)?;
+            report::print_summary(&summary, &out, args.json);
+            Ok(summary.verdict.exit_code())
+        }
+    }
+}

@@ -1,0 +1,227 @@
+//! `lbcs-world reference`: the whole scenario in one process, no IPC. It drives one stepper
+//! per swarm through the same rounds a distributed run takes, with the same model calls, so a
+//! distributed run must equal it bit for bit.
+
+use std::path::Path;
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use lbcs::error::Failure;
+use lbcs::integrate::{self, Dopri5Stepper, FixedStepper, StepControl};
+use lbcs::model::{Evaluation, SwarmPositions};
+use lbcs::rundir::{Meta, Outcome, RunEnd, RunLog, Summary, write_json};
+use lbcs::scenario::{Integrator, Resolved};
+
+/// Integrates `r`, writes the run directory `out` and returns the summary (also written).
+pub fn run(r: &Resolved, out: &Path) -> Result<Summary, Failure> {
+    let run_id = out
+        .file_name()
+        .map_or_else(|| "reference".into(), |n| n.to_string_lossy().into_owned());
+    let mut log = RunLog::create(out, r)?;
+    write_json(&out.join("meta.json"), &Meta::new(&run_id, "reference", r))?;
+    let started = Instant::now();
+    let progress = progress_bar(r.scenario.time.t_end);
+    let result = match r.scenario.time.integrator {
+        Integrator::Euler | Integrator::Rk4 => fixed(r, &mut log, &progress),
+        Integrator::Dopri5 => adaptive(r, &mut log, &progress),
+    };
+    progress.finish_and_clear();
+    let tally = result?;
+    let end = RunEnd {
+        outcome: tally.outcome,
+        reason: tally.reason,
+        mode: "reference".into(),
+        integrator: r.scenario.time.integrator.name().into(),
+        dt: r.scenario.time.dt,
+        rounds: tally.rounds,
+        wall_s: started.elapsed().as_secs_f64(),
+        accepted_steps: tally.accepted,
+        rejected_steps: tally.rejected,
+        restarts: 0,
+        faults: 0,
+    };
+    let summary = log.finish(end)?;
+    write_json(&out.join("summary.json"), &summary)?;
+    Ok(summary)
+}
+
+struct Tally {
+    outcome: Outcome,
+    reason: String,
+    rounds: u64,
+    accepted: u64,
+    rejected: u64,
+}
+
+fn progress_bar(t_end: f64) -> ProgressBar {
+    let bar = ProgressBar::new(1000);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} t {msg} [{bar:30}] {percent}% ({elapsed}, eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_message(format!("0 / {t_end}"));
+    bar
+}
+
+fn tick(bar: &ProgressBar, t: f64, t_end: f64, l: f64) {
+    bar.set_position((t / t_end * 1000.0) as u64);
+    bar.set_message(format!("{t:.2} / {t_end}  L {l:.4e}"));
+}
+
+fn fixed(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, Failure> {
+    let method = r.scenario.time.integrator;
+    let dt = r.scenario.time.dt;
+    let t_end = r.scenario.time.t_end;
+    let steps = r.fixed_steps();
+    let per = integrate::rounds_per_step(method);
+    let mut steppers: Vec<FixedStepper> = r
+        .start
+        .iter()
+        .map(|p| FixedStepper::new(method, dt, p))
+        .collect();
+    let mut positions = r.start.clone();
+    let mut next: Vec<SwarmPositions> = positions.clone();
+    let mut rounds = 0u64;
+    let mut outcome = Outcome::Finished;
+    for round in 0.. {
+        let at = integrate::fixed_round_pos(method, dt, round);
+        let eval = r.model.evaluate(&positions);
+        rounds += 1;
+        if at.stage == 0 {
+            let check = log.log_step(at.step, at.t, &positions, &eval)?;
+            if at.step % 64 == 0 {
+                tick(bar, at.t, t_end, eval.lyapunov);
+            }
+            if check.abort {
+                outcome = Outcome::Aborted;
+                break;
+            }
+            if at.step == steps {
+                break;
+            }
+        }
+        advance_all(&mut steppers, at.stage, &eval, &mut next);
+        std::mem::swap(&mut positions, &mut next);
+        debug_assert_eq!(round + 1 == (at.step + 1) * per, at.stage as u64 + 1 == per);
+    }
+    Ok(Tally {
+        outcome,
+        reason: String::new(),
+        rounds,
+        accepted: steps,
+        rejected: 0,
+    })
+}
+
+fn advance_all(
+    steppers: &mut [FixedStepper],
+    stage: u32,
+    eval: &Evaluation,
+    next: &mut [SwarmPositions],
+) {
+    for ((st, v), nx) in steppers.iter_mut().zip(&eval.velocities).zip(next.iter_mut()) {
+        st.advance(stage, v, nx);
+    }
+}
+
+fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, Failure> {
+    let time = &r.scenario.time;
+    let t_end = time.t_end;
+    let coordinates = 2 * r.model.individual_count();
+    let mut control = StepControl::new(time.rtol, time.atol);
+    let mut steppers: Vec<Dopri5Stepper> = r.start.iter().map(Dopri5Stepper::new).collect();
+    let mut stage_pos = r.start.clone();
+    let mut next = r.start.clone();
+
+    // Stage 0 of the first step; afterwards k1 comes from the previous step's last stage.
+    let eval0 = r.model.evaluate(&stage_pos);
+    let mut rounds = 1u64;
+    let first = log.log_step(0, 0.0, &stage_pos, &eval0)?;
+    if first.abort {
+        return Ok(Tally {
+            outcome: Outcome::Aborted,
+            reason: String::new(),
+            rounds,
+            accepted: 0,
+            rejected: 0,
+        });
+    }
+    for (st, (v, nx)) in steppers.iter_mut().zip(eval0.velocities.iter().zip(&mut next)) {
+        st.advance(0, v, 0.0, nx);
+    }
+
+    let dt_min = 1e-12 * t_end.max(1.0);
+    let mut t = 0.0f64;
+    let mut dt = time.dt;
+    let mut step = 0u64;
+    let (mut accepted, mut rejected) = (0u64, 0u64);
+    while t < t_end {
+        let last = t + dt >= t_end;
+        let h = if last { t_end - t } else { dt };
+        if h < dt_min {
+            return Ok(Tally {
+                outcome: Outcome::Aborted,
+                reason: format!("step size underflow at t = {t} (dt = {h:e})"),
+                rounds,
+                accepted,
+                rejected,
+            });
+        }
+        for (st, sp) in steppers.iter().zip(stage_pos.iter_mut()) {
+            st.first_stage_positions(h, sp);
+        }
+        let mut in_domain = true;
+        let mut end_eval = None;
+        for stage in 1..=6u32 {
+            let eval = r.model.evaluate(&stage_pos);
+            rounds += 1;
+            in_domain &= eval.min_q > 0.0 && eval.min_w > 0.0 && eval.min_o > 0.0;
+            for (st, (v, nx)) in steppers.iter_mut().zip(eval.velocities.iter().zip(&mut next)) {
+                st.advance(stage, v, h, nx);
+            }
+            if stage < 6 {
+                std::mem::swap(&mut stage_pos, &mut next);
+            } else {
+                end_eval = Some(eval);
+            }
+        }
+        let err = integrate::error_norm(
+            steppers.iter().map(|st| st.error_sum(h, time.rtol, time.atol)),
+            coordinates,
+        );
+        let decision = control.decide(err, h, in_domain);
+        if decision.accept {
+            accepted += 1;
+            step += 1;
+            t = if last { t_end } else { t + h };
+            for st in &mut steppers {
+                st.accept();
+            }
+            let eval = end_eval.expect("stage 6 ran");
+            let check = log.log_step(step, t, &stage_pos, &eval)?;
+            if step % 16 == 0 {
+                tick(bar, t, t_end, eval.lyapunov);
+            }
+            if check.abort {
+                return Ok(Tally {
+                    outcome: Outcome::Aborted,
+                    reason: String::new(),
+                    rounds,
+                    accepted,
+                    rejected,
+                });
+            }
+        } else {
+            rejected += 1;
+        }
+        dt = decision.next_dt;
+    }
+    Ok(Tally {
+        outcome: Outcome::Finished,
+        reason: String::new(),
+        rounds,
+        accepted,
+        rejected,
+    })
+}

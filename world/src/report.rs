@@ -1,0 +1,115 @@
+//! What `lbcs-world` prints for people (and the JSON of `eval`).
+
+use std::path::Path;
+
+use lbcs::rundir::{Summary, Verdict};
+use lbcs::scenario::{Integrator, Resolved};
+use serde_json::json;
+
+/// One paragraph on what a valid scenario describes (`check`).
+pub fn describe(r: &Resolved, label: &str) -> String {
+    let s = &r.scenario;
+    let swarms: Vec<String> = s
+        .swarm
+        .iter()
+        .map(|w| format!("{} ({} × r {})", w.name, w.count, w.radius))
+        .collect();
+    let steps = match s.time.integrator {
+        Integrator::Dopri5 => format!("adaptive steps (rtol {:e}, atol {:e})", s.time.rtol, s.time.atol),
+        _ => format!("{} steps of dt {}", r.fixed_steps(), s.time.dt),
+    };
+    format!(
+        "ok: {label} is valid: scenario `{}`, {} swarm(s) [{}], {} obstacle(s), {} to t = {} with {}",
+        s.name,
+        s.swarm.len(),
+        swarms.join(", "),
+        s.obstacle.len(),
+        steps,
+        s.time.t_end,
+        s.time.integrator.name()
+    )
+}
+
+/// `eval`: L, ∇L and the parts at the start configuration (DESIGN §5).
+pub fn eval_json(r: &Resolved) -> String {
+    let e = r.model.evaluate(&r.start);
+    let pairs = |p: &lbcs::model::SwarmPositions| -> Vec<[f64; 2]> {
+        p.xs.iter().zip(&p.ys).map(|(x, y)| [*x, *y]).collect()
+    };
+    let swarms: Vec<_> = r
+        .scenario
+        .swarm
+        .iter()
+        .enumerate()
+        .map(|(k, w)| {
+            json!({
+                "name": w.name,
+                "centroid": [e.swarms[k].centroid.x, e.swarms[k].centroid.y],
+                "T": e.swarms[k].t,
+                "S": e.swarms[k].s,
+                "grad": pairs(&e.gradients[k]),
+                "velocity": pairs(&e.velocities[k]),
+            })
+        })
+        .collect();
+    let finite = |v: f64| if v.is_finite() { json!(v) } else { json!(null) };
+    let v = json!({
+        "L": e.lyapunov,
+        "min_q": finite(e.min_q),
+        "min_w": finite(e.min_w),
+        "min_o": finite(e.min_o),
+        "swarms": swarms,
+    });
+    serde_json::to_string_pretty(&v).unwrap_or_default()
+}
+
+/// The end-of-run summary: human text on stdout, or `summary.json` with `--json`.
+pub fn print_summary(s: &Summary, dir: &Path, json: bool) {
+    if json {
+        println!("{}", serde_json::to_string_pretty(s).unwrap_or_default());
+        return;
+    }
+    let verdict = match s.verdict {
+        Verdict::Ok => "OK".to_string(),
+        other => format!("{other:?}").to_uppercase(),
+    };
+    let opt = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |v| format!("{v:.6e}"));
+    let mut out = format!(
+        "{verdict}{}\n  L: {:.6e} → {:.6e} over {} steps to t = {} ({}, dt {})\n  min Q {}   min W {}   min O {}\n",
+        if s.reason.is_empty() { String::new() } else { format!(": {}", s.reason) },
+        s.l_initial,
+        s.l_final,
+        s.steps,
+        s.t_end,
+        s.integrator,
+        s.dt,
+        opt(s.min_q),
+        opt(s.min_w),
+        opt(s.min_o),
+    );
+    for (name, arrived) in &s.arrived {
+        let d = s.final_centroid_distance.get(name).and_then(|v| v.as_f64());
+        out.push_str(&format!(
+            "  swarm {name}: centroid {} from its target{}\n",
+            d.map_or_else(|| "—".into(), |d| format!("{d:.4}")),
+            if arrived.as_bool() == Some(true) { ", arrived" } else { ", NOT arrived" }
+        ));
+    }
+    if s.rejected_steps > 0 || s.integrator == "dopri5" {
+        out.push_str(&format!(
+            "  steps: {} accepted, {} rejected\n",
+            s.accepted_steps, s.rejected_steps
+        ));
+    }
+    out.push_str(&format!(
+        "  wall {:.3} s, {} rounds, {:.0} rounds/s; restarts {}, faults {}, violations {}\n  results: {}",
+        s.wall_s,
+        s.rounds,
+        s.rounds_per_s,
+        s.restarts,
+        s.faults,
+        s.violations,
+        dir.display()
+    ));
+    println!("{out}");
+}
