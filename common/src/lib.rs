@@ -5,6 +5,9 @@
 pub mod cli;
 pub mod error;
 pub mod integrate;
+pub mod ipc;
+pub mod join;
 pub mod model;
 pub mod rundir;
 pub mod scenario;
+pub mod wire;

@@ -81,6 +81,38 @@ pub struct Summary {
     pub faults: u64,
 }
 
+impl Summary {
+    /// A summary for a run whose monitor left none (it was lost): what the world knows.
+    pub fn without_logs(mode: &str, r: &Resolved, verdict: Verdict, reason: &str, wall_s: f64) -> Self {
+        let names = r.scenario.swarm.iter().map(|s| s.name.clone());
+        Summary {
+            verdict,
+            reason: reason.to_string(),
+            mode: mode.to_string(),
+            integrator: r.scenario.time.integrator.name().to_string(),
+            dt: r.scenario.time.dt,
+            steps: 0,
+            t_end: 0.0,
+            l_initial: f64::NAN,
+            l_final: f64::NAN,
+            max_relative_l_increase: f64::NAN,
+            min_q: None,
+            min_w: None,
+            min_o: None,
+            final_centroid_distance: names.clone().map(|n| (n, Value::Null)).collect(),
+            arrived: names.map(|n| (n, json!(false))).collect(),
+            violations: 0,
+            rounds: 0,
+            wall_s,
+            rounds_per_s: 0.0,
+            accepted_steps: 0,
+            rejected_steps: 0,
+            restarts: 0,
+            faults: 0,
+        }
+    }
+}
+
 fn finite_or_none(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }

@@ -291,6 +291,13 @@ impl FaultAction {
         Self::ALL.iter().find(|(n, _)| *n == s).map(|(_, a)| *a)
     }
 
+    pub fn name(self) -> &'static str {
+        Self::ALL
+            .iter()
+            .find(|(_, a)| *a == self)
+            .map_or("?", |(n, _)| n)
+    }
+
     fn needs_duration(self) -> bool {
         matches!(self, FaultAction::Stop | FaultAction::Delay)
     }
@@ -416,6 +423,9 @@ struct Problem {
     path: Vec<Seg>,
     /// Set when the value came from a command-line flag.
     flag: Option<&'static str>,
+    /// Other fields that share the blame (`dt` for "t_end is not a multiple of dt"): when one
+    /// of them came from a flag and `path` did not, the message names that flag.
+    related: Vec<Vec<Seg>>,
     what: String,
     fix: Option<String>,
 }
@@ -442,17 +452,34 @@ fn path_text(path: &[Seg]) -> String {
 pub fn load(path: Option<&Path>, overrides: &Overrides) -> Result<Resolved, Failure> {
     let (text, source) = match path {
         None => (PAPER_TOML.to_string(), Source::Embedded),
-        Some(p) => {
-            let text = std::fs::read_to_string(p).map_err(|e| {
-                Failure::bad_input(format!(
-                    "error: cannot read scenario file `{}`: {e}\n  fix: check the path, or omit it to run the embedded paper scenario",
-                    p.display()
-                ))
-            })?;
-            (text, Source::File(p.display().to_string()))
-        }
+        Some(p) => (read_scenario(p)?, Source::File(p.display().to_string())),
     };
     parse(&text, source, overrides)
+}
+
+/// Reads a scenario file as UTF-8 text, with a message that says why it cannot be read.
+fn read_scenario(p: &Path) -> Result<String, Failure> {
+    let fail = |why: String| {
+        Failure::bad_input(format!(
+            "error: cannot read scenario file `{}`: {why}\n  fix: check the path, or omit it to run the embedded paper scenario",
+            p.display()
+        ))
+    };
+    if p.is_dir() {
+        return Err(fail("it is a directory, not a file".into()));
+    }
+    let bytes = std::fs::read(p).map_err(|e| fail(e.to_string()))?;
+    String::from_utf8(bytes).map_err(|e| {
+        let bytes = e.as_bytes();
+        let valid = e.utf8_error().valid_up_to();
+        let before = String::from_utf8_lossy(&bytes[..valid]);
+        let (l, c) = line_col(&before, before.len());
+        Failure::bad_input(format!(
+            "error: scenario `{}`, line {l}, column {c}: the file is not UTF-8 text (invalid byte 0x{:02x})\n  fix: save the scenario as UTF-8 TOML",
+            p.display(),
+            bytes[valid]
+        ))
+    })
 }
 
 /// Parses, validates and resolves scenario text.
@@ -463,8 +490,22 @@ pub fn parse(text: &str, source: Source, overrides: &Overrides) -> Result<Resolv
     if let Err(p) = apply_overrides(&mut scenario, overrides, &mut from_flag) {
         return Err(Failure::bad_input(render_problem(text, &source, &p)));
     }
+    let flag_of = |path: &[Seg]| {
+        from_flag
+            .iter()
+            .find(|(prefix, _)| path.starts_with(prefix))
+            .map(|(_, flag)| *flag)
+    };
     let problem = |mut p: Problem| {
-        if let Some((_, flag)) = from_flag.iter().find(|(path, _)| p.path.starts_with(path)) {
+        if let Some(flag) = flag_of(&p.path) {
+            p.flag = Some(flag);
+        } else if let Some((path, flag)) = p
+            .related
+            .iter()
+            .find_map(|r| flag_of(r).map(|f| (r.clone(), f)))
+        {
+            // The file's value is fine on its own; the flag's value makes it wrong.
+            p.path = path;
             p.flag = Some(flag);
         }
         Failure::bad_input(render_problem(text, &source, &p))
@@ -481,6 +522,7 @@ fn apply_overrides(
     let flag_problem = |flag: &'static str, path: Vec<Seg>, what: String, fix: &str| Problem {
         path,
         flag: Some(flag),
+        related: Vec::new(),
         what,
         fix: Some(fix.to_string()),
     };
@@ -566,9 +608,36 @@ fn problem(path: Vec<Seg>, what: impl Into<String>, fix: impl Into<String>) -> P
     Problem {
         path,
         flag: None,
+        related: Vec::new(),
         what: what.into(),
         fix: Some(fix.into()),
     }
+}
+
+/// A round step at most `dt` that divides `t_end` (1, 2, 2.5, 4 or 5 times a power of ten, if
+/// one is within a factor 10 of `dt`), else t_end / ⌈t_end / dt⌉.
+fn dividing_dt(t_end: f64, dt: f64) -> f64 {
+    let decade = 10f64.powi(dt.log10().floor() as i32);
+    for scale in [decade, decade / 10.0] {
+        for m in [5.0, 4.0, 2.5, 2.0, 1.0] {
+            let c = m * scale;
+            let steps = (t_end / c).round();
+            if c <= dt && steps >= 1.0 && (steps * c - t_end).abs() <= 1e-9 * t_end {
+                return c;
+            }
+        }
+    }
+    t_end / (t_end / dt).ceil()
+}
+
+/// A number for a message: rounded to 10 significant digits, so that 0.8999999999999999
+/// reads as 0.9.
+fn nice(v: f64) -> String {
+    if !v.is_finite() {
+        return v.to_string();
+    }
+    let rounded: f64 = format!("{v:.9e}").parse().unwrap_or(v);
+    rounded.to_string()
 }
 
 fn check_finite_pos(path: Vec<Seg>, v: f64, name: &str) -> Result<(), Problem> {
@@ -599,11 +668,14 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
     check_finite_pos(vec![Key("time"), Key("t_end")], t.t_end, "t_end")?;
     check_finite_pos(vec![Key("time"), Key("dt")], t.dt, "dt")?;
     if t.dt > t.t_end {
-        return Err(problem(
-            vec![Key("time"), Key("dt")],
-            format!("dt = {} is larger than t_end = {}", t.dt, t.t_end),
-            "make dt smaller than t_end",
-        ));
+        return Err(Problem {
+            related: vec![vec![Key("time"), Key("t_end")]],
+            ..problem(
+                vec![Key("time"), Key("dt")],
+                format!("dt = {} is larger than t_end = {}: the run would not have one whole step", t.dt, t.t_end),
+                "make dt at most t_end (or t_end at least dt)",
+            )
+        });
     }
     if t.integrator == Integrator::Dopri5 {
         check_finite_pos(vec![Key("time"), Key("rtol")], t.rtol, "rtol")?;
@@ -611,15 +683,28 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
     } else {
         let steps = fixed_steps(t);
         if ((steps as f64) * t.dt - t.t_end).abs() > 1e-9 * t.t_end {
-            let fix_t = steps as f64 * t.dt;
-            return Err(problem(
-                vec![Key("time"), Key("t_end")],
-                format!(
-                    "t_end = {} is not a whole number of steps of dt = {}",
-                    t.t_end, t.dt
-                ),
-                format!("use t_end = {fix_t} or a dt that divides t_end"),
-            ));
+            let ratio = t.t_end / t.dt;
+            let below = (ratio.floor().max(1.0)) * t.dt;
+            let above = (ratio.floor().max(1.0) + 1.0) * t.dt;
+            let dt_fit = dividing_dt(t.t_end, t.dt);
+            return Err(Problem {
+                related: vec![vec![Key("time"), Key("dt")]],
+                ..problem(
+                    vec![Key("time"), Key("t_end")],
+                    format!(
+                        "t_end = {} is not a whole number of steps of dt = {} (t_end / dt = {})",
+                        t.t_end,
+                        t.dt,
+                        nice(ratio)
+                    ),
+                    format!(
+                        "use t_end = {} or {}, or a dt that divides t_end (such as {})",
+                        nice(below),
+                        nice(above),
+                        nice(dt_fit)
+                    ),
+                )
+            });
         }
         if steps > 1 << 40 {
             return Err(problem(
@@ -839,10 +924,18 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
         let at = |key: &'static str| vec![Key("fault"), Index(i), Key(key)];
         if fault_target(&s.swarm, &f.target).is_none() {
             let names: Vec<String> = s.swarm.iter().map(|w| format!("agent:{}", w.name)).collect();
+            let indices = match s.swarm.len() {
+                1 => "agent:0".to_string(),
+                n => format!("agent:0 … agent:{}", n - 1),
+            };
             return Err(problem(
                 at("target"),
-                format!("fault target `{}` names no process of this run", f.target),
-                format!("use one of {}, agent:0..{}, monitor, world", names.join(", "), s.swarm.len() - 1),
+                format!(
+                    "fault target `{}` names no process of this run (its swarms are {})",
+                    f.target,
+                    names.join(", ")
+                ),
+                format!("use one of {}, {indices}, monitor or world", names.join(", ")),
             ));
         }
         if let Some(steps) = steps
@@ -850,7 +943,10 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
         {
             return Err(problem(
                 at("at_step"),
-                format!("at_step = {} is beyond the run, which has {steps} steps", f.at_step),
+                format!(
+                    "at_step = {} is beyond the run, which has {steps} steps (t_end = {} / dt = {})",
+                    f.at_step, t.t_end, t.dt
+                ),
                 format!("use a step between 0 and {steps}"),
             ));
         }
@@ -858,14 +954,18 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
             (true, None) | (true, Some(0)) => {
                 return Err(problem(
                     at("duration_ms"),
-                    "this fault action needs duration_ms > 0",
-                    "add duration_ms = 500 (for example)",
+                    format!(
+                        "action `{}` needs duration_ms > 0 (how long to {})",
+                        f.action.name(),
+                        if f.action == FaultAction::Stop { "keep the process stopped" } else { "delay each publish" }
+                    ),
+                    "add duration_ms = 500, for example (duration_ms=500 in a --fault flag)",
                 ));
             }
             (false, Some(_)) => {
                 return Err(problem(
                     at("duration_ms"),
-                    "duration_ms applies to stop and delay only",
+                    format!("duration_ms applies to stop and delay only, not to `{}`", f.action.name()),
                     "remove duration_ms",
                 ));
             }
@@ -883,50 +983,121 @@ fn unit(rng: &mut ChaCha8Rng) -> f64 {
 /// Draws attempts per individual before a box is declared too small.
 const DRAWS_PER_INDIVIDUAL: usize = 10_000;
 
+/// Draws in all, per individual, before a box is declared too crowded (on top of a fixed
+/// allowance): random placement slows to a crawl near its jamming density, long before the
+/// box is geometrically full, and a large swarm must fail in seconds rather than hours.
+const DRAWS_PER_INDIVIDUAL_TOTAL: usize = 100;
+const DRAWS_ALLOWANCE: usize = 1_000_000;
+
+/// An upper bound on how many points with pairwise distance ≥ `sep` a box holds: the disks of
+/// radius sep/2 around them are disjoint and lie inside the box grown by sep/2 on every side.
+fn box_capacity(b: [[f64; 2]; 2], sep: f64) -> f64 {
+    let (w, h) = (b[1][0] - b[0][0], b[1][1] - b[0][1]);
+    (w + sep) * (h + sep) / (std::f64::consts::PI * sep * sep / 4.0)
+}
+
+/// Samples `count` points in the box, each at least `sep` from every earlier one (a point too
+/// close is redrawn). Returns why it gave up when the box is too small or too crowded.
 fn sample_box(
     seed: u64,
     swarm: usize,
     count: usize,
     b: [[f64; 2]; 2],
     sep: f64,
-) -> Option<Vec<[f64; 2]>> {
+) -> Result<Vec<[f64; 2]>, String> {
+    let capacity = box_capacity(b, sep);
+    if count as f64 > capacity {
+        return Err(format!(
+            "at most {} points {sep} apart fit in it, even packed perfectly",
+            capacity.floor()
+        ));
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(swarm as u64);
     let mut pts: Vec<[f64; 2]> = Vec::with_capacity(count);
     let sep2 = sep * sep;
+    // A grid of cells at least `sep` wide (a little more, against rounding): a point closer
+    // than `sep` to a new point lies in one of the 3 × 3 cells around it, so this accepts
+    // exactly the points that a test against every earlier point accepts, in O(1) instead of
+    // O(count). Cells are widened so that the grid has O(count) of them.
+    let (w, h) = (b[1][0] - b[0][0], b[1][1] - b[0][1]);
+    let n = count as f64;
+    let cell = (sep.max((w * h / n).sqrt()).max(w.max(h) / n)) * (1.0 + 1e-6);
+    let nx = ((w / cell).floor() as usize).saturating_add(1);
+    let ny = ((h / cell).floor() as usize).saturating_add(1);
+    let cell_of = |x: f64, y: f64| {
+        (
+            (((x - b[0][0]) / cell).floor().max(0.0) as usize).min(nx - 1),
+            (((y - b[0][1]) / cell).floor().max(0.0) as usize).min(ny - 1),
+        )
+    };
+    const NONE: u32 = u32::MAX;
+    // Singly linked lists of the points in each cell: head per cell, next per point.
+    let mut head = vec![NONE; nx.saturating_mul(ny)];
+    let mut next: Vec<u32> = Vec::with_capacity(count);
+    let budget = count
+        .saturating_mul(DRAWS_PER_INDIVIDUAL_TOTAL)
+        .saturating_add(DRAWS_ALLOWANCE);
+    let mut draws = 0usize;
     while pts.len() < count {
         let mut placed = false;
         for _ in 0..DRAWS_PER_INDIVIDUAL {
-            let x = b[0][0] + unit(&mut rng) * (b[1][0] - b[0][0]);
-            let y = b[0][1] + unit(&mut rng) * (b[1][1] - b[0][1]);
-            let clear = pts.iter().all(|p| {
-                let (dx, dy) = (p[0] - x, p[1] - y);
-                dx * dx + dy * dy >= sep2
-            });
+            if draws == budget {
+                return Err(format!(
+                    "random placement found room for only {} of the {count} individuals in {budget} draws",
+                    pts.len()
+                ));
+            }
+            draws += 1;
+            let x = b[0][0] + unit(&mut rng) * w;
+            let y = b[0][1] + unit(&mut rng) * h;
+            let (cx, cy) = cell_of(x, y);
+            let mut clear = true;
+            'cells: for gy in cy.saturating_sub(1)..=(cy + 1).min(ny - 1) {
+                for gx in cx.saturating_sub(1)..=(cx + 1).min(nx - 1) {
+                    let mut j = head[gy * nx + gx];
+                    while j != NONE {
+                        let p = pts[j as usize];
+                        let (dx, dy) = (p[0] - x, p[1] - y);
+                        if dx * dx + dy * dy < sep2 {
+                            clear = false;
+                            break 'cells;
+                        }
+                        j = next[j as usize];
+                    }
+                }
+            }
             if clear {
+                let c = cy * nx + cx;
+                next.push(head[c]);
+                head[c] = pts.len() as u32;
                 pts.push([x, y]);
                 placed = true;
                 break;
             }
         }
         if !placed {
-            return None;
+            return Err(format!(
+                "after placing {} individuals, {DRAWS_PER_INDIVIDUAL} draws in a row found no free place for the next one",
+                pts.len()
+            ));
         }
     }
-    Some(pts)
+    Ok(pts)
 }
 
 fn resolve(mut s: Scenario) -> Result<Resolved, Problem> {
     use Seg::{Index, Key};
     let seed = s.seed;
+    let mut sampled = vec![false; s.swarm.len()];
     for (k, sw) in s.swarm.iter_mut().enumerate() {
         if let Some(b) = sw.start.bbox {
             let sep = sw.start.min_separation.unwrap_or(3.0 * sw.radius);
-            let pts = sample_box(seed, k, sw.count, b, sep).ok_or_else(|| {
+            let pts = sample_box(seed, k, sw.count, b, sep).map_err(|why| {
                 problem(
                     vec![Key("swarm"), Index(k), Key("start"), Key("box")],
                     format!(
-                        "the box [[{}, {}], [{}, {}]] is too small for {} individuals at min_separation = {sep} (gave up after {DRAWS_PER_INDIVIDUAL} draws for one of them)",
+                        "the box [[{}, {}], [{}, {}]] is too small for count = {} individuals at min_separation = {sep}: {why}",
                         b[0][0], b[0][1], b[1][0], b[1][1], sw.count
                     ),
                     "enlarge the box, lower min_separation or lower count",
@@ -937,6 +1108,7 @@ fn resolve(mut s: Scenario) -> Result<Resolved, Problem> {
                 min_separation: None,
                 positions: Some(pts),
             };
+            sampled[k] = true;
         }
     }
     let model = model_of(&s);
@@ -952,53 +1124,91 @@ fn resolve(mut s: Scenario) -> Result<Resolved, Problem> {
         })
         .collect();
     if let Some(c) = model.contacts(&start).first() {
-        let name = |k: usize| s.swarm[k].name.clone();
-        let gap = |v: f64, contact: f64| (2.0 * v + contact * contact).max(0.0).sqrt() - contact;
-        let (what, path) = match c.set {
-            "O" => {
-                let contact = s.swarm[c.swarm_a].radius + s.obstacle[c.swarm_b].radius;
-                (
-                    format!(
-                        "the start configuration is outside the domain of L: individual {} of swarm `{}` overlaps obstacle[{}] (gap between disk edges {:.6})",
-                        c.id_a,
-                        name(c.swarm_a),
-                        c.swarm_b,
-                        gap(c.value, contact)
-                    ),
-                    vec![Key("swarm"), Index(c.swarm_a), Key("start")],
-                )
-            }
-            set => {
-                let contact = if set == "Q" {
-                    2.0 * s.swarm[c.swarm_a].radius
-                } else {
-                    s.swarm[c.swarm_a].radius + s.swarm[c.swarm_b].radius
-                };
-                (
-                    format!(
-                        "the start configuration is outside the domain of L: individual {} of swarm `{}` and individual {} of swarm `{}` overlap (gap between disk edges {:.6}, {set} = {})",
-                        c.id_a,
-                        name(c.swarm_a),
-                        c.id_b,
-                        name(c.swarm_b),
-                        gap(c.value, contact),
-                        c.value
-                    ),
-                    vec![Key("swarm"), Index(c.swarm_b), Key("start")],
-                )
-            }
-        };
-        return Err(problem(
-            path,
-            what,
-            "move the individuals apart (every disk must be clear of every other disk and obstacle)",
-        ));
+        return Err(contact_problem(&s, &start, &sampled, c));
     }
     Ok(Resolved {
         scenario: s,
         model,
         start,
     })
+}
+
+/// The message for a start configuration outside D: who overlaps whom, by how much, and the
+/// field to change (an explicit position where there is one, else the sampled box).
+fn contact_problem(
+    s: &Scenario,
+    start: &[SwarmPositions],
+    sampled: &[bool],
+    c: &crate::model::Contact,
+) -> Problem {
+    use Seg::{Index, Key};
+    let who = |k: usize, i: usize| {
+        let p = start[k].point(i);
+        format!("{}[{i}] at ({}, {})", s.swarm[k].name, p.x, p.y)
+    };
+    let field = |k: usize, i: usize| {
+        if sampled[k] {
+            vec![Key("swarm"), Index(k), Key("start"), Key("box")]
+        } else {
+            vec![Key("swarm"), Index(k), Key("start"), Key("positions"), Index(i)]
+        }
+    };
+    let pa = start[c.swarm_a].point(c.id_a);
+    let ra = s.swarm[c.swarm_a].radius;
+    let (other, pb, contact, needed, path) = match c.set {
+        "O" => {
+            let ob = &s.obstacle[c.swarm_b];
+            (
+                format!(
+                    "obstacle[{}] (centre ({}, {}), radius {})",
+                    c.swarm_b, ob.center[0], ob.center[1], ob.radius
+                ),
+                nalgebra::Point2::new(ob.center[0], ob.center[1]),
+                ra + ob.radius,
+                "radius + obstacle radius",
+                field(c.swarm_a, c.id_a),
+            )
+        }
+        set => {
+            let (contact, needed) = if set == "Q" {
+                (2.0 * ra, "2 × radius")
+            } else {
+                (ra + s.swarm[c.swarm_b].radius, "the sum of the two radii")
+            };
+            // Point at the explicit position the user wrote, preferring the later one.
+            let path = if sampled[c.swarm_b] && !sampled[c.swarm_a] {
+                field(c.swarm_a, c.id_a)
+            } else {
+                field(c.swarm_b, c.id_b)
+            };
+            (
+                format!("individual {}", who(c.swarm_b, c.id_b)),
+                start[c.swarm_b].point(c.id_b),
+                contact,
+                needed,
+                path,
+            )
+        }
+    };
+    let distance = (pa - pb).norm();
+    let gap = distance - contact;
+    let verb = if gap < 0.0 { "overlap" } else { "touch" };
+    problem(
+        path,
+        format!(
+            "the start configuration is outside the domain of L: individual {} and {other} {verb}: their centres are {} apart, but must be more than {} ({needed}) apart: a gap of {} between the disk edges ({} = {} ≤ 0)",
+            who(c.swarm_a, c.id_a),
+            nice(distance),
+            nice(contact),
+            nice(gap),
+            c.set,
+            nice(c.value),
+        ),
+        format!(
+            "move them apart, so that their centres are more than {} apart (every disk must be clear of every other disk and obstacle)",
+            nice(contact)
+        ),
+    )
 }
 
 fn model_of(s: &Scenario) -> Model {
@@ -1051,8 +1261,72 @@ fn render_problem(text: &str, source: &Source, p: &Problem) -> String {
     msg
 }
 
+/// Replaces Rust type names in serde's messages with words a scenario author uses.
+fn plain_types(raw: &str) -> String {
+    let mut m = raw.to_string();
+    for (rust, plain) in [
+        ("expected usize", "expected a whole number ≥ 0"),
+        ("expected u64", "expected a whole number ≥ 0"),
+        ("expected u32", "expected a whole number ≥ 0"),
+        ("expected f64", "expected a number"),
+        ("expected a sequence", "expected an array"),
+        ("expected a map", "expected a table"),
+    ] {
+        m = m.replace(rust, plain);
+    }
+    if let Some(at) = m.find("expected struct ") {
+        let rest = &m[at + "expected struct ".len()..];
+        let end = rest
+            .find(|c: char| !c.is_alphanumeric() && c != '_')
+            .unwrap_or(rest.len());
+        m = format!("{}expected a table{}", &m[..at], &rest[end..]);
+    }
+    m
+}
+
+/// For a "duplicate key" error (the document does not parse, so there is no tree to walk):
+/// the dotted path of the key at `span`, found from the table header above it, and a message.
+fn duplicate_key(text: &str, span: &Range<usize>) -> Option<(String, String)> {
+    let key = text.get(span.clone())?.trim();
+    if key.is_empty() {
+        return None;
+    }
+    let line_start = text[..span.start].rfind('\n').map_or(0, |i| i + 1);
+    let header_of = |line: &str| -> Option<(bool, String)> {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if let Some(inner) = line.strip_prefix("[[") {
+            Some((true, inner.split("]]").next()?.trim().to_string()))
+        } else {
+            let inner = line.strip_prefix('[')?;
+            Some((false, inner.split(']').next()?.trim().to_string()))
+        }
+    };
+    let this_line = text[line_start..].lines().next().unwrap_or("");
+    if let Some((_, name)) = header_of(this_line) {
+        return Some((name.clone(), format!("the table `[{name}]` is defined twice")));
+    }
+    if !text[line_start..span.start].trim().is_empty() {
+        // Inside an inline table or a dotted key: name the key only.
+        return Some((key.to_string(), format!("the key `{key}` is given twice")));
+    }
+    let lines: Vec<&str> = text[..line_start].lines().collect();
+    let header = lines.iter().enumerate().rev().find_map(|(n, l)| header_of(l).map(|h| (n, h)));
+    let path = match header {
+        None => key.to_string(),
+        Some((_, (false, name))) => format!("{name}.{key}"),
+        Some((n, (true, name))) => {
+            let index = lines[..n]
+                .iter()
+                .filter(|l| header_of(l).is_some_and(|(aot, h)| aot && h == name))
+                .count();
+            format!("{name}[{index}].{key}")
+        }
+    };
+    Some((path, format!("the key `{key}` is given twice")))
+}
+
 fn render_toml_error(text: &str, source: &Source, e: &toml::de::Error) -> String {
-    let span = e.span();
+    let span = e.span().filter(|r| !(r.is_empty() && r.start == 0));
     let loc = span
         .as_ref()
         .map(|r| {
@@ -1061,48 +1335,73 @@ fn render_toml_error(text: &str, source: &Source, e: &toml::de::Error) -> String
         })
         .unwrap_or_default();
     let raw = e.message().trim();
-    let field = span
-        .as_ref()
-        .and_then(|r| path_at(text, r.start))
-        .filter(|p| !p.is_empty());
-    let (field_text, message) = match (&field, raw.strip_prefix("missing field ")) {
-        (_, Some(rest)) => {
-            let name = rest.trim_matches('`');
-            let parent = field.clone().unwrap_or_default();
+    let missing = raw
+        .strip_prefix("missing field ")
+        .map(|rest| rest.trim_matches('`').to_string());
+    let (field, message, fix): (Option<String>, String, Option<String>) = match missing {
+        Some(name) => {
+            // The span is the table that lacks the field (nothing for the top level).
+            let parent = span
+                .as_ref()
+                .and_then(|r| path_of_table(text, r))
+                .unwrap_or_default();
             let full = if parent.is_empty() {
-                name.to_string()
+                name.clone()
             } else {
                 format!("{parent}.{name}")
             };
-            (Some(full), format!("required field `{name}` is missing"))
+            if parent.is_empty() && name == "swarm" {
+                (
+                    Some(full),
+                    "there is no [[swarm]] table: a scenario needs at least one swarm".into(),
+                    Some(
+                        "add a [[swarm]] table with name, count, target and start; `lbcs-world scenario` prints a complete example"
+                            .into(),
+                    ),
+                )
+            } else {
+                let table = if parent.is_empty() {
+                    "the top level".to_string()
+                } else {
+                    format!("`{parent}`")
+                };
+                (
+                    Some(full),
+                    format!("required field `{name}` is missing from {table}"),
+                    Some("add the field; `lbcs-world scenario` shows a complete example".into()),
+                )
+            }
         }
-        (Some(f), None) => {
-            let f = match raw.strip_prefix("unknown field `") {
-                Some(rest) => {
-                    // The span covers the unknown key itself: name the table and the key.
-                    let key = rest.split('`').next().unwrap_or("");
-                    if f.ends_with(key) { f.clone() } else { format!("{f}.{key}") }
-                }
-                None => f.clone(),
+        None if raw == "duplicate key" && span.as_ref().and_then(|r| duplicate_key(text, r)).is_some() => {
+            let (field, message) = span.as_ref().and_then(|r| duplicate_key(text, r)).unwrap_or_default();
+            (
+                Some(field),
+                message,
+                Some("keep one of them: TOML allows each key once per table".into()),
+            )
+        }
+        None => {
+            let field = span
+                .as_ref()
+                .and_then(|r| path_at(text, r.start))
+                .filter(|p| !p.is_empty());
+            let fix = if raw.starts_with("unknown field") {
+                Some("check the spelling; `lbcs-world scenario` prints every key with its meaning")
+            } else if raw.starts_with("invalid type") || raw.starts_with("invalid value") {
+                Some("see `lbcs-world scenario` for the expected type of this key")
+            } else if raw.starts_with("invalid length") {
+                Some("write the array with the number of elements given above")
+            } else if raw.starts_with("unknown variant") {
+                Some("use one of the values listed above")
+            } else if field.is_none() {
+                Some("fix the TOML syntax at that position")
+            } else {
+                None
             };
-            (Some(f), raw.to_string())
+            (field, plain_types(raw), fix.map(String::from))
         }
-        (None, None) => (None, raw.to_string()),
     };
-    let fix = if raw.starts_with("unknown field") {
-        Some("check the spelling; `lbcs-world scenario` prints every key with its meaning")
-    } else if raw.starts_with("invalid type") || raw.starts_with("invalid value") {
-        Some("see `lbcs-world scenario` for the expected type of this key")
-    } else if raw.starts_with("missing field") {
-        Some("add the field; `lbcs-world scenario` shows a complete example")
-    } else if raw.starts_with("unknown variant") {
-        Some("use one of the values listed above")
-    } else if field.is_none() {
-        Some("fix the TOML syntax at that position")
-    } else {
-        None
-    };
-    let mut msg = match field_text {
+    let mut msg = match field {
         Some(f) => format!("error: scenario {}{loc}, field `{f}`: {message}", source.label()),
         None => format!("error: scenario {}{loc}: {message}", source.label()),
     };
@@ -1112,20 +1411,25 @@ fn render_toml_error(text: &str, source: &Source, e: &toml::de::Error) -> String
     msg
 }
 
-/// The span of the value at `path`, if the document parses.
+/// The span of the value at `path`, or of its deepest ancestor that the document has (the
+/// `[[fault]]` header for a missing `fault[0].duration_ms`); `None` if not even the first
+/// key is in the document.
 fn locate(text: &str, path: &[Seg]) -> Option<Range<usize>> {
     use toml::de::{DeTable, DeValue};
     let root = DeTable::parse(text).ok()?;
-    let mut span = root.span();
+    let mut span = None;
     let mut table: Option<&DeTable> = Some(root.get_ref());
     let mut array: Option<&toml::de::DeArray> = None;
     for seg in path {
         let value = match (seg, table, array) {
-            (Seg::Key(k), Some(t), _) => t.get(*k)?,
-            (Seg::Index(i), _, Some(a)) => a.get(*i)?,
-            _ => return Some(span),
+            (Seg::Key(k), Some(t), _) => t.get(*k),
+            (Seg::Index(i), _, Some(a)) => a.get(*i),
+            _ => None,
         };
-        span = value.span();
+        let Some(value) = value else {
+            return span;
+        };
+        span = Some(value.span());
         table = None;
         array = None;
         match value.get_ref() {
@@ -1134,46 +1438,75 @@ fn locate(text: &str, path: &[Seg]) -> Option<Range<usize>> {
             _ => {}
         }
     }
-    Some(span)
+    span
 }
 
-/// The path of the deepest key whose key or value contains `offset`.
-fn path_at(text: &str, offset: usize) -> Option<String> {
+/// Visits every key and array element of the document with its path, key span (none for an
+/// array element) and value span. A `[table]`'s value span covers only its header, so the walk
+/// goes into every table and array, whatever their spans.
+fn walk_document(
+    text: &str,
+    visit: &mut dyn FnMut(&str, Option<Range<usize>>, Range<usize>),
+) -> Option<()> {
     use toml::de::{DeTable, DeValue};
-    fn walk(v: &DeValue, offset: usize, out: &mut String) {
+    fn walk(
+        v: &DeValue,
+        path: &mut String,
+        visit: &mut dyn FnMut(&str, Option<Range<usize>>, Range<usize>),
+    ) {
+        let len = path.len();
         match v {
             DeValue::Table(t) => {
                 for (k, val) in t.iter() {
-                    let ks = k.span();
-                    let vs = val.span();
-                    if ks.contains(&offset) || vs.contains(&offset) {
-                        if !out.is_empty() {
-                            out.push('.');
-                        }
-                        out.push_str(k.get_ref());
-                        if vs.contains(&offset) {
-                            walk(val.get_ref(), offset, out);
-                        }
-                        return;
+                    if !path.is_empty() {
+                        path.push('.');
                     }
+                    path.push_str(k.get_ref());
+                    visit(path, Some(k.span()), val.span());
+                    walk(val.get_ref(), path, visit);
+                    path.truncate(len);
                 }
             }
             DeValue::Array(a) => {
                 for (i, val) in a.iter().enumerate() {
-                    if val.span().contains(&offset) {
-                        let _ = write!(out, "[{i}]");
-                        walk(val.get_ref(), offset, out);
-                        return;
-                    }
+                    let _ = write!(path, "[{i}]");
+                    visit(path, None, val.span());
+                    walk(val.get_ref(), path, visit);
+                    path.truncate(len);
                 }
             }
             _ => {}
         }
     }
     let root = DeTable::parse(text).ok()?;
-    let mut out = String::new();
-    walk(&DeValue::Table(root.into_inner()), offset, &mut out);
-    Some(out)
+    let mut path = String::new();
+    walk(&DeValue::Table(root.into_inner()), &mut path, visit);
+    Some(())
+}
+
+/// The path of the deepest key or value that contains `offset`.
+fn path_at(text: &str, offset: usize) -> Option<String> {
+    let mut best: Option<(usize, String)> = None;
+    walk_document(text, &mut |path, key, value| {
+        let hit = key.is_some_and(|k| k.contains(&offset)) || value.contains(&offset);
+        let depth = path.matches(['.', '[']).count();
+        if hit && best.as_ref().is_none_or(|(d, _)| depth >= *d) {
+            best = Some((depth, path.to_string()));
+        }
+    })?;
+    best.map(|(_, p)| p)
+}
+
+/// The path of the deepest table whose span is exactly `span`; "" (the top level) if none.
+fn path_of_table(text: &str, span: &Range<usize>) -> Option<String> {
+    let mut best: Option<(usize, String)> = None;
+    walk_document(text, &mut |path, _, value| {
+        let depth = path.matches(['.', '[']).count();
+        if value == *span && best.as_ref().is_none_or(|(d, _)| depth >= *d) {
+            best = Some((depth, path.to_string()));
+        }
+    })?;
+    Some(best.map(|(_, p)| p).unwrap_or_default())
 }
 
 #[cfg(test)]

@@ -1,1 +1,236 @@
-fn main(){}
+//! lbcs-monitor: follows a distributed run from shared memory. It recomputes L, the
+//! collision-set minima and the velocities from the published positions (it does not trust
+//! the agents' numbers), writes the run directory's logs, reports violations, and tells the
+//! world how far it has logged so the agents never run more than a window ahead of it.
+
+use std::path::PathBuf;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use clap::Parser;
+use lbcs::error::{CommandResult, Failure, exit};
+use lbcs::integrate;
+use lbcs::ipc::{self, StateQos, Svc};
+use lbcs::join::{self, LIVENESS_PERIOD};
+use lbcs::model::SwarmPositions;
+use lbcs::rundir::{Outcome, RunEnd, RunLog, write_json};
+use lbcs::wire::{
+    Individual, LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase, Progress,
+    StateHeader, StopReason,
+};
+use serde_json::json;
+
+#[derive(Parser, Debug)]
+#[command(name = "lbcs-monitor", version, about = "Logs L(x) and checks the collision sets of a distributed lbcs run (spawned by lbcs-world)")]
+struct Cli {
+    /// Run id (lbcs-world prints it; it selects the run's iceoryx2 domain).
+    #[arg(long)]
+    run: String,
+    /// Run directory to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// How long to wait for the run's world to answer, in milliseconds.
+    #[arg(long, default_value_t = 10_000)]
+    join_timeout_ms: u64,
+    #[arg(short, long, action = clap::ArgAction::Count)]
+    verbose: u8,
+    #[arg(short, long, action = clap::ArgAction::Count)]
+    quiet: u8,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    lbcs::cli::init_logging(cli.verbose, cli.quiet);
+    lbcs::cli::exit_with(run(&cli));
+}
+
+type StateSub = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>;
+
+fn run(cli: &Cli) -> CommandResult {
+    ipc::validate_run_id(&cli.run)?;
+    let cfg = ipc::config_for(&cli.run)?;
+    let node = ipc::node(&cfg, ipc::MONITOR_NODE)?;
+    let (mut world, r) = join::join(
+        &node,
+        &cfg,
+        &cli.run,
+        Duration::from_millis(cli.join_timeout_ms),
+        None,
+    )?;
+    let swarms = r.model.swarm_count();
+    let qos = StateQos {
+        swarms,
+        window: r.scenario.lockstep.window as usize,
+    };
+    let mut services = Vec::new();
+    let mut subs: Vec<StateSub> = Vec::new();
+    for k in 0..swarms {
+        let svc = ipc::state_service(&node, k, qos)?;
+        subs.push(
+            svc.subscriber_builder()
+                .buffer_size(qos.buffer())
+                .create()
+                .map_err(|e| Failure::runtime(format!("cannot subscribe to swarm {k}: {e:?}")))?,
+        );
+        services.push(svc);
+    }
+    let progress_service = ipc::progress_service(&node)?;
+    let progress_pub = progress_service
+        .publisher_builder()
+        .create()
+        .map_err(|e| Failure::runtime(format!("cannot publish progress (is another monitor attached?): {e:?}")))?;
+    let own_events = ipc::event_service(&node, ipc::names::MONITOR_EVENTS)?;
+    let inbox = ipc::Inbox::new(&own_events)?;
+    let guard = inbox.attach()?;
+
+    let mut log = RunLog::create(&cli.out, &r)?;
+    let method = r.scenario.time.integrator;
+    let dt = r.scenario.time.dt;
+    let per = integrate::rounds_per_step(method);
+    let mut progress = Progress {
+        layout_hash: LAYOUT_HASH,
+        next_round: 0,
+        step: 0,
+        t: 0.0,
+        lyapunov: f64::NAN,
+        violations: 0,
+        flags: PROGRESS_READY,
+        pid: std::process::id(),
+    };
+    let _ = progress_pub.send_copy(progress);
+    world.notify_world();
+
+    let mut positions: Vec<SwarmPositions> = r.start.clone();
+    let mut have = vec![false; swarms];
+    let mut stop_reason = None;
+    let mut terminated = false;
+    loop {
+        // Log every round that all swarms have published, in order.
+        let before = progress;
+        if progress.flags & (PROGRESS_ABORT | PROGRESS_FINISHED) == 0 {
+            loop {
+                let label = progress.next_round;
+                for (k, got) in have.iter_mut().enumerate() {
+                    if !*got {
+                        *got = receive_label(&subs[k], k, label, &mut positions[k], label % per == 0)?;
+                    }
+                }
+                if !have.iter().all(|&h| h) {
+                    break;
+                }
+                have.fill(false);
+                if label % per == 0 {
+                    let step = label / per;
+                    let t = integrate::step_time(step, dt);
+                    let eval = r.model.evaluate(&positions);
+                    let check = log.log_step(step, t, &positions, &eval)?;
+                    progress.step = step;
+                    progress.t = t;
+                    progress.lyapunov = eval.lyapunov;
+                    if check.violation {
+                        progress.violations += 1;
+                    }
+                    if check.abort {
+                        progress.flags |= PROGRESS_ABORT;
+                    }
+                }
+                progress.next_round = label + 1;
+                if label >= world.clock.final_round && world.clock.final_round > 0 {
+                    progress.flags |= PROGRESS_FINISHED;
+                }
+                if progress.flags & (PROGRESS_ABORT | PROGRESS_FINISHED) != 0 {
+                    break;
+                }
+            }
+        }
+        if progress != before {
+            log.flush()?;
+            let _ = progress_pub.send_copy(progress);
+            world.notify_world();
+        }
+        let clock = world.poll()?;
+        if Phase::from_u32(clock.phase) == Phase::Stop {
+            stop_reason = Some(StopReason::from_u32(clock.stop_reason));
+            break;
+        }
+        match inbox.wait(&guard, LIVENESS_PERIOD) {
+            Ok(wake) => {
+                if let Err(f) = world.check_wake(wake) {
+                    terminated = f.code == exit::INTERRUPTED;
+                    if !terminated {
+                        let _ = log.event(&json!({"kind": "world_lost", "message": f.message}));
+                    }
+                    break;
+                }
+            }
+            Err(f) => return Err(f),
+        }
+    }
+
+    let clock = world.clock;
+    let (outcome, reason) = match stop_reason {
+        Some(StopReason::Finished) => (Outcome::Finished, String::new()),
+        Some(StopReason::Aborted) => (Outcome::Aborted, String::new()),
+        Some(StopReason::Faulted) => (Outcome::Faulted, "the world stopped the run after a fault".to_string()),
+        Some(StopReason::Interrupted) => (Outcome::Interrupted, "interrupted".to_string()),
+        None if terminated => (Outcome::Interrupted, "the monitor was terminated".to_string()),
+        None => (Outcome::Faulted, "the world disappeared".to_string()),
+    };
+    let now_ns = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    let wall_s = now_ns.saturating_sub(clock.started_unix_ns) as f64 * 1e-9;
+    let rounds = progress.next_round.saturating_sub(1);
+    let summary = log.finish(RunEnd {
+        outcome,
+        reason,
+        mode: "run".into(),
+        integrator: method.name().into(),
+        dt,
+        rounds,
+        wall_s,
+        accepted_steps: progress.step,
+        rejected_steps: 0,
+        restarts: u64::from(clock.restarts),
+        faults: u64::from(clock.faults),
+    })?;
+    write_json(&cli.out.join("summary.json"), &summary)?;
+    drop(services);
+    Ok(if terminated { exit::INTERRUPTED } else { exit::OK })
+}
+
+/// Reads swarm k's samples up to the one labelled `label`; copies its positions when `copy`.
+/// Later samples stay queued in shared memory.
+fn receive_label(
+    sub: &StateSub,
+    k: usize,
+    label: u64,
+    into: &mut SwarmPositions,
+    copy: bool,
+) -> Result<bool, Failure> {
+    loop {
+        let Some(sample) = sub
+            .receive()
+            .map_err(|e| Failure::runtime(format!("cannot read swarm {k}: {e:?}")))?
+        else {
+            return Ok(false);
+        };
+        let h = sample.user_header();
+        if h.round < label {
+            continue;
+        }
+        if h.round > label {
+            return Err(Failure::runtime(format!(
+                "error: the monitor missed state {label} of swarm {k} (next one is {}): the window is larger than the buffers",
+                h.round
+            )));
+        }
+        if copy {
+            let payload = sample.payload();
+            into.xs.clear();
+            into.ys.clear();
+            into.xs.extend(payload.iter().map(|i| i.x));
+            into.ys.extend(payload.iter().map(|i| i.y));
+        }
+        return Ok(true);
+    }
+}

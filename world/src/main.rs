@@ -3,6 +3,7 @@
 
 mod reference;
 mod report;
+mod run;
 
 use std::path::PathBuf;
 
@@ -25,6 +26,19 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run the scenario distributed: one agent process per swarm and a monitor, in lockstep
+    /// over iceoryx2 shared memory; writes the run directory.
+    Run {
+        #[command(flatten)]
+        args: RunArgs,
+        /// Do not spawn the agents and the monitor: wait for them to be started by hand and
+        /// print the command line each one needs.
+        #[arg(long)]
+        no_spawn: bool,
+        /// Run id (selects the run's iceoryx2 domain); default: <name>-<UTC timestamp>-<pid>.
+        #[arg(long)]
+        run_id: Option<String>,
+    },
     /// Integrate the scenario in one process (no IPC) and write the run directory.
     Reference(RunArgs),
     /// Print L, ∇L and the parts at the start configuration as JSON.
@@ -115,6 +129,19 @@ fn dispatch(command: Command) -> CommandResult {
             let r = scenario::load(path.as_deref(), &Overrides::default())?;
             println!("{}", report::eval_json(&r));
             Ok(exit::OK)
+        }
+        Command::Run {
+            args,
+            no_spawn,
+            run_id,
+        } => {
+            let r = args.load()?;
+            let opts = run::RunOptions {
+                out: args.out_dir(&r),
+                run_id,
+                no_spawn,
+            };
+            run::run(&r, &opts, args.json)
         }
         Command::Reference(args) => {
             let r = args.load()?;

@@ -1,0 +1,324 @@
+//! The run's iceoryx2 domain: its configuration (a unique `global.prefix` per run), the
+//! service names and their quality-of-service settings, in one place so that every process
+//! opens every service with the same expectations (DESIGN §6, README "Services").
+
+use std::time::Duration;
+
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+use crate::error::Failure;
+use crate::wire::{Clock, Individual, Progress, StateHeader, fnv1a};
+
+pub type Svc = ipc::Service;
+pub type StateService = publish_subscribe::PortFactory<Svc, [Individual], StateHeader>;
+pub type ClockService = publish_subscribe::PortFactory<Svc, Clock, ()>;
+pub type ProgressService = publish_subscribe::PortFactory<Svc, Progress, ()>;
+pub type ScenarioService = publish_subscribe::PortFactory<Svc, [u8], ()>;
+pub type EventService = event::PortFactory<Svc>;
+
+/// Name of the world's node; agents and the monitor watch for it to know the world is alive.
+pub const WORLD_NODE: &str = "lbcs-world";
+pub const MONITOR_NODE: &str = "lbcs-monitor";
+
+pub fn agent_node(k: usize) -> String {
+    format!("lbcs-agent-{k}")
+}
+
+/// iceoryx2 prefix of a run: everything the run creates in /dev/shm and under iceoryx2's root
+/// path starts with it.
+pub fn prefix_for(run_id: &str) -> String {
+    format!("lbcs_{:016x}_", fnv1a(run_id.as_bytes()))
+}
+
+/// The iceoryx2 configuration of a run: the defaults with the run's prefix.
+pub fn config_for(run_id: &str) -> Result<Config, Failure> {
+    let mut cfg = Config::default();
+    cfg.global.prefix = FileName::new(prefix_for(run_id).as_bytes())
+        .map_err(|e| Failure::bad_input(format!("error: run id `{run_id}` gives no valid iceoryx2 prefix: {e:?}")))?;
+    Ok(cfg)
+}
+
+/// Checks a run id given on the command line.
+pub fn validate_run_id(run_id: &str) -> Result<(), Failure> {
+    let ok = !run_id.is_empty()
+        && run_id.len() <= 96
+        && run_id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(Failure::bad_input(format!(
+            "error: flag `--run`/`--run-id`: `{run_id}` is not a run id\n  fix: use 1 to 96 characters from A-Z a-z 0-9 _ - ."
+        )))
+    }
+}
+
+pub mod names {
+    pub const SCENARIO: &str = "lbcs/scenario";
+    pub const CLOCK: &str = "lbcs/clock";
+    pub const PROGRESS: &str = "lbcs/monitor/progress";
+    pub const WORLD_EVENTS: &str = "lbcs/events/world";
+    pub const MONITOR_EVENTS: &str = "lbcs/events/monitor";
+
+    pub fn state(k: usize) -> String {
+        format!("lbcs/swarm/{k}/state")
+    }
+
+    pub fn agent_events(k: usize) -> String {
+        format!("lbcs/events/agent/{k}")
+    }
+}
+
+/// Subscribers a state service admits beyond the run's own (K − 1 peers, the monitor and the
+/// world): watchers, the Python client, a restarted process whose dead predecessor is not yet
+/// cleaned up.
+pub const EXTRA_SUBSCRIBERS: usize = 8;
+
+/// Sizes of a run's state services, derived from K and the window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StateQos {
+    pub swarms: usize,
+    pub window: usize,
+}
+
+impl StateQos {
+    /// Unlogged samples a monitor may hold: the window bounds it; two more for the label in
+    /// flight and the one being read.
+    pub fn buffer(&self) -> usize {
+        self.window + 2
+    }
+
+    pub fn max_subscribers(&self) -> usize {
+        self.swarms + 1 + EXTRA_SUBSCRIBERS
+    }
+}
+
+fn service_name(name: &str) -> Result<ServiceName, Failure> {
+    ServiceName::new(name).map_err(|e| Failure::runtime(format!("invalid service name `{name}`: {e:?}")))
+}
+
+fn open_err(name: &str, e: impl std::fmt::Debug) -> Failure {
+    Failure::runtime(format!("cannot open service `{name}`: {e:?}"))
+}
+
+/// `lbcs/swarm/<k>/state`: `[Individual]` with a [`StateHeader`]; one publisher (the agent).
+pub fn state_service(node: &Node<Svc>, k: usize, qos: StateQos) -> Result<StateService, Failure> {
+    let name = names::state(k);
+    node.service_builder(&service_name(&name)?)
+        .publish_subscribe::<[Individual]>()
+        .user_header::<StateHeader>()
+        .max_publishers(1)
+        .max_subscribers(qos.max_subscribers())
+        .max_nodes(qos.max_subscribers() + 4)
+        .history_size(1)
+        .subscriber_max_buffer_size(qos.buffer())
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| open_err(&name, e))
+}
+
+fn single_value_service<T: std::fmt::Debug + ZeroCopySend>(
+    node: &Node<Svc>,
+    name: &str,
+) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, Failure> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .max_publishers(1)
+        .max_subscribers(64)
+        .max_nodes(72)
+        .history_size(1)
+        .subscriber_max_buffer_size(2)
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| open_err(name, e))
+}
+
+/// `lbcs/clock`: the world's horizon and commands; history 1 so a late joiner reads it.
+pub fn clock_service(node: &Node<Svc>) -> Result<ClockService, Failure> {
+    single_value_service(node, names::CLOCK)
+}
+
+/// `lbcs/monitor/progress`: the monitor's last logged round.
+pub fn progress_service(node: &Node<Svc>) -> Result<ProgressService, Failure> {
+    single_value_service(node, names::PROGRESS)
+}
+
+/// `lbcs/scenario`: the resolved scenario as TOML text, published once by the world, which
+/// creates the service.
+pub fn create_scenario_service(node: &Node<Svc>) -> Result<ScenarioService, Failure> {
+    scenario_builder(node)?
+        .create()
+        .map_err(|e| open_err(names::SCENARIO, e))
+}
+
+/// Opens the scenario service of a running world; fails while there is none.
+pub fn open_scenario_service(node: &Node<Svc>) -> Result<ScenarioService, Failure> {
+    scenario_builder(node)?
+        .open()
+        .map_err(|e| open_err(names::SCENARIO, e))
+}
+
+fn scenario_builder(
+    node: &Node<Svc>,
+) -> Result<iceoryx2::service::builder::publish_subscribe::Builder<[u8], (), Svc>, Failure> {
+    Ok(node
+        .service_builder(&service_name(names::SCENARIO)?)
+        .publish_subscribe::<[u8]>()
+        .max_publishers(1)
+        .max_subscribers(64)
+        .max_nodes(72)
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true))
+}
+
+/// An inbox: many notifiers, one listener (the process it wakes).
+pub fn event_service(node: &Node<Svc>, name: &str) -> Result<EventService, Failure> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(64)
+        .max_listeners(2)
+        .max_nodes(72)
+        .open_or_create()
+        .map_err(|e| open_err(name, e))
+}
+
+/// Creates a node in the run's domain. iceoryx2's own handling of SIGINT/SIGTERM stays on:
+/// waits report a termination request, which every process turns into an orderly stop.
+pub fn node(cfg: &Config, name: &str) -> Result<Node<Svc>, Failure> {
+    let node_name = NodeName::new(name).map_err(|e| Failure::runtime(format!("node name `{name}`: {e:?}")))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(cfg)
+        .create::<Svc>()
+        .map_err(|e| Failure::runtime(format!("cannot create iceoryx2 node `{name}`: {e:?}")))
+}
+
+/// Whether a live node of that name exists in the domain (dead ones are cleaned up on the way).
+pub fn node_alive(cfg: &Config, name: &str) -> bool {
+    let mut alive = false;
+    let _ = Node::<Svc>::list(cfg, |state| {
+        match state {
+            NodeState::Alive(view) => {
+                if view.details().as_ref().is_some_and(|d| d.name().as_str() == name) {
+                    alive = true;
+                    return CallbackProgression::Stop;
+                }
+            }
+            NodeState::Dead(view) => {
+                let _ = view.try_remove_stale_resources();
+            }
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}
+
+/// Removes the stale resources of every dead node of the domain; returns how many it removed.
+pub fn cleanup_dead_nodes(cfg: &Config) -> usize {
+    let mut removed = 0;
+    let _ = Node::<Svc>::list(cfg, |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            removed += 1;
+        }
+        CallbackProgression::Continue
+    });
+    removed
+}
+
+/// What a wait ended with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// A notification arrived (or a signal such as SIGCONT interrupted the wait): look again.
+    Event,
+    Timeout,
+    /// SIGINT or SIGTERM.
+    Terminate,
+}
+
+/// One process's inbox: a listener on its event service inside a WaitSet, so that signals
+/// are told apart (termination versus mere interruption).
+pub struct Inbox {
+    listener: iceoryx2::port::listener::Listener<Svc>,
+    waitset: WaitSet<Svc>,
+}
+
+impl std::fmt::Debug for Inbox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Inbox")
+    }
+}
+
+impl Inbox {
+    pub fn new(service: &EventService) -> Result<Self, Failure> {
+        let listener = service
+            .listener_builder()
+            .create()
+            .map_err(|e| Failure::runtime(format!("cannot create listener: {e:?}")))?;
+        let waitset = WaitSetBuilder::new()
+            .create::<Svc>()
+            .map_err(|e| Failure::runtime(format!("cannot create waitset: {e:?}")))?;
+        Ok(Inbox { listener, waitset })
+    }
+
+    /// Attaches the listener to the WaitSet; keep the guard for as long as you wait.
+    pub fn attach(&self) -> Result<WaitSetGuard<'_, '_, Svc>, Failure> {
+        self.waitset
+            .attach_notification(&self.listener)
+            .map_err(|e| Failure::runtime(format!("cannot attach listener: {e:?}")))
+    }
+
+    /// Waits up to `timeout` for a notification and drains every pending one.
+    pub fn wait(&self, guard: &WaitSetGuard<'_, '_, Svc>, timeout: Duration) -> Result<Wake, Failure> {
+        // Pending notifications first: no syscall into the reactor when work is waiting.
+        if self.drain()? {
+            return Ok(Wake::Event);
+        }
+        let mut woke = false;
+        let result = self
+            .waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    if id.has_event_from(guard) {
+                        woke = true;
+                    }
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(|e| Failure::runtime(format!("wait failed: {e:?}")))?;
+        self.drain()?;
+        Ok(match result {
+            WaitSetRunResult::TerminationRequest => Wake::Terminate,
+            WaitSetRunResult::Interrupt => Wake::Event,
+            _ if woke => Wake::Event,
+            _ => Wake::Timeout,
+        })
+    }
+
+    /// Consumes pending notifications; true if there were any.
+    fn drain(&self) -> Result<bool, Failure> {
+        let mut any = false;
+        self.listener
+            .try_wait(|_| any = true)
+            .map_err(|e| Failure::runtime(format!("listener failed: {e:?}")))?;
+        Ok(any)
+    }
+}
+
+/// A notifier for another process's inbox.
+pub fn notifier(service: &EventService) -> Result<iceoryx2::port::notifier::Notifier<Svc>, Failure> {
+    service
+        .notifier_builder()
+        .create()
+        .map_err(|e| Failure::runtime(format!("cannot create notifier: {e:?}")))
+}

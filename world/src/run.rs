@@ -1,0 +1,618 @@
+//! `lbcs-world run`: the distributed run. The world creates the run's iceoryx2 domain and
+//! services, spawns the monitor and one agent per swarm in their own process group, lets the
+//! agents run up to a horizon `window` rounds ahead of what the monitor has logged, and stops
+//! everyone with the stop ladder at the end, on a fault or on Ctrl-C.
+//!
+//! The world is not on the critical path of a round: agents wake each other directly; the
+//! world only moves the horizon when the monitor reports progress.
+
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use indicatif::{ProgressBar, ProgressStyle};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use lbcs::error::{CommandResult, Failure, exit};
+use lbcs::integrate;
+use lbcs::ipc::{self, StateQos, Svc, Wake};
+use lbcs::rundir::{Meta, Summary, Verdict, write_json};
+use lbcs::scenario::{Integrator, Resolved};
+use lbcs::wire::{
+    Clock, Individual, LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase,
+    Progress, StateHeader, StopReason,
+};
+
+/// Time the children get to exit by themselves after the stop command.
+const STOP_GRACE: Duration = Duration::from_secs(2);
+/// Time between SIGTERM and SIGKILL on the stop ladder.
+const TERM_GRACE: Duration = Duration::from_secs(1);
+/// The world's own wake-up period when nothing happens: child reaping and the progress bar.
+const IDLE_PERIOD: Duration = Duration::from_millis(100);
+
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub out: PathBuf,
+    pub run_id: Option<String>,
+    pub no_spawn: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    Monitor,
+    Agent(usize),
+}
+
+#[derive(Debug)]
+struct ChildProc {
+    role: Role,
+    label: String,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+fn describe_status(s: ExitStatus) -> String {
+    match (s.code(), s.signal()) {
+        (Some(c), _) => format!("exited with code {c}"),
+        (None, Some(sig)) => format!("was killed by signal {sig} ({})", signal_name(sig)),
+        _ => "ended".into(),
+    }
+}
+
+fn signal_name(sig: i32) -> &'static str {
+    match sig {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGBUS => "SIGBUS",
+        _ => "signal",
+    }
+}
+
+/// The children of this world, in one process group.
+#[derive(Debug, Default)]
+struct Children {
+    procs: Vec<ChildProc>,
+    pgid: Option<i32>,
+}
+
+impl Children {
+    fn spawn(&mut self, role: Role, label: String, program: &Path, args: &[String]) -> Result<(), Failure> {
+        let mut cmd = Command::new(program);
+        cmd.args(args);
+        cmd.process_group(self.pgid.unwrap_or(0));
+        let parent = std::process::id() as i32;
+        // SAFETY: only async-signal-safe calls (prctl, getppid, _exit) run between fork and exec.
+        unsafe {
+            cmd.pre_exec(move || {
+                // Orphan guard: the kernel kills the child when the world dies, however it dies.
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                if libc::getppid() != parent {
+                    libc::_exit(exit::RUNTIME_FAULT);
+                }
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .map_err(|e| Failure::runtime(format!("cannot start {label} (`{}`): {e}", program.display())))?;
+        if self.pgid.is_none() {
+            self.pgid = Some(child.id() as i32);
+        }
+        tracing::debug!("started {label}, pid {}", child.id());
+        self.procs.push(ChildProc {
+            role,
+            label,
+            child,
+            status: None,
+        });
+        Ok(())
+    }
+
+    /// Reaps children that exited; returns the first one not seen before.
+    fn poll(&mut self) -> Option<(Role, String, u32, ExitStatus)> {
+        let mut first = None;
+        for p in &mut self.procs {
+            if p.status.is_none()
+                && let Ok(Some(s)) = p.child.try_wait()
+            {
+                p.status = Some(s);
+                if first.is_none() {
+                    first = Some((p.role, p.label.clone(), p.child.id(), s));
+                }
+            }
+        }
+        first
+    }
+
+    fn all_exited(&mut self) -> bool {
+        self.poll();
+        self.procs.iter().all(|p| p.status.is_some())
+    }
+
+    fn signal_all(&self, sig: i32) {
+        if let Some(pgid) = self.pgid {
+            // SAFETY: killpg has no memory-safety preconditions.
+            unsafe {
+                libc::killpg(pgid, sig);
+            }
+        }
+    }
+
+    /// Waits up to `limit` for every child to exit (children exit within milliseconds of the
+    /// stop command, so a short poll of waitpid is all this needs).
+    fn wait_all(&mut self, limit: Duration) -> bool {
+        let until = Instant::now() + limit;
+        while !self.all_exited() {
+            if Instant::now() >= until {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        true
+    }
+
+    /// The stop ladder after the stop command: grace → SIGTERM → grace → SIGKILL; reaps all.
+    fn stop_ladder(&mut self) {
+        if self.wait_all(STOP_GRACE) {
+            return;
+        }
+        tracing::warn!("children still running {} s after the stop command: SIGTERM", STOP_GRACE.as_secs());
+        self.signal_all(libc::SIGTERM);
+        if self.wait_all(TERM_GRACE) {
+            return;
+        }
+        tracing::warn!("children still running after SIGTERM: SIGKILL");
+        self.signal_all(libc::SIGKILL);
+        self.wait_all(Duration::from_secs(5));
+    }
+}
+
+struct Domain {
+    cfg: Config,
+    node: Node<Svc>,
+    clock_pub: iceoryx2::port::publisher::Publisher<Svc, Clock, ()>,
+    scenario_pub: iceoryx2::port::publisher::Publisher<Svc, [u8], ()>,
+    progress_sub: iceoryx2::port::subscriber::Subscriber<Svc, Progress, ()>,
+    state_subs: Vec<iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>>,
+    states: Vec<ipc::StateService>,
+    progress_service: ipc::ProgressService,
+    wake: Vec<Notifier<Svc>>,
+    _services: Vec<ipc::EventService>,
+    _clock_service: ipc::ClockService,
+    _scenario_service: ipc::ScenarioService,
+    clock: Clock,
+}
+
+impl Domain {
+    fn publish_clock(&mut self) -> Result<(), Failure> {
+        self.clock.seq += 1;
+        self.clock_pub
+            .send_copy(self.clock)
+            .map_err(|e| Failure::runtime(format!("cannot publish the clock: {e:?}")))?;
+        for n in &self.wake {
+            let _ = n.notify();
+        }
+        Ok(())
+    }
+
+    fn latest_progress(&self, into: &mut Option<Progress>) -> Result<(), Failure> {
+        while let Some(p) = self
+            .progress_sub
+            .receive()
+            .map_err(|e| Failure::runtime(format!("cannot read the monitor's progress: {e:?}")))?
+        {
+            *into = Some(*p.payload());
+        }
+        Ok(())
+    }
+
+    /// Latest round each agent has published (drains the world's one-sample buffers).
+    fn agent_rounds(&self, rounds: &mut [Option<u64>]) {
+        for (sub, slot) in self.state_subs.iter().zip(rounds.iter_mut()) {
+            while let Ok(Some(s)) = sub.receive() {
+                *slot = Some(s.user_header().round);
+            }
+        }
+    }
+
+    fn everyone_connected(&self, swarms: usize) -> bool {
+        let states_ok = self.states.iter().all(|s| {
+            let d = s.dynamic_config();
+            d.number_of_publishers() == 1 && d.number_of_subscribers() > swarms
+        });
+        states_ok && self.progress_service.dynamic_config().number_of_publishers() == 1
+    }
+}
+
+fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Failure> {
+    let cfg = ipc::config_for(run_id)?;
+    ipc::cleanup_dead_nodes(&cfg);
+    if ipc::node_alive(&cfg, ipc::WORLD_NODE) {
+        return Err(Failure::bad_input(format!(
+            "error: flag `--run-id`: run `{run_id}` is already in progress\n  fix: choose another run id, or leave it out to get a fresh one"
+        )));
+    }
+    let node = ipc::node(&cfg, ipc::WORLD_NODE)?;
+    let swarms = r.model.swarm_count();
+    let qos = StateQos {
+        swarms,
+        window: r.scenario.lockstep.window as usize,
+    };
+    let text = r.to_toml();
+    let scenario_service = ipc::create_scenario_service(&node)?;
+    let scenario_pub = scenario_service
+        .publisher_builder()
+        .initial_max_slice_len(text.len())
+        .create()
+        .map_err(|e| Failure::runtime(format!("cannot publish the scenario: {e:?}")))?;
+    scenario_pub
+        .loan_slice_uninit(text.len())
+        .map_err(|e| Failure::runtime(format!("cannot loan the scenario sample: {e:?}")))?
+        .write_from_slice(text.as_bytes())
+        .send()
+        .map_err(|e| Failure::runtime(format!("cannot publish the scenario: {e:?}")))?;
+    let clock_service = ipc::clock_service(&node)?;
+    let clock_pub = clock_service
+        .publisher_builder()
+        .create()
+        .map_err(|e| Failure::runtime(format!("cannot publish the clock: {e:?}")))?;
+    let progress_service = ipc::progress_service(&node)?;
+    let progress_sub = progress_service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| Failure::runtime(format!("cannot follow the monitor: {e:?}")))?;
+    let mut states = Vec::new();
+    let mut state_subs = Vec::new();
+    for k in 0..swarms {
+        let s = ipc::state_service(&node, k, qos)?;
+        state_subs.push(
+            s.subscriber_builder()
+                .buffer_size(1)
+                .create()
+                .map_err(|e| Failure::runtime(format!("cannot follow swarm {k}: {e:?}")))?,
+        );
+        states.push(s);
+    }
+    let world_events = ipc::event_service(&node, ipc::names::WORLD_EVENTS)?;
+    let inbox = ipc::Inbox::new(&world_events)?;
+    let mut services = vec![world_events];
+    let mut wake = Vec::new();
+    let mut inbox_names: Vec<String> = (0..swarms).map(ipc::names::agent_events).collect();
+    inbox_names.push(ipc::names::MONITOR_EVENTS.to_string());
+    for name in inbox_names {
+        let svc = ipc::event_service(&node, &name)?;
+        wake.push(ipc::notifier(&svc)?);
+        services.push(svc);
+    }
+    let method = r.scenario.time.integrator;
+    let final_round = r.fixed_steps() * integrate::rounds_per_step(method);
+    let clock = Clock {
+        layout_hash: LAYOUT_HASH,
+        seq: 0,
+        horizon: 0,
+        final_round,
+        started_unix_ns: SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64),
+        phase: Phase::Joining as u32,
+        stop_reason: 0,
+        world_pid: std::process::id(),
+        restarts: 0,
+        faults: 0,
+        window: r.scenario.lockstep.window as u32,
+    };
+    let mut domain = Domain {
+        cfg,
+        node,
+        clock_pub,
+        scenario_pub,
+        progress_sub,
+        state_subs,
+        states,
+        progress_service,
+        wake,
+        _services: services,
+        _clock_service: clock_service,
+        _scenario_service: scenario_service,
+        clock,
+    };
+    domain.publish_clock()?;
+    Ok((domain, inbox))
+}
+
+fn sibling_binary(name: &str) -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(|d| d.join(name)))
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| PathBuf::from(name))
+}
+
+/// How the world decided to end the run.
+#[derive(Debug, Clone)]
+struct Ending {
+    reason: StopReason,
+    message: String,
+}
+
+pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
+    if r.scenario.time.integrator == Integrator::Dopri5 {
+        return Err(Failure::bad_input(
+            "error: field `time.integrator`: dopri5 is not available in distributed runs yet\n  fix: use rk4 or euler with `run`, or dopri5 with `reference`",
+        ));
+    }
+    if !r.scenario.fault.is_empty() {
+        return Err(Failure::bad_input(format!(
+            "error: field `fault`: this build cannot inject faults yet ({} given)\n  fix: remove the [[fault]] entries and --fault flags",
+            r.scenario.fault.len()
+        )));
+    }
+    let run_id = match &opts.run_id {
+        Some(id) => id.clone(),
+        None => format!(
+            "{}-{}-{:x}",
+            r.scenario.name,
+            lbcs::rundir::utc_timestamp(SystemTime::now(), false),
+            std::process::id()
+        ),
+    };
+    ipc::validate_run_id(&run_id)?;
+    let out = &opts.out;
+    std::fs::create_dir_all(out)
+        .map_err(|e| lbcs::error::io_failure("create directory", out, e))?;
+    // A stale summary from an earlier run in the same place must not be taken for this one.
+    let summary_path = out.join("summary.json");
+    let _ = std::fs::remove_file(&summary_path);
+    write_json(&out.join("meta.json"), &Meta::new(&run_id, "run", r))?;
+
+    let started = Instant::now();
+    let (mut domain, inbox) = create_domain(r, &run_id)?;
+    let swarms = r.model.swarm_count();
+    let out_arg = out.display().to_string();
+    let monitor_args = vec!["--run".to_string(), run_id.clone(), "--out".into(), out_arg];
+    let agent_args = |k: usize| vec!["--run".to_string(), run_id.clone(), "--swarm".into(), r.scenario.swarm[k].name.clone()];
+    let mut children = Children::default();
+    let monitor_bin = sibling_binary("lbcs-monitor");
+    let agent_bin = sibling_binary("lbcs-agent");
+    if opts.no_spawn {
+        eprintln!("run {run_id}: waiting for its processes; start each of them (any order):");
+        eprintln!("  {} {}", monitor_bin.display(), monitor_args.join(" "));
+        for k in 0..swarms {
+            eprintln!("  {} {}", agent_bin.display(), agent_args(k).join(" "));
+        }
+    } else {
+        let spawned = (|| {
+            children.spawn(Role::Monitor, "monitor".into(), &monitor_bin, &monitor_args)?;
+            for k in 0..swarms {
+                let label = format!("agent `{}`", r.scenario.swarm[k].name);
+                children.spawn(Role::Agent(k), label, &agent_bin, &agent_args(k))?;
+            }
+            Ok::<(), Failure>(())
+        })();
+        if let Err(f) = spawned {
+            domain.clock.phase = Phase::Stop as u32;
+            domain.clock.stop_reason = StopReason::Faulted as u32;
+            let _ = domain.publish_clock();
+            children.stop_ladder();
+            return Err(f);
+        }
+    }
+    tracing::info!("run {run_id}: {swarms} agents and a monitor, results in {}", out.display());
+
+    let ending = supervise(r, opts, &mut domain, &inbox, &mut children, started);
+    domain.clock.phase = Phase::Stop as u32;
+    domain.clock.stop_reason = ending.reason as u32;
+    domain.publish_clock()?;
+    children.stop_ladder();
+    if opts.no_spawn {
+        // Processes started by hand: give them the grace period to write their files.
+        let until = Instant::now() + STOP_GRACE;
+        while ipc::node_alive(&domain.cfg, ipc::MONITOR_NODE) && Instant::now() < until {
+            let _ = domain.node.wait(Duration::from_millis(10));
+        }
+    }
+    let cfg = domain.cfg.clone();
+    drop(inbox);
+    drop(domain);
+    ipc::cleanup_dead_nodes(&cfg);
+
+    let summary = match std::fs::read_to_string(&summary_path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<Summary>(&t).ok())
+    {
+        Some(s) => s,
+        None => {
+            let s = Summary::without_logs(
+                "run",
+                r,
+                if ending.reason == StopReason::Interrupted { Verdict::Interrupted } else { Verdict::Faulted },
+                &format!("{} (the monitor wrote no summary)", ending.message),
+                started.elapsed().as_secs_f64(),
+            );
+            write_json(&summary_path, &s)?;
+            s
+        }
+    };
+    if !ending.message.is_empty() && ending.reason != StopReason::Finished {
+        eprintln!("{}", ending.message);
+    }
+    crate::report::print_summary(&summary, out, json);
+    Ok(match ending.reason {
+        StopReason::Interrupted => exit::INTERRUPTED,
+        StopReason::Faulted => exit::RUNTIME_FAULT,
+        StopReason::Finished | StopReason::Aborted => summary.verdict.exit_code(),
+    })
+}
+
+fn progress_bar(r: &Resolved) -> ProgressBar {
+    let bar = ProgressBar::new(r.fixed_steps());
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {percent}% ({elapsed}, eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar
+}
+
+fn supervise(
+    r: &Resolved,
+    opts: &RunOptions,
+    d: &mut Domain,
+    inbox: &ipc::Inbox,
+    children: &mut Children,
+    started: Instant,
+) -> Ending {
+    match supervise_inner(r, opts, d, inbox, children, started) {
+        Ok(e) => e,
+        Err(f) => Ending {
+            reason: StopReason::Faulted,
+            message: f.message,
+        },
+    }
+}
+
+fn supervise_inner(
+    r: &Resolved,
+    opts: &RunOptions,
+    d: &mut Domain,
+    inbox: &ipc::Inbox,
+    children: &mut Children,
+    started: Instant,
+) -> Result<Ending, Failure> {
+    let sup = &r.scenario.supervision;
+    let swarms = r.model.swarm_count();
+    let window = r.scenario.lockstep.window;
+    let final_round = d.clock.final_round;
+    let per = integrate::rounds_per_step(r.scenario.time.integrator);
+    let guard = inbox.attach()?;
+    let interrupted = || Ending {
+        reason: StopReason::Interrupted,
+        message: "interrupted: stopping the run".into(),
+    };
+    let lost = |role: Role, label: &str, pid: u32, status: ExitStatus, progress: &Option<Progress>| {
+        let step = progress.map_or(0, |p| p.step);
+        let which = match role {
+            Role::Monitor => "the monitor".to_string(),
+            Role::Agent(_) => label.to_string(),
+        };
+        Ending {
+            reason: StopReason::Faulted,
+            message: format!(
+                "error: {which} (pid {pid}) {} near step {step}; restart is not available in this build, so the run stops",
+                describe_status(status)
+            ),
+        }
+    };
+
+    // Joining: everyone connects; then the world says go.
+    let startup = Duration::from_millis(sup.startup_timeout_ms);
+    let join_deadline = Instant::now() + startup;
+    let mut progress: Option<Progress> = None;
+    loop {
+        let _ = d.scenario_pub.update_connections();
+        let _ = d.clock_pub.update_connections();
+        d.latest_progress(&mut progress)?;
+        let monitor_ready = progress.is_some_and(|p| p.flags & PROGRESS_READY != 0);
+        if monitor_ready && d.everyone_connected(swarms) {
+            break;
+        }
+        if let Some((role, label, pid, status)) = children.poll() {
+            let mut e = lost(role, &label, pid, status, &None);
+            e.message = format!("error: {label} (pid {pid}) {} while joining the run", describe_status(status));
+            return Ok(e);
+        }
+        if !opts.no_spawn && Instant::now() >= join_deadline {
+            return Ok(Ending {
+                reason: StopReason::Faulted,
+                message: format!(
+                    "error: the run's processes did not all connect within startup_timeout_ms = {}",
+                    sup.startup_timeout_ms
+                ),
+            });
+        }
+        // Joiners notify the world; the re-notify below delivers the clock history to them.
+        if inbox.wait(&guard, Duration::from_millis(20))? == Wake::Terminate {
+            return Ok(interrupted());
+        }
+        for n in &d.wake {
+            let _ = n.notify();
+        }
+    }
+
+    d.clock.phase = Phase::Running as u32;
+    d.clock.horizon = (window - 1).min(final_round);
+    d.publish_clock()?;
+    let bar = progress_bar(r);
+    let t_end = r.scenario.time.t_end;
+    let stall = Duration::from_millis(sup.stall_timeout_ms);
+    let mut last_next = 0u64;
+    let mut last_change = Instant::now();
+    let mut agent_rounds = vec![None; swarms];
+    let run_started = Instant::now();
+    let ending = loop {
+        let wake = inbox.wait(&guard, IDLE_PERIOD)?;
+        if wake == Wake::Terminate {
+            break interrupted();
+        }
+        d.latest_progress(&mut progress)?;
+        if let Some(p) = progress {
+            if p.flags & PROGRESS_ABORT != 0 {
+                break Ending {
+                    reason: StopReason::Aborted,
+                    message: format!("violation at step {}: on_violation = \"abort\" stops the run", p.step),
+                };
+            }
+            if p.flags & PROGRESS_FINISHED != 0 {
+                break Ending {
+                    reason: StopReason::Finished,
+                    message: String::new(),
+                };
+            }
+            let horizon = (p.next_round + window - 1).min(final_round);
+            if horizon > d.clock.horizon {
+                d.clock.horizon = horizon;
+                d.publish_clock()?;
+            }
+            if p.next_round != last_next {
+                last_next = p.next_round;
+                last_change = Instant::now();
+                bar.set_position(p.step);
+                let rate = p.next_round as f64 / run_started.elapsed().as_secs_f64().max(1e-9);
+                bar.set_message(format!("t {:.1}/{t_end}  {:.0} rounds/s  L {:.4e}", p.t, rate, p.lyapunov));
+            }
+        }
+        if let Some((role, label, pid, status)) = children.poll() {
+            break lost(role, &label, pid, status, &progress);
+        }
+        if last_change.elapsed() >= stall {
+            d.agent_rounds(&mut agent_rounds);
+            let rounds: Vec<String> = agent_rounds
+                .iter()
+                .enumerate()
+                .map(|(k, rd)| {
+                    format!(
+                        "{} at {}",
+                        r.scenario.swarm[k].name,
+                        rd.map_or_else(|| "—".to_string(), |x| format!("round {x} (step {})", x / per))
+                    )
+                })
+                .collect();
+            break Ending {
+                reason: StopReason::Faulted,
+                message: format!(
+                    "error: the run stalled: the monitor logged nothing for stall_timeout_ms = {} (monitor at round {last_next}; {})",
+                    sup.stall_timeout_ms,
+                    rounds.join(", ")
+                ),
+            };
+        }
+    };
+    bar.finish_and_clear();
+    tracing::debug!("run ended after {:.3} s: {:?}", started.elapsed().as_secs_f64(), ending);
+    Ok(ending)
+}
