@@ -17,7 +17,11 @@ use lbcs::scenario::Integrator;
 use lbcs::wire::{Individual, LAYOUT_HASH, Phase, StateHeader};
 
 #[derive(Parser, Debug)]
-#[command(name = "lbcs-agent", version, about = "One swarm of a distributed lbcs run (spawned by lbcs-world)")]
+#[command(
+    name = "lbcs-agent",
+    version,
+    about = "One swarm of a distributed lbcs run (spawned by lbcs-world)"
+)]
 struct Cli {
     /// Run id (lbcs-world prints it; it selects the run's iceoryx2 domain).
     #[arg(long)]
@@ -118,7 +122,7 @@ fn run(cli: &Cli) -> CommandResult {
     let inbox = ipc::Inbox::new(&own_events)?;
     let guard = inbox.attach()?;
     world.notify_world();
-    tracing::debug!(swarm = %name, n, "joined run {}", cli.run);
+    tracing::info!("agent `{name}` ({n} individuals) joined run {}", cli.run);
 
     // Wait for the world's go: every process of the run is connected.
     loop {
@@ -142,41 +146,42 @@ fn run(cli: &Cli) -> CommandResult {
     let mut vel = SwarmPositions::zeros(n);
     let pid = std::process::id();
 
-    let publish = |round: u64, pos: &SwarmPositions, vel: &SwarmPositions, prev_t: f64, prev_s: f64| {
-        let at = integrate::fixed_round_pos(method, dt, round);
-        let centre = r.model.centre(k, pos);
-        let header = StateHeader {
-            layout_hash: LAYOUT_HASH,
-            round,
-            step: at.step,
-            swarm: k as u32,
-            stage: at.stage,
-            count: n as u32,
-            pid,
-            t: at.t,
-            dt,
-            cx: centre.centroid.x,
-            cy: centre.centroid.y,
-            prev_t,
-            prev_s,
-            error_sum: 0.0,
-            proposed_dt: 0.0,
+    let publish =
+        |round: u64, pos: &SwarmPositions, vel: &SwarmPositions, prev_t: f64, prev_s: f64| {
+            let at = integrate::fixed_round_pos(method, dt, round);
+            let centre = r.model.centre(k, pos);
+            let header = StateHeader {
+                layout_hash: LAYOUT_HASH,
+                round,
+                step: at.step,
+                swarm: k as u32,
+                stage: at.stage,
+                count: n as u32,
+                pid,
+                t: at.t,
+                dt,
+                cx: centre.centroid.x,
+                cy: centre.centroid.y,
+                prev_t,
+                prev_s,
+                error_sum: 0.0,
+                proposed_dt: 0.0,
+            };
+            let mut sample = publisher
+                .loan_slice_uninit(n)
+                .map_err(|e| Failure::runtime(format!("cannot loan a state sample: {e:?}")))?;
+            *sample.user_header_mut() = header;
+            let sample = sample.write_from_fn(|i| Individual {
+                x: pos.xs[i],
+                y: pos.ys[i],
+                vx: vel.xs[i],
+                vy: vel.ys[i],
+            });
+            sample
+                .send()
+                .map_err(|e| Failure::runtime(format!("cannot publish state {round}: {e:?}")))?;
+            Ok::<(), Failure>(())
         };
-        let mut sample = publisher
-            .loan_slice_uninit(n)
-            .map_err(|e| Failure::runtime(format!("cannot loan a state sample: {e:?}")))?;
-        *sample.user_header_mut() = header;
-        let sample = sample.write_from_fn(|i| Individual {
-            x: pos.xs[i],
-            y: pos.ys[i],
-            vx: vel.xs[i],
-            vy: vel.ys[i],
-        });
-        sample
-            .send()
-            .map_err(|e| Failure::runtime(format!("cannot publish state {round}: {e:?}")))?;
-        Ok::<(), Failure>(())
-    };
     let wake_peers = |peers: &[Peer]| {
         for p in peers {
             let _ = p.notifier.notify();
@@ -228,7 +233,10 @@ fn run(cli: &Cli) -> CommandResult {
         std::mem::swap(&mut positions[k], &mut next);
         have.fill(false);
         wake_peers(&peers);
-        if round.is_multiple_of(notify_every) || round >= world.clock.horizon || round == final_round {
+        if round.is_multiple_of(notify_every)
+            || round >= world.clock.horizon
+            || round == final_round
+        {
             let _ = monitor.notify();
         }
     }

@@ -126,7 +126,10 @@ fn time_per_call(mut f: impl FnMut(), rounds: usize, batch: Duration) -> (f64, f
 fn print_ns_per_pair() {
     println!();
     println!("ns per ORDERED pair, N·(N−1) pairs, centres + eval_swarm for both swarms:");
-    println!("{:>6} {:>12} {:>12} {:>14}", "N", "best ns/pr", "median", "best ms/call");
+    println!(
+        "{:>6} {:>12} {:>12} {:>14}",
+        "N", "best ns/pr", "median", "best ms/call"
+    );
     for n in SIZES {
         let (model, all) = setup(n, 7);
         let mut grads = vec![SwarmPositions::default(); all.len()];

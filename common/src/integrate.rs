@@ -239,7 +239,11 @@ impl Dopri5Stepper {
             for i in 0..n {
                 let mut acc = 0.0;
                 for (j, aj) in a.iter().enumerate().take(q + 1) {
-                    let kj = if pick == 0 { self.k[j].xs[i] } else { self.k[j].ys[i] };
+                    let kj = if pick == 0 {
+                        self.k[j].xs[i]
+                    } else {
+                        self.k[j].ys[i]
+                    };
                     acc += aj * kj;
                 }
                 out[i] = x0[i] + dt * acc;
@@ -262,7 +266,11 @@ impl Dopri5Stepper {
             for i in 0..x0.len() {
                 let mut e = 0.0;
                 for (j, ej) in dp5::E.iter().enumerate() {
-                    let kj = if c == 0 { self.k[j].xs[i] } else { self.k[j].ys[i] };
+                    let kj = if c == 0 {
+                        self.k[j].xs[i]
+                    } else {
+                        self.k[j].ys[i]
+                    };
                     e += ej * kj;
                 }
                 let err = dt * e;
@@ -291,11 +299,21 @@ impl Dopri5Stepper {
     pub fn first_stage_positions(&self, dt: f64, next: &mut SwarmPositions) {
         let a = dp5::A[1][0];
         next.xs.clear();
-        next.xs
-            .extend(self.x0.xs.iter().zip(&self.k[0].xs).map(|(x, k)| x + dt * (a * k)));
+        next.xs.extend(
+            self.x0
+                .xs
+                .iter()
+                .zip(&self.k[0].xs)
+                .map(|(x, k)| x + dt * (a * k)),
+        );
         next.ys.clear();
-        next.ys
-            .extend(self.x0.ys.iter().zip(&self.k[0].ys).map(|(y, k)| y + dt * (a * k)));
+        next.ys.extend(
+            self.x0
+                .ys
+                .iter()
+                .zip(&self.k[0].ys)
+                .map(|(y, k)| y + dt * (a * k)),
+        );
     }
 }
 

@@ -6,8 +6,8 @@ use std::time::Duration;
 
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
+use iceoryx2::waitset::WaitSetRunResult;
 
 use crate::error::Failure;
 use crate::wire::{Clock, Individual, Progress, StateHeader, fnv1a};
@@ -36,8 +36,11 @@ pub fn prefix_for(run_id: &str) -> String {
 /// The iceoryx2 configuration of a run: the defaults with the run's prefix.
 pub fn config_for(run_id: &str) -> Result<Config, Failure> {
     let mut cfg = Config::default();
-    cfg.global.prefix = FileName::new(prefix_for(run_id).as_bytes())
-        .map_err(|e| Failure::bad_input(format!("error: run id `{run_id}` gives no valid iceoryx2 prefix: {e:?}")))?;
+    cfg.global.prefix = FileName::new(prefix_for(run_id).as_bytes()).map_err(|e| {
+        Failure::bad_input(format!(
+            "error: run id `{run_id}` gives no valid iceoryx2 prefix: {e:?}"
+        ))
+    })?;
     Ok(cfg)
 }
 
@@ -98,7 +101,8 @@ impl StateQos {
 }
 
 fn service_name(name: &str) -> Result<ServiceName, Failure> {
-    ServiceName::new(name).map_err(|e| Failure::runtime(format!("invalid service name `{name}`: {e:?}")))
+    ServiceName::new(name)
+        .map_err(|e| Failure::runtime(format!("invalid service name `{name}`: {e:?}")))
 }
 
 fn open_err(name: &str, e: impl std::fmt::Debug) -> Failure {
@@ -192,7 +196,8 @@ pub fn event_service(node: &Node<Svc>, name: &str) -> Result<EventService, Failu
 /// Creates a node in the run's domain. iceoryx2's own handling of SIGINT/SIGTERM stays on:
 /// waits report a termination request, which every process turns into an orderly stop.
 pub fn node(cfg: &Config, name: &str) -> Result<Node<Svc>, Failure> {
-    let node_name = NodeName::new(name).map_err(|e| Failure::runtime(format!("node name `{name}`: {e:?}")))?;
+    let node_name =
+        NodeName::new(name).map_err(|e| Failure::runtime(format!("node name `{name}`: {e:?}")))?;
     NodeBuilder::new()
         .name(&node_name)
         .config(cfg)
@@ -206,7 +211,11 @@ pub fn node_alive(cfg: &Config, name: &str) -> bool {
     let _ = Node::<Svc>::list(cfg, |state| {
         match state {
             NodeState::Alive(view) => {
-                if view.details().as_ref().is_some_and(|d| d.name().as_str() == name) {
+                if view
+                    .details()
+                    .as_ref()
+                    .is_some_and(|d| d.name().as_str() == name)
+                {
                     alive = true;
                     return CallbackProgression::Stop;
                 }
@@ -278,7 +287,11 @@ impl Inbox {
     }
 
     /// Waits up to `timeout` for a notification and drains every pending one.
-    pub fn wait(&self, guard: &WaitSetGuard<'_, '_, Svc>, timeout: Duration) -> Result<Wake, Failure> {
+    pub fn wait(
+        &self,
+        guard: &WaitSetGuard<'_, '_, Svc>,
+        timeout: Duration,
+    ) -> Result<Wake, Failure> {
         // Pending notifications first: no syscall into the reactor when work is waiting.
         if self.drain()? {
             return Ok(Wake::Event);
@@ -316,7 +329,9 @@ impl Inbox {
 }
 
 /// A notifier for another process's inbox.
-pub fn notifier(service: &EventService) -> Result<iceoryx2::port::notifier::Notifier<Svc>, Failure> {
+pub fn notifier(
+    service: &EventService,
+) -> Result<iceoryx2::port::notifier::Notifier<Svc>, Failure> {
     service
         .notifier_builder()
         .create()

@@ -56,7 +56,9 @@ pub fn join(
         match ipc::open_scenario_service(node) {
             Ok(s) => break s,
             Err(_) if Instant::now() < deadline => {
-                if let Err(NodeWaitFailure::TerminationRequest) = node.wait(Duration::from_millis(20)) {
+                if let Err(NodeWaitFailure::TerminationRequest) =
+                    node.wait(Duration::from_millis(20))
+                {
                     return Err(Failure {
                         code: exit::INTERRUPTED,
                         message: "interrupted while joining".into(),
@@ -167,10 +169,12 @@ impl WorldLink {
                 code: exit::INTERRUPTED,
                 message: "terminated by signal".into(),
             }),
-            Wake::Timeout if !ipc::node_alive(&self.cfg, ipc::WORLD_NODE) => Err(Failure::runtime(format!(
-                "error: the world of run `{}` is gone; stopping",
-                self.run_id
-            ))),
+            Wake::Timeout if !ipc::node_alive(&self.cfg, ipc::WORLD_NODE) => {
+                Err(Failure::runtime(format!(
+                    "error: the world of run `{}` is gone; stopping",
+                    self.run_id
+                )))
+            }
             _ => Ok(()),
         }
     }

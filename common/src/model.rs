@@ -93,11 +93,17 @@ impl SwarmPositions {
     }
 
     pub fn points(&self) -> impl Iterator<Item = Point2<f64>> + '_ {
-        self.xs.iter().zip(&self.ys).map(|(&x, &y)| Point2::new(x, y))
+        self.xs
+            .iter()
+            .zip(&self.ys)
+            .map(|(&x, &y)| Point2::new(x, y))
     }
 
     pub fn vectors(&self) -> impl Iterator<Item = Vector2<f64>> + '_ {
-        self.xs.iter().zip(&self.ys).map(|(&x, &y)| Vector2::new(x, y))
+        self.xs
+            .iter()
+            .zip(&self.ys)
+            .map(|(&x, &y)| Vector2::new(x, y))
     }
 
     pub fn all_finite(&self) -> bool {
@@ -271,8 +277,13 @@ impl Model {
 
         // Intra-swarm pairs, each unordered pair once: Σ_{j≠m} (p_m − p_j)/Q² into grad.
         let half_contact_intra = 2.0 * sp.radius * sp.radius;
-        let (inv_q_sum, min_q) =
-            intra_pairs(&pos.xs, &pos.ys, half_contact_intra, &mut grad.xs, &mut grad.ys);
+        let (inv_q_sum, min_q) = intra_pairs(
+            &pos.xs,
+            &pos.ys,
+            half_contact_intra,
+            &mut grad.xs,
+            &mut grad.ys,
+        );
         let intra_coef = 2.0 * g.beta * t_p;
         for v in grad.xs.iter_mut().chain(grad.ys.iter_mut()) {
             *v *= -intra_coef;
@@ -331,10 +342,8 @@ impl Model {
             r_sum += 0.5 * (dx * dx + dy * dy);
         }
 
-        let s_p = 2.0 * g.beta * inv_q_sum
-            + g.lambda * inv_w_sum
-            + g.eta * inv_o_sum
-            + g.gamma * r_sum;
+        let s_p =
+            2.0 * g.beta * inv_q_sum + g.lambda * inv_w_sum + g.eta * inv_o_sum + g.gamma * r_sum;
 
         let target_coef = (g.alpha + s_p) / n as f64;
         let tx = target_coef * (c.x - sp.target.x);
@@ -492,7 +501,13 @@ fn min_nan_blind(a: f64, b: f64) -> f64 {
 /// For every unordered pair i < j of one swarm: accumulates (p_i − p_j)/Q² into (fx_i, fy_i)
 /// and subtracts it from (fx_j, fy_j). Returns (Σ 1/Q over unordered pairs, min Q).
 #[inline(always)]
-fn intra_pairs(xs: &[f64], ys: &[f64], half_contact: f64, fx: &mut [f64], fy: &mut [f64]) -> (f64, f64) {
+fn intra_pairs(
+    xs: &[f64],
+    ys: &[f64],
+    half_contact: f64,
+    fx: &mut [f64],
+    fy: &mut [f64],
+) -> (f64, f64) {
     let n = xs.len();
     let mut inv_sum = 0.0;
     let mut min_q = f64::INFINITY;

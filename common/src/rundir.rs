@@ -83,7 +83,13 @@ pub struct Summary {
 
 impl Summary {
     /// A summary for a run whose monitor left none (it was lost): what the world knows.
-    pub fn without_logs(mode: &str, r: &Resolved, verdict: Verdict, reason: &str, wall_s: f64) -> Self {
+    pub fn without_logs(
+        mode: &str,
+        r: &Resolved,
+        verdict: Verdict,
+        reason: &str,
+        wall_s: f64,
+    ) -> Self {
         let names = r.scenario.swarm.iter().map(|s| s.name.clone());
         Summary {
             verdict,
@@ -203,12 +209,18 @@ impl RunLog {
         std::fs::write(&scenario_path, resolved.to_toml())
             .map_err(|e| io_failure("write", &scenario_path, e))?;
         let events_path = dir.join("events.jsonl");
-        let events = File::create(&events_path).map_err(|e| io_failure("create", &events_path, e))?;
+        let events =
+            File::create(&events_path).map_err(|e| io_failure("create", &events_path, e))?;
         let k = resolved.model.swarm_count();
         Ok(RunLog {
             dir: dir.to_path_buf(),
             model: resolved.model.clone(),
-            names: resolved.scenario.swarm.iter().map(|s| s.name.clone()).collect(),
+            names: resolved
+                .scenario
+                .swarm
+                .iter()
+                .map(|s| s.name.clone())
+                .collect(),
             trajectory_every: resolved.scenario.monitor.trajectory_every,
             tolerance: resolved.scenario.monitor.lyapunov_tolerance,
             on_violation: resolved.scenario.monitor.on_violation,
@@ -436,7 +448,8 @@ impl RunLog {
 
     /// Appends one line to `events.jsonl`.
     pub fn event(&mut self, ev: &Value) -> Result<(), Failure> {
-        writeln!(self.events, "{ev}").map_err(|e| io_failure("write", &self.dir.join("events.jsonl"), e))
+        writeln!(self.events, "{ev}")
+            .map_err(|e| io_failure("write", &self.dir.join("events.jsonl"), e))
     }
 
     /// Flushes every file (also on the way out of an interrupted run).

@@ -484,8 +484,8 @@ fn read_scenario(p: &Path) -> Result<String, Failure> {
 
 /// Parses, validates and resolves scenario text.
 pub fn parse(text: &str, source: Source, overrides: &Overrides) -> Result<Resolved, Failure> {
-    let mut scenario: Scenario =
-        toml::from_str(text).map_err(|e| Failure::bad_input(render_toml_error(text, &source, &e)))?;
+    let mut scenario: Scenario = toml::from_str(text)
+        .map_err(|e| Failure::bad_input(render_toml_error(text, &source, &e)))?;
     let mut from_flag: Vec<(Vec<Seg>, &'static str)> = Vec::new();
     if let Err(p) = apply_overrides(&mut scenario, overrides, &mut from_flag) {
         return Err(Failure::bad_input(render_problem(text, &source, &p)));
@@ -567,7 +567,10 @@ fn apply_overrides(
                 "write it as \"ACTION TARGET at_step=N [duration_ms=MS]\", e.g. \"kill agent:red at_step=500\"",
             )
         })?;
-        from_flag.push((vec![Seg::Key("fault"), Seg::Index(s.fault.len())], "--fault"));
+        from_flag.push((
+            vec![Seg::Key("fault"), Seg::Index(s.fault.len())],
+            "--fault",
+        ));
         s.fault.push(fault);
     }
     Ok(())
@@ -578,7 +581,9 @@ pub fn parse_fault_flag(text: &str) -> Result<FaultSpec, String> {
     let mut words = text.split_whitespace();
     let action_word = words.next().ok_or("it is empty")?;
     let action = FaultAction::parse(action_word).ok_or_else(|| {
-        format!("unknown action `{action_word}` (expected kill, term, stop, delay, drop, nan or panic)")
+        format!(
+            "unknown action `{action_word}` (expected kill, term, stop, delay, drop, nan or panic)"
+        )
     })?;
     let target = words.next().ok_or("the target is missing")?.to_string();
     let mut at_step = None;
@@ -593,7 +598,11 @@ pub fn parse_fault_flag(text: &str) -> Result<FaultSpec, String> {
         match k {
             "at_step" => at_step = Some(n),
             "duration_ms" => duration_ms = Some(n),
-            _ => return Err(format!("unknown key `{k}` (expected at_step or duration_ms)")),
+            _ => {
+                return Err(format!(
+                    "unknown key `{k}` (expected at_step or duration_ms)"
+                ));
+            }
         }
     }
     Ok(FaultSpec {
@@ -672,7 +681,10 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
             related: vec![vec![Key("time"), Key("t_end")]],
             ..problem(
                 vec![Key("time"), Key("dt")],
-                format!("dt = {} is larger than t_end = {}: the run would not have one whole step", t.dt, t.t_end),
+                format!(
+                    "dt = {} is larger than t_end = {}: the run would not have one whole step",
+                    t.dt, t.t_end
+                ),
                 "make dt at most t_end (or t_end at least dt)",
             )
         });
@@ -717,7 +729,10 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
     if s.lockstep.window == 0 || s.lockstep.window > MAX_WINDOW {
         return Err(problem(
             vec![Key("lockstep"), Key("window")],
-            format!("window must be between 1 and {MAX_WINDOW}, got {}", s.lockstep.window),
+            format!(
+                "window must be between 1 and {MAX_WINDOW}, got {}",
+                s.lockstep.window
+            ),
             "use 1 for a strict barrier or a few dozen rounds for throughput",
         ));
     }
@@ -746,7 +761,10 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
         if sw.name.parse::<usize>().is_ok() {
             return Err(problem(
                 at("name"),
-                format!("swarm name `{}` is a number, which reads as a swarm index", sw.name),
+                format!(
+                    "swarm name `{}` is a number, which reads as a swarm index",
+                    sw.name
+                ),
                 "start the name with a letter",
             ));
         }
@@ -767,7 +785,10 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
         if sw.count > 1 << 20 {
             return Err(problem(
                 at("count"),
-                format!("count = {} is more than lbcs supports per swarm (1048576)", sw.count),
+                format!(
+                    "count = {} is more than lbcs supports per swarm (1048576)",
+                    sw.count
+                ),
                 "split the individuals over several swarms",
             ));
         }
@@ -859,17 +880,19 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
                 if ps.len() != sw.count {
                     return Err(problem(
                         start("positions"),
-                        format!(
-                            "{} positions are given but count = {}",
-                            ps.len(),
-                            sw.count
-                        ),
+                        format!("{} positions are given but count = {}", ps.len(), sw.count),
                         "give exactly `count` positions, or change count",
                     ));
                 }
                 for (i, p) in ps.iter().enumerate() {
                     check_point(
-                        vec![Key("swarm"), Index(k), Key("start"), Key("positions"), Index(i)],
+                        vec![
+                            Key("swarm"),
+                            Index(k),
+                            Key("start"),
+                            Key("positions"),
+                            Index(i),
+                        ],
                         *p,
                     )?;
                 }
@@ -895,7 +918,10 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
     if !m.lyapunov_tolerance.is_finite() || m.lyapunov_tolerance < 0.0 {
         return Err(problem(
             vec![Key("monitor"), Key("lyapunov_tolerance")],
-            format!("lyapunov_tolerance must be a finite number ≥ 0, got {}", m.lyapunov_tolerance),
+            format!(
+                "lyapunov_tolerance must be a finite number ≥ 0, got {}",
+                m.lyapunov_tolerance
+            ),
             "use a small relative tolerance such as 1e-9",
         ));
     }
@@ -915,7 +941,10 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
     if sup.max_restarts > 1000 {
         return Err(problem(
             vec![Key("supervision"), Key("max_restarts")],
-            format!("max_restarts must be at most 1000, got {}", sup.max_restarts),
+            format!(
+                "max_restarts must be at most 1000, got {}",
+                sup.max_restarts
+            ),
             "use a small number such as 3",
         ));
     }
@@ -923,7 +952,11 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
     for (i, f) in s.fault.iter().enumerate() {
         let at = |key: &'static str| vec![Key("fault"), Index(i), Key(key)];
         if fault_target(&s.swarm, &f.target).is_none() {
-            let names: Vec<String> = s.swarm.iter().map(|w| format!("agent:{}", w.name)).collect();
+            let names: Vec<String> = s
+                .swarm
+                .iter()
+                .map(|w| format!("agent:{}", w.name))
+                .collect();
             let indices = match s.swarm.len() {
                 1 => "agent:0".to_string(),
                 n => format!("agent:0 … agent:{}", n - 1),
@@ -935,7 +968,10 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
                     f.target,
                     names.join(", ")
                 ),
-                format!("use one of {}, {indices}, monitor or world", names.join(", ")),
+                format!(
+                    "use one of {}, {indices}, monitor or world",
+                    names.join(", ")
+                ),
             ));
         }
         if let Some(steps) = steps
@@ -957,7 +993,11 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
                     format!(
                         "action `{}` needs duration_ms > 0 (how long to {})",
                         f.action.name(),
-                        if f.action == FaultAction::Stop { "keep the process stopped" } else { "delay each publish" }
+                        if f.action == FaultAction::Stop {
+                            "keep the process stopped"
+                        } else {
+                            "delay each publish"
+                        }
                     ),
                     "add duration_ms = 500, for example (duration_ms=500 in a --fault flag)",
                 ));
@@ -965,7 +1005,10 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
             (false, Some(_)) => {
                 return Err(problem(
                     at("duration_ms"),
-                    format!("duration_ms applies to stop and delay only, not to `{}`", f.action.name()),
+                    format!(
+                        "duration_ms applies to stop and delay only, not to `{}`",
+                        f.action.name()
+                    ),
                     "remove duration_ms",
                 ));
             }
@@ -986,7 +1029,7 @@ const DRAWS_PER_INDIVIDUAL: usize = 10_000;
 /// Draws in all, per individual, before a box is declared too crowded (on top of a fixed
 /// allowance): random placement slows to a crawl near its jamming density, long before the
 /// box is geometrically full, and a large swarm must fail in seconds rather than hours.
-const DRAWS_PER_INDIVIDUAL_TOTAL: usize = 100;
+const DRAWS_PER_INDIVIDUAL_TOTAL: usize = 20;
 const DRAWS_ALLOWANCE: usize = 1_000_000;
 
 /// An upper bound on how many points with pairwise distance ≥ `sep` a box holds: the disks of
@@ -1150,7 +1193,13 @@ fn contact_problem(
         if sampled[k] {
             vec![Key("swarm"), Index(k), Key("start"), Key("box")]
         } else {
-            vec![Key("swarm"), Index(k), Key("start"), Key("positions"), Index(i)]
+            vec![
+                Key("swarm"),
+                Index(k),
+                Key("start"),
+                Key("positions"),
+                Index(i),
+            ]
         }
     };
     let pa = start[c.swarm_a].point(c.id_a);
@@ -1244,7 +1293,10 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
 fn render_problem(text: &str, source: &Source, p: &Problem) -> String {
     let field = path_text(&p.path);
     let mut msg = match p.flag {
-        Some(flag) => format!("error: command-line flag `{flag}` (field `{field}`): {}", p.what),
+        Some(flag) => format!(
+            "error: command-line flag `{flag}` (field `{field}`): {}",
+            p.what
+        ),
         None => {
             let loc = locate(text, &p.path)
                 .map(|r| {
@@ -1252,7 +1304,11 @@ fn render_problem(text: &str, source: &Source, p: &Problem) -> String {
                     format!(", line {l}, column {c}")
                 })
                 .unwrap_or_default();
-            format!("error: scenario {}{loc}, field `{field}`: {}", source.label(), p.what)
+            format!(
+                "error: scenario {}{loc}, field `{field}`: {}",
+                source.label(),
+                p.what
+            )
         }
     };
     if let Some(fix) = &p.fix {
@@ -1303,14 +1359,21 @@ fn duplicate_key(text: &str, span: &Range<usize>) -> Option<(String, String)> {
     };
     let this_line = text[line_start..].lines().next().unwrap_or("");
     if let Some((_, name)) = header_of(this_line) {
-        return Some((name.clone(), format!("the table `[{name}]` is defined twice")));
+        return Some((
+            name.clone(),
+            format!("the table `[{name}]` is defined twice"),
+        ));
     }
     if !text[line_start..span.start].trim().is_empty() {
         // Inside an inline table or a dotted key: name the key only.
         return Some((key.to_string(), format!("the key `{key}` is given twice")));
     }
     let lines: Vec<&str> = text[..line_start].lines().collect();
-    let header = lines.iter().enumerate().rev().find_map(|(n, l)| header_of(l).map(|h| (n, h)));
+    let header = lines
+        .iter()
+        .enumerate()
+        .rev()
+        .find_map(|(n, l)| header_of(l).map(|h| (n, h)));
     let path = match header {
         None => key.to_string(),
         Some((_, (false, name))) => format!("{name}.{key}"),
@@ -1372,8 +1435,13 @@ fn render_toml_error(text: &str, source: &Source, e: &toml::de::Error) -> String
                 )
             }
         }
-        None if raw == "duplicate key" && span.as_ref().and_then(|r| duplicate_key(text, r)).is_some() => {
-            let (field, message) = span.as_ref().and_then(|r| duplicate_key(text, r)).unwrap_or_default();
+        None if raw == "duplicate key"
+            && span.as_ref().and_then(|r| duplicate_key(text, r)).is_some() =>
+        {
+            let (field, message) = span
+                .as_ref()
+                .and_then(|r| duplicate_key(text, r))
+                .unwrap_or_default();
             (
                 Some(field),
                 message,
@@ -1402,7 +1470,10 @@ fn render_toml_error(text: &str, source: &Source, e: &toml::de::Error) -> String
         }
     };
     let mut msg = match field {
-        Some(f) => format!("error: scenario {}{loc}, field `{f}`: {message}", source.label()),
+        Some(f) => format!(
+            "error: scenario {}{loc}, field `{f}`: {message}",
+            source.label()
+        ),
         None => format!("error: scenario {}{loc}: {message}", source.label()),
     };
     if let Some(fix) = fix {
@@ -1441,19 +1512,15 @@ fn locate(text: &str, path: &[Seg]) -> Option<Range<usize>> {
     span
 }
 
+/// A visitor of [`walk_document`]: path, key span, value span.
+type Visit<'a> = dyn FnMut(&str, Option<Range<usize>>, Range<usize>) + 'a;
+
 /// Visits every key and array element of the document with its path, key span (none for an
 /// array element) and value span. A `[table]`'s value span covers only its header, so the walk
 /// goes into every table and array, whatever their spans.
-fn walk_document(
-    text: &str,
-    visit: &mut dyn FnMut(&str, Option<Range<usize>>, Range<usize>),
-) -> Option<()> {
+fn walk_document(text: &str, visit: &mut Visit<'_>) -> Option<()> {
     use toml::de::{DeTable, DeValue};
-    fn walk(
-        v: &DeValue,
-        path: &mut String,
-        visit: &mut dyn FnMut(&str, Option<Range<usize>>, Range<usize>),
-    ) {
+    fn walk(v: &DeValue, path: &mut String, visit: &mut Visit<'_>) {
         let len = path.len();
         match v {
             DeValue::Table(t) => {

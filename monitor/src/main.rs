@@ -20,7 +20,11 @@ use lbcs::wire::{
 use serde_json::json;
 
 #[derive(Parser, Debug)]
-#[command(name = "lbcs-monitor", version, about = "Logs L(x) and checks the collision sets of a distributed lbcs run (spawned by lbcs-world)")]
+#[command(
+    name = "lbcs-monitor",
+    version,
+    about = "Logs L(x) and checks the collision sets of a distributed lbcs run (spawned by lbcs-world)"
+)]
 struct Cli {
     /// Run id (lbcs-world prints it; it selects the run's iceoryx2 domain).
     #[arg(long)]
@@ -74,10 +78,11 @@ fn run(cli: &Cli) -> CommandResult {
         services.push(svc);
     }
     let progress_service = ipc::progress_service(&node)?;
-    let progress_pub = progress_service
-        .publisher_builder()
-        .create()
-        .map_err(|e| Failure::runtime(format!("cannot publish progress (is another monitor attached?): {e:?}")))?;
+    let progress_pub = progress_service.publisher_builder().create().map_err(|e| {
+        Failure::runtime(format!(
+            "cannot publish progress (is another monitor attached?): {e:?}"
+        ))
+    })?;
     let own_events = ipc::event_service(&node, ipc::names::MONITOR_EVENTS)?;
     let inbox = ipc::Inbox::new(&own_events)?;
     let guard = inbox.attach()?;
@@ -111,14 +116,20 @@ fn run(cli: &Cli) -> CommandResult {
                 let label = progress.next_round;
                 for (k, got) in have.iter_mut().enumerate() {
                     if !*got {
-                        *got = receive_label(&subs[k], k, label, &mut positions[k], label % per == 0)?;
+                        *got = receive_label(
+                            &subs[k],
+                            k,
+                            label,
+                            &mut positions[k],
+                            label.is_multiple_of(per),
+                        )?;
                     }
                 }
                 if !have.iter().all(|&h| h) {
                     break;
                 }
                 have.fill(false);
-                if label % per == 0 {
+                if label.is_multiple_of(per) {
                     let step = label / per;
                     let t = integrate::step_time(step, dt);
                     let eval = r.model.evaluate(&positions);
@@ -170,9 +181,15 @@ fn run(cli: &Cli) -> CommandResult {
     let (outcome, reason) = match stop_reason {
         Some(StopReason::Finished) => (Outcome::Finished, String::new()),
         Some(StopReason::Aborted) => (Outcome::Aborted, String::new()),
-        Some(StopReason::Faulted) => (Outcome::Faulted, "the world stopped the run after a fault".to_string()),
+        Some(StopReason::Faulted) => (
+            Outcome::Faulted,
+            "the world stopped the run after a fault".to_string(),
+        ),
         Some(StopReason::Interrupted) => (Outcome::Interrupted, "interrupted".to_string()),
-        None if terminated => (Outcome::Interrupted, "the monitor was terminated".to_string()),
+        None if terminated => (
+            Outcome::Interrupted,
+            "the monitor was terminated".to_string(),
+        ),
         None => (Outcome::Faulted, "the world disappeared".to_string()),
     };
     let now_ns = SystemTime::now()
@@ -195,7 +212,11 @@ fn run(cli: &Cli) -> CommandResult {
     })?;
     write_json(&cli.out.join("summary.json"), &summary)?;
     drop(services);
-    Ok(if terminated { exit::INTERRUPTED } else { exit::OK })
+    Ok(if terminated {
+        exit::INTERRUPTED
+    } else {
+        exit::OK
+    })
 }
 
 /// Reads swarm k's samples up to the one labelled `label`; copies its positions when `copy`.

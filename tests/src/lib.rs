@@ -30,8 +30,16 @@ fn build_binaries(profile_dir: &Path) {
         .parent()
         .expect("workspace root");
     let mut cmd = Command::new(cargo);
-    cmd.current_dir(workspace)
-        .args(["build", "--quiet", "-p", "lbcs-world", "-p", "lbcs-agent", "-p", "lbcs-monitor"]);
+    cmd.current_dir(workspace).args([
+        "build",
+        "--quiet",
+        "-p",
+        "lbcs-world",
+        "-p",
+        "lbcs-agent",
+        "-p",
+        "lbcs-monitor",
+    ]);
     if profile_dir.file_name().is_some_and(|n| n == "release") {
         cmd.arg("--release");
     }
@@ -95,4 +103,132 @@ pub fn scenario_file(name: &str) -> PathBuf {
         .expect("workspace root")
         .join("scenarios")
         .join(name)
+}
+
+/// One test's own iceoryx2 domain: a unique run id (hence prefix), the child processes the
+/// test started, and a check that nothing of the domain is left in shared memory.
+#[derive(Debug)]
+pub struct Isolated {
+    pub run_id: String,
+    pub prefix: String,
+    pub scratch: Scratch,
+    children: std::sync::Mutex<Vec<std::process::Child>>,
+}
+
+impl Isolated {
+    pub fn new(test: &str) -> Self {
+        let run_id = format!("t-{test}-{}", std::process::id());
+        Isolated {
+            prefix: lbcs::ipc::prefix_for(&run_id),
+            run_id,
+            scratch: Scratch::new(test),
+            children: std::sync::Mutex::new(Vec::new()),
+        }
+    }
+
+    /// Starts a command and keeps it, so that it is killed if the test fails.
+    pub fn spawn(&self, mut cmd: Command) -> u32 {
+        let child = cmd.spawn().expect("spawn lbcs binary");
+        let pid = child.id();
+        self.children.lock().expect("children").push(child);
+        pid
+    }
+
+    /// Keeps a child started elsewhere, so that it is killed if the test fails.
+    pub fn adopt(&self, child: std::process::Child) {
+        self.children.lock().expect("children").push(child);
+    }
+
+    /// Waits for a child started with [`Isolated::spawn`], up to `limit`.
+    pub fn wait(&self, pid: u32, limit: std::time::Duration) -> std::process::ExitStatus {
+        let until = std::time::Instant::now() + limit;
+        loop {
+            {
+                let mut children = self.children.lock().expect("children");
+                let c = children
+                    .iter_mut()
+                    .find(|c| c.id() == pid)
+                    .expect("known child");
+                if let Some(s) = c.try_wait().expect("try_wait") {
+                    return s;
+                }
+            }
+            assert!(
+                std::time::Instant::now() < until,
+                "process {pid} did not exit within {limit:?}"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+    }
+
+    /// Everything with this test's prefix in /dev/shm and under iceoryx2's root path, except
+    /// iceoryx2's per-version management file (DESIGN §7).
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        shm_entries(&self.prefix)
+            .into_iter()
+            .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
+            .collect()
+    }
+
+    fn cleanup(&self) {
+        for mut c in self
+            .children
+            .lock()
+            .map(|mut c| std::mem::take(&mut *c))
+            .unwrap_or_default()
+        {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        for p in shm_entries(&self.prefix) {
+            let _ = std::fs::remove_file(&p);
+        }
+    }
+}
+
+fn shm_entries(prefix: &str) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for dir in [
+        "/dev/shm",
+        "/tmp/iceoryx2/nodes",
+        "/tmp/iceoryx2/services",
+        "/tmp/iceoryx2",
+    ] {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                if e.file_name().to_string_lossy().starts_with(prefix) && e.path().is_file() {
+                    out.push(e.path());
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Runs `body` in its own domain; afterwards (also when `body` panics) kills what it started,
+/// then fails if anything of the domain was left in shared memory, and removes it.
+pub fn isolated(test: &str, body: impl FnOnce(&Isolated)) {
+    let iso = Isolated::new(test);
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| body(&iso)));
+    let left = iso.leftovers();
+    iso.cleanup();
+    if let Err(panic) = result {
+        std::panic::resume_unwind(panic);
+    }
+    assert!(
+        left.is_empty(),
+        "run {} left shared memory behind: {left:?}",
+        iso.run_id
+    );
+}
+
+/// Reads a file of a run directory.
+pub fn read(dir: &Path, name: &str) -> String {
+    std::fs::read_to_string(dir.join(name))
+        .unwrap_or_else(|e| panic!("read {}/{name}: {e}", dir.display()))
+}
+
+/// Parses `summary.json` of a run directory.
+pub fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&read(dir, "summary.json")).expect("summary.json is JSON")
 }

@@ -12,7 +12,11 @@ use lbcs::error::{CommandResult, exit};
 use lbcs::scenario::{self, Overrides, Resolved};
 
 #[derive(Parser, Debug)]
-#[command(name = "lbcs-world", version, about = "Run LbCS swarm scenarios: reference, distributed run, checks")]
+#[command(
+    name = "lbcs-world",
+    version,
+    about = "Run LbCS swarm scenarios: reference, distributed run, checks"
+)]
 struct Cli {
     /// More log output (-v debug, -vv trace). RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
@@ -78,7 +82,7 @@ struct RunArgs {
     #[arg(long)]
     restart: Option<String>,
     /// Rounds the agents may run ahead of the monitor (1 = strict barrier).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     window: Option<u64>,
     /// Print summary.json on stdout instead of the human summary.
     #[arg(long)]

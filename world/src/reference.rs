@@ -56,9 +56,11 @@ struct Tally {
 fn progress_bar(t_end: f64) -> ProgressBar {
     let bar = ProgressBar::new(1000);
     bar.set_style(
-        ProgressStyle::with_template("{spinner} t {msg} [{bar:30}] {percent}% ({elapsed}, eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{spinner} t {msg} [{bar:30}] {percent}% ({elapsed}, eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
     );
     bar.set_message(format!("0 / {t_end}"));
     bar
@@ -120,7 +122,11 @@ fn advance_all(
     eval: &Evaluation,
     next: &mut [SwarmPositions],
 ) {
-    for ((st, v), nx) in steppers.iter_mut().zip(&eval.velocities).zip(next.iter_mut()) {
+    for ((st, v), nx) in steppers
+        .iter_mut()
+        .zip(&eval.velocities)
+        .zip(next.iter_mut())
+    {
         st.advance(stage, v, nx);
     }
 }
@@ -147,7 +153,10 @@ fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, 
             rejected: 0,
         });
     }
-    for (st, (v, nx)) in steppers.iter_mut().zip(eval0.velocities.iter().zip(&mut next)) {
+    for (st, (v, nx)) in steppers
+        .iter_mut()
+        .zip(eval0.velocities.iter().zip(&mut next))
+    {
         st.advance(0, v, 0.0, nx);
     }
 
@@ -177,7 +186,10 @@ fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, 
             let eval = r.model.evaluate(&stage_pos);
             rounds += 1;
             in_domain &= eval.min_q > 0.0 && eval.min_w > 0.0 && eval.min_o > 0.0;
-            for (st, (v, nx)) in steppers.iter_mut().zip(eval.velocities.iter().zip(&mut next)) {
+            for (st, (v, nx)) in steppers
+                .iter_mut()
+                .zip(eval.velocities.iter().zip(&mut next))
+            {
                 st.advance(stage, v, h, nx);
             }
             if stage < 6 {
@@ -187,7 +199,9 @@ fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, 
             }
         }
         let err = integrate::error_norm(
-            steppers.iter().map(|st| st.error_sum(h, time.rtol, time.atol)),
+            steppers
+                .iter()
+                .map(|st| st.error_sum(h, time.rtol, time.atol)),
             coordinates,
         );
         let decision = control.decide(err, h, in_domain);

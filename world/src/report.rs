@@ -15,7 +15,10 @@ pub fn describe(r: &Resolved, label: &str) -> String {
         .map(|w| format!("{} ({} × r {})", w.name, w.count, w.radius))
         .collect();
     let steps = match s.time.integrator {
-        Integrator::Dopri5 => format!("adaptive steps (rtol {:e}, atol {:e})", s.time.rtol, s.time.atol),
+        Integrator::Dopri5 => format!(
+            "adaptive steps (rtol {:e}, atol {:e})",
+            s.time.rtol, s.time.atol
+        ),
         _ => format!("{} steps of dt {}", r.fixed_steps(), s.time.dt),
     };
     format!(
@@ -76,7 +79,11 @@ pub fn print_summary(s: &Summary, dir: &Path, json: bool) {
     let opt = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |v| format!("{v:.6e}"));
     let mut out = format!(
         "{verdict}{}\n  L: {:.6e} → {:.6e} over {} steps to t = {} ({}, dt {})\n  min Q {}   min W {}   min O {}\n",
-        if s.reason.is_empty() { String::new() } else { format!(": {}", s.reason) },
+        if s.reason.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", s.reason)
+        },
         s.l_initial,
         s.l_final,
         s.steps,
@@ -92,7 +99,11 @@ pub fn print_summary(s: &Summary, dir: &Path, json: bool) {
         out.push_str(&format!(
             "  swarm {name}: centroid {} from its target{}\n",
             d.map_or_else(|| "—".into(), |d| format!("{d:.4}")),
-            if arrived.as_bool() == Some(true) { ", arrived" } else { ", NOT arrived" }
+            if arrived.as_bool() == Some(true) {
+                ", arrived"
+            } else {
+                ", NOT arrived"
+            }
         ));
     }
     if s.rejected_steps > 0 || s.integrator == "dopri5" {

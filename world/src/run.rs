@@ -11,10 +11,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use indicatif::{ProgressBar, ProgressStyle};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use indicatif::{ProgressBar, ProgressStyle};
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate;
 use lbcs::ipc::{self, StateQos, Svc, Wake};
@@ -81,7 +81,13 @@ struct Children {
 }
 
 impl Children {
-    fn spawn(&mut self, role: Role, label: String, program: &Path, args: &[String]) -> Result<(), Failure> {
+    fn spawn(
+        &mut self,
+        role: Role,
+        label: String,
+        program: &Path,
+        args: &[String],
+    ) -> Result<(), Failure> {
         let mut cmd = Command::new(program);
         cmd.args(args);
         cmd.process_group(self.pgid.unwrap_or(0));
@@ -97,9 +103,12 @@ impl Children {
                 Ok(())
             });
         }
-        let child = cmd
-            .spawn()
-            .map_err(|e| Failure::runtime(format!("cannot start {label} (`{}`): {e}", program.display())))?;
+        let child = cmd.spawn().map_err(|e| {
+            Failure::runtime(format!(
+                "cannot start {label} (`{}`): {e}",
+                program.display()
+            ))
+        })?;
         if self.pgid.is_none() {
             self.pgid = Some(child.id() as i32);
         }
@@ -161,7 +170,10 @@ impl Children {
         if self.wait_all(STOP_GRACE) {
             return;
         }
-        tracing::warn!("children still running {} s after the stop command: SIGTERM", STOP_GRACE.as_secs());
+        tracing::warn!(
+            "children still running {} s after the stop command: SIGTERM",
+            STOP_GRACE.as_secs()
+        );
         self.signal_all(libc::SIGTERM);
         if self.wait_all(TERM_GRACE) {
             return;
@@ -225,7 +237,12 @@ impl Domain {
             let d = s.dynamic_config();
             d.number_of_publishers() == 1 && d.number_of_subscribers() > swarms
         });
-        states_ok && self.progress_service.dynamic_config().number_of_publishers() == 1
+        states_ok
+            && self
+                .progress_service
+                .dynamic_config()
+                .number_of_publishers()
+                == 1
     }
 }
 
@@ -375,7 +392,19 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     let swarms = r.model.swarm_count();
     let out_arg = out.display().to_string();
     let monitor_args = vec!["--run".to_string(), run_id.clone(), "--out".into(), out_arg];
-    let agent_args = |k: usize| vec!["--run".to_string(), run_id.clone(), "--swarm".into(), r.scenario.swarm[k].name.clone()];
+    let agent_args = |k: usize| {
+        vec![
+            "--run".to_string(),
+            run_id.clone(),
+            "--swarm".into(),
+            r.scenario.swarm[k].name.clone(),
+        ]
+    };
+    // Spawned children report only warnings and errors: the world speaks for the run.
+    let quiet = |mut args: Vec<String>| {
+        args.push("-q".into());
+        args
+    };
     let mut children = Children::default();
     let monitor_bin = sibling_binary("lbcs-monitor");
     let agent_bin = sibling_binary("lbcs-agent");
@@ -387,10 +416,15 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
         }
     } else {
         let spawned = (|| {
-            children.spawn(Role::Monitor, "monitor".into(), &monitor_bin, &monitor_args)?;
+            children.spawn(
+                Role::Monitor,
+                "monitor".into(),
+                &monitor_bin,
+                &quiet(monitor_args.clone()),
+            )?;
             for k in 0..swarms {
                 let label = format!("agent `{}`", r.scenario.swarm[k].name);
-                children.spawn(Role::Agent(k), label, &agent_bin, &agent_args(k))?;
+                children.spawn(Role::Agent(k), label, &agent_bin, &quiet(agent_args(k)))?;
             }
             Ok::<(), Failure>(())
         })();
@@ -402,7 +436,10 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
             return Err(f);
         }
     }
-    tracing::info!("run {run_id}: {swarms} agents and a monitor, results in {}", out.display());
+    tracing::info!(
+        "run {run_id}: {swarms} agents and a monitor, results in {}",
+        out.display()
+    );
 
     let ending = supervise(r, opts, &mut domain, &inbox, &mut children, started);
     domain.clock.phase = Phase::Stop as u32;
@@ -430,7 +467,11 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
             let s = Summary::without_logs(
                 "run",
                 r,
-                if ending.reason == StopReason::Interrupted { Verdict::Interrupted } else { Verdict::Faulted },
+                if ending.reason == StopReason::Interrupted {
+                    Verdict::Interrupted
+                } else {
+                    Verdict::Faulted
+                },
                 &format!("{} (the monitor wrote no summary)", ending.message),
                 started.elapsed().as_secs_f64(),
             );
@@ -452,9 +493,11 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
 fn progress_bar(r: &Resolved) -> ProgressBar {
     let bar = ProgressBar::new(r.fixed_steps());
     bar.set_style(
-        ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {percent}% ({elapsed}, eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{spinner} {msg} [{bar:30}] {percent}% ({elapsed}, eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
     );
     bar
 }
@@ -494,7 +537,11 @@ fn supervise_inner(
         reason: StopReason::Interrupted,
         message: "interrupted: stopping the run".into(),
     };
-    let lost = |role: Role, label: &str, pid: u32, status: ExitStatus, progress: &Option<Progress>| {
+    let lost = |role: Role,
+                label: &str,
+                pid: u32,
+                status: ExitStatus,
+                progress: &Option<Progress>| {
         let step = progress.map_or(0, |p| p.step);
         let which = match role {
             Role::Monitor => "the monitor".to_string(),
@@ -523,7 +570,10 @@ fn supervise_inner(
         }
         if let Some((role, label, pid, status)) = children.poll() {
             let mut e = lost(role, &label, pid, status, &None);
-            e.message = format!("error: {label} (pid {pid}) {} while joining the run", describe_status(status));
+            e.message = format!(
+                "error: {label} (pid {pid}) {} while joining the run",
+                describe_status(status)
+            );
             return Ok(e);
         }
         if !opts.no_spawn && Instant::now() >= join_deadline {
@@ -564,7 +614,10 @@ fn supervise_inner(
             if p.flags & PROGRESS_ABORT != 0 {
                 break Ending {
                     reason: StopReason::Aborted,
-                    message: format!("violation at step {}: on_violation = \"abort\" stops the run", p.step),
+                    message: format!(
+                        "violation at step {}: on_violation = \"abort\" stops the run",
+                        p.step
+                    ),
                 };
             }
             if p.flags & PROGRESS_FINISHED != 0 {
@@ -583,7 +636,10 @@ fn supervise_inner(
                 last_change = Instant::now();
                 bar.set_position(p.step);
                 let rate = p.next_round as f64 / run_started.elapsed().as_secs_f64().max(1e-9);
-                bar.set_message(format!("t {:.1}/{t_end}  {:.0} rounds/s  L {:.4e}", p.t, rate, p.lyapunov));
+                bar.set_message(format!(
+                    "t {:.1}/{t_end}  {:.0} rounds/s  L {:.4e}",
+                    p.t, rate, p.lyapunov
+                ));
             }
         }
         if let Some((role, label, pid, status)) = children.poll() {
@@ -598,7 +654,10 @@ fn supervise_inner(
                     format!(
                         "{} at {}",
                         r.scenario.swarm[k].name,
-                        rd.map_or_else(|| "—".to_string(), |x| format!("round {x} (step {})", x / per))
+                        rd.map_or_else(
+                            || "—".to_string(),
+                            |x| format!("round {x} (step {})", x / per)
+                        )
                     )
                 })
                 .collect();
@@ -613,6 +672,10 @@ fn supervise_inner(
         }
     };
     bar.finish_and_clear();
-    tracing::debug!("run ended after {:.3} s: {:?}", started.elapsed().as_secs_f64(), ending);
+    tracing::debug!(
+        "run ended after {:.3} s: {:?}",
+        started.elapsed().as_secs_f64(),
+        ending
+    );
     Ok(ending)
 }

@@ -1,0 +1,431 @@
+//! The distributed run (`lbcs-world run`) against the single-process reference, with the real
+//! binaries and real shared memory. Each test has its own iceoryx2 prefix and checks that
+//! nothing of it is left in shared memory afterwards.
+
+use std::path::Path;
+use std::time::Duration;
+
+use lbcs_tests::{Isolated, isolated, output, read, scenario_file, summary, world};
+
+const DATA_FILES: [&str; 5] = [
+    "scenario.toml",
+    "lyapunov.csv",
+    "swarms.csv",
+    "trajectory.csv",
+    "events.jsonl",
+];
+
+fn reference(
+    iso: &Isolated,
+    name: &str,
+    scenario: Option<&Path>,
+    extra: &[&str],
+) -> std::path::PathBuf {
+    let out = iso.scratch.join(name);
+    let mut args = vec!["reference".to_string()];
+    if let Some(s) = scenario {
+        args.push(s.display().to_string());
+    }
+    args.extend(["--out".to_string(), out.display().to_string()]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let o = output(world(&args.iter().map(String::as_str).collect::<Vec<_>>()));
+    // A shortened run does not arrive, so its verdict fails (exit 1); anything else is an error.
+    assert!(
+        matches!(o.status.code(), Some(0 | 1)),
+        "reference failed ({:?}): {}",
+        o.status,
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}
+
+fn distributed(
+    iso: &Isolated,
+    name: &str,
+    scenario: Option<&Path>,
+    extra: &[&str],
+) -> std::path::PathBuf {
+    let out = iso.scratch.join(name);
+    let run_id = format!("{}-{name}", iso.run_id);
+    let mut args = vec!["run".to_string()];
+    if let Some(s) = scenario {
+        args.push(s.display().to_string());
+    }
+    args.extend([
+        "--out".to_string(),
+        out.display().to_string(),
+        "--run-id".into(),
+        run_id.clone(),
+    ]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let o = output(world(&args.iter().map(String::as_str).collect::<Vec<_>>()));
+    assert!(
+        matches!(o.status.code(), Some(0 | 1)),
+        "run {run_id} failed ({:?}): {}",
+        o.status,
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let prefix = lbcs::ipc::prefix_for(&run_id);
+    let left: Vec<_> = std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&prefix) && !n.ends_with(".global_mgmt"))
+        .collect();
+    assert!(left.is_empty(), "run {run_id} left {left:?} in /dev/shm");
+    out
+}
+
+/// The data files of two run directories are byte-identical; `scenario.toml` may differ only
+/// in the lockstep window, which the variants change on purpose and which does not affect
+/// the results.
+fn assert_identical(a: &Path, b: &Path) {
+    let without_window = |t: String| {
+        t.lines()
+            .filter(|l| !l.starts_with("window = "))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    for f in DATA_FILES {
+        let (ta, tb) = if f == "scenario.toml" {
+            (without_window(read(a, f)), without_window(read(b, f)))
+        } else {
+            (read(a, f), read(b, f))
+        };
+        assert!(
+            ta == tb,
+            "{f} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+}
+
+/// Runs `scenario` distributed with each of `variants` (extra flags), twice each, and
+/// compares every log byte for byte with the reference. Shortened runs (`--t-end`) end
+/// before the swarms arrive; their verdict must then agree with the reference's.
+fn bit_identical(test: &str, scenario: Option<&Path>, common: &[&str], variants: &[&[&str]]) {
+    isolated(test, |iso| {
+        let reference = reference(iso, "reference", scenario, common);
+        let shortened = common.contains(&"--t-end");
+        let expected = if shortened { "failed" } else { "ok" };
+        assert_eq!(
+            summary(&reference)["verdict"],
+            expected,
+            "verdict of the reference"
+        );
+        for (v, flags) in variants.iter().enumerate() {
+            for rep in 0..2 {
+                let args: Vec<&str> = common.iter().chain(flags.iter()).copied().collect();
+                let out = distributed(iso, &format!("run{v}-{rep}"), scenario, &args);
+                assert_identical(&reference, &out);
+                let s = summary(&out);
+                assert_eq!(s["verdict"], expected, "{flags:?}: {s}");
+                assert_eq!(s["mode"], "run");
+            }
+        }
+    });
+}
+
+#[test]
+fn paper_rk4_is_bit_identical_to_reference() {
+    bit_identical("paper-rk4", None, &[], &[&[], &["--window", "256"]]);
+}
+
+#[test]
+fn paper_strict_barrier_is_bit_identical() {
+    bit_identical("paper-w1", None, &["--t-end", "60"], &[&["--window", "1"]]);
+}
+
+#[test]
+fn paper_euler_is_bit_identical() {
+    bit_identical(
+        "paper-euler",
+        None,
+        &["--integrator", "euler", "--dt", "0.02"],
+        &[&["--window", "512"]],
+    );
+    bit_identical(
+        "paper-euler-w1",
+        None,
+        &["--integrator", "euler", "--dt", "0.02", "--t-end", "40"],
+        &[&["--window", "1"]],
+    );
+}
+
+#[test]
+fn three_swarms_with_obstacle_are_bit_identical() {
+    let s = scenario_file("three-swarms-obstacle.toml");
+    bit_identical("three", Some(&s), &[], &[&["--window", "64"]]);
+    bit_identical(
+        "three-w1",
+        Some(&s),
+        &["--t-end", "40"],
+        &[&["--window", "1"]],
+    );
+    bit_identical(
+        "three-euler",
+        Some(&s),
+        &["--integrator", "euler"],
+        &[&["--window", "128"]],
+    );
+}
+
+#[test]
+fn four_swarms_are_bit_identical() {
+    let s = scenario_file("four-swarms.toml");
+    bit_identical("four", Some(&s), &[], &[&["--window", "64"]]);
+    bit_identical(
+        "four-w1",
+        Some(&s),
+        &["--t-end", "40"],
+        &[&["--window", "1"]],
+    );
+    bit_identical(
+        "four-euler-w1",
+        Some(&s),
+        &["--t-end", "40", "--integrator", "euler"],
+        &[&["--window", "1"]],
+    );
+}
+
+/// Every step appears exactly once, in order, in each log.
+#[test]
+fn monitor_logs_every_step_exactly_once() {
+    isolated("steps", |iso| {
+        let out = distributed(iso, "run", None, &["--t-end", "100", "--window", "7"]);
+        assert_eq!(summary(&out)["steps"], 2000);
+        let steps = 2000u64;
+        let lyap = read(&out, "lyapunov.csv");
+        let rows: Vec<u64> = lyap
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect();
+        assert_eq!(rows, (0..=steps).collect::<Vec<_>>());
+        let swarms = read(&out, "swarms.csv");
+        let rows: Vec<(u64, String)> = swarms
+            .lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (f[0].parse().unwrap(), f[2].to_string())
+            })
+            .collect();
+        let expected: Vec<(u64, String)> = (0..=steps)
+            .flat_map(|s| [(s, "red".to_string()), (s, "blue".to_string())])
+            .collect();
+        assert_eq!(rows, expected);
+        let traj = read(&out, "trajectory.csv");
+        let mut traj_steps: Vec<u64> = traj
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect();
+        assert_eq!(traj_steps.len() as u64, (steps / 20 + 1) * 16);
+        traj_steps.dedup();
+        assert_eq!(traj_steps, (0..=steps).step_by(20).collect::<Vec<_>>());
+    });
+}
+
+#[test]
+fn ctrl_c_mid_run_exits_130_with_well_formed_partial_logs() {
+    isolated("ctrlc", |iso| {
+        let out = iso.scratch.join("run");
+        let mut cmd = world(&[
+            "run",
+            "--window",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+            "--run-id",
+            &iso.run_id,
+        ]);
+        cmd.stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped());
+        let pid = iso.spawn(cmd);
+        // Wait until the run is well under way.
+        let lyap = out.join("lyapunov.csv");
+        let until = std::time::Instant::now() + Duration::from_secs(30);
+        while std::fs::read_to_string(&lyap).map_or(0, |t| t.lines().count()) < 50 {
+            assert!(std::time::Instant::now() < until, "the run never got going");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        // SAFETY: kill has no memory-safety preconditions.
+        unsafe {
+            libc::kill(pid as i32, libc::SIGINT);
+        }
+        let status = iso.wait(pid, Duration::from_secs(15));
+        assert_eq!(status.code(), Some(130), "Ctrl-C must give exit 130");
+        let s = summary(&out);
+        assert_eq!(s["verdict"], "interrupted");
+        let text = read(&out, "lyapunov.csv");
+        assert!(text.ends_with('\n'), "the last line is complete");
+        let steps: Vec<u64> = text
+            .lines()
+            .skip(1)
+            .map(|l| {
+                assert_eq!(l.split(',').count(), 7, "well-formed row: {l}");
+                l.split(',').next().unwrap().parse().unwrap()
+            })
+            .collect();
+        assert!(
+            steps.len() >= 49 && steps.len() < 16001,
+            "a partial log: {} rows",
+            steps.len()
+        );
+        assert_eq!(
+            steps,
+            (0..steps.len() as u64).collect::<Vec<_>>(),
+            "consecutive steps from 0"
+        );
+        assert_eq!(s["steps"].as_u64(), steps.last().copied());
+    });
+}
+
+/// Starts `lbcs-world run --no-spawn` and returns its pid and the command lines it printed.
+fn no_spawn_world(iso: &Isolated, out: &Path, extra: &[&str]) -> (u32, Vec<Vec<String>>) {
+    use std::io::BufRead;
+    let mut args = vec![
+        "run",
+        "--no-spawn",
+        "--out",
+        out.to_str().unwrap(),
+        "--run-id",
+        &iso.run_id,
+    ];
+    args.extend_from_slice(extra);
+    let mut cmd = world(&args);
+    cmd.stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
+    let mut child = cmd.spawn().expect("spawn world");
+    let stderr = child.stderr.take().expect("stderr");
+    let pid = child.id();
+    let mut lines = std::io::BufReader::new(stderr).lines();
+    let mut commands = Vec::new();
+    let first = lines.next().expect("world prints").expect("utf8");
+    assert!(first.contains("waiting for its processes"), "{first}");
+    while commands.len() < 3 {
+        let l = lines.next().expect("a command line").expect("utf8");
+        commands.push(l.split_whitespace().map(str::to_string).collect::<Vec<_>>());
+    }
+    // Keep draining stderr so the world never blocks on a full pipe.
+    std::thread::spawn(move || for _ in lines {});
+    iso.adopt(child);
+    (pid, commands)
+}
+
+fn command(words: &[String]) -> std::process::Command {
+    let mut c = std::process::Command::new(&words[0]);
+    c.args(&words[1..]);
+    c
+}
+
+#[test]
+fn no_spawn_runs_with_processes_started_by_hand() {
+    isolated("nospawn", |iso| {
+        let reference = reference(iso, "reference", None, &["--t-end", "50"]);
+        assert_eq!(
+            summary(&reference)["verdict"],
+            "failed",
+            "t = 50 is too early to arrive"
+        );
+        let out = iso.scratch.join("run");
+        let (world_pid, commands) = no_spawn_world(iso, &out, &["--t-end", "50"]);
+        assert!(commands[0][0].ends_with("lbcs-monitor"), "{commands:?}");
+        assert!(commands[1][0].ends_with("lbcs-agent") && commands[1].contains(&"red".to_string()));
+        assert!(
+            commands[2][0].ends_with("lbcs-agent") && commands[2].contains(&"blue".to_string())
+        );
+        let pids: Vec<u32> = commands.iter().map(|c| iso.spawn(command(c))).collect();
+        assert_eq!(
+            iso.wait(world_pid, Duration::from_secs(60)).code(),
+            Some(1),
+            "not arrived by t = 50"
+        );
+        for pid in pids {
+            assert_eq!(iso.wait(pid, Duration::from_secs(10)).code(), Some(0));
+        }
+        assert_identical(&reference, &out);
+    });
+}
+
+#[test]
+fn a_second_agent_for_a_swarm_is_refused() {
+    isolated("second", |iso| {
+        let out = iso.scratch.join("run");
+        let (world_pid, commands) = no_spawn_world(iso, &out, &["--t-end", "20"]);
+        // The first agent says when it holds the swarm's only publisher slot.
+        let mut first_cmd = command(&commands[1]);
+        first_cmd.arg("-v").stderr(std::process::Stdio::piped());
+        let mut first_child = first_cmd.spawn().expect("spawn agent");
+        let first = first_child.id();
+        let stderr = first_child.stderr.take().expect("stderr");
+        iso.adopt(first_child);
+        let mut lines = std::io::BufRead::lines(std::io::BufReader::new(stderr));
+        loop {
+            let l = lines
+                .next()
+                .expect("the agent reports joining")
+                .expect("utf8");
+            if l.contains("joined run") {
+                break;
+            }
+        }
+        std::thread::spawn(move || for _ in lines {});
+        let refused = output(command(&commands[1]));
+        assert_eq!(
+            refused.status.code(),
+            Some(2),
+            "the second agent is refused"
+        );
+        let err = String::from_utf8_lossy(&refused.stderr);
+        assert!(
+            err.contains("already has an agent") && err.contains("red"),
+            "{err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+        // The run is undisturbed: start the rest and it finishes cleanly.
+        let others: Vec<u32> = [&commands[0], &commands[2]]
+            .iter()
+            .map(|c| iso.spawn(command(c)))
+            .collect();
+        assert_eq!(
+            iso.wait(world_pid, Duration::from_secs(60)).code(),
+            Some(1),
+            "not arrived by t = 20"
+        );
+        for pid in others.into_iter().chain([first]) {
+            assert_eq!(iso.wait(pid, Duration::from_secs(10)).code(), Some(0));
+        }
+        assert_eq!(summary(&out)["verdict"], "failed");
+        assert_eq!(summary(&out)["steps"], 400, "the run went to its end");
+    });
+}
+
+#[test]
+fn an_agent_with_a_foreign_layout_is_refused() {
+    isolated("layout", |iso| {
+        let out = iso.scratch.join("run");
+        let (world_pid, commands) = no_spawn_world(iso, &out, &["--t-end", "20"]);
+        let mut foreign = command(&commands[1]);
+        foreign.args(["--layout-hash", "deadbeefdeadbeef"]);
+        let o = output(foreign);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("wire layout") && err.contains("deadbeefdeadbeef"),
+            "{err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+        // SAFETY: kill has no memory-safety preconditions.
+        unsafe {
+            libc::kill(world_pid as i32, libc::SIGINT);
+        }
+        assert_eq!(
+            iso.wait(world_pid, Duration::from_secs(15)).code(),
+            Some(130)
+        );
+    });
+}
