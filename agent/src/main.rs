@@ -193,6 +193,7 @@ fn run(cli: &Cli) -> CommandResult {
     let _ = monitor.notify();
 
     let mut round = 0u64;
+    let mut round_times = RoundTimes::new(final_round);
     let mut have = vec![false; peers.len()];
     let mut horizon_notified = u64::MAX;
     loop {
@@ -200,6 +201,7 @@ fn run(cli: &Cli) -> CommandResult {
         loop {
             let clock = world.poll()?;
             if Phase::from_u32(clock.phase) == Phase::Stop {
+                round_times.report(&name);
                 return Ok(exit::OK);
             }
             for (p, got) in peers.iter().zip(have.iter_mut()) {
@@ -230,6 +232,7 @@ fn run(cli: &Cli) -> CommandResult {
         stepper.advance(at.stage, &vel, &mut next);
         round += 1;
         publish(round, &next, &vel, eval.t, eval.s)?;
+        round_times.lap();
         std::mem::swap(&mut positions[k], &mut next);
         have.fill(false);
         wake_peers(&peers);
@@ -239,6 +242,48 @@ fn run(cli: &Cli) -> CommandResult {
         {
             let _ = monitor.notify();
         }
+    }
+}
+
+/// Wall time between successive publications: what a round costs, waits included.
+struct RoundTimes {
+    last: std::time::Instant,
+    micros: Vec<u32>,
+}
+
+impl RoundTimes {
+    fn new(rounds: u64) -> Self {
+        RoundTimes {
+            last: std::time::Instant::now(),
+            micros: Vec::with_capacity(rounds.min(1 << 22) as usize),
+        }
+    }
+
+    fn lap(&mut self) {
+        let now = std::time::Instant::now();
+        let us = now
+            .duration_since(self.last)
+            .as_micros()
+            .min(u128::from(u32::MAX)) as u32;
+        if self.micros.len() < self.micros.capacity() {
+            self.micros.push(us);
+        }
+        self.last = now;
+    }
+
+    fn report(&mut self, name: &str) {
+        if self.micros.is_empty() {
+            return;
+        }
+        self.micros.sort_unstable();
+        let q = |f: f64| self.micros[((self.micros.len() - 1) as f64 * f) as usize];
+        tracing::info!(
+            "agent `{name}`: {} rounds; round time median {} µs, p99 {} µs, max {} µs",
+            self.micros.len(),
+            q(0.5),
+            q(0.99),
+            q(1.0)
+        );
     }
 }
 

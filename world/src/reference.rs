@@ -92,7 +92,7 @@ fn fixed(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, Fai
         rounds += 1;
         if at.stage == 0 {
             let check = log.log_step(at.step, at.t, &positions, &eval)?;
-            if at.step % 64 == 0 {
+            if at.step.is_multiple_of(64) {
                 tick(bar, at.t, t_end, eval.lyapunov);
             }
             if check.abort {
@@ -214,7 +214,7 @@ fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, 
             }
             let eval = end_eval.expect("stage 6 ran");
             let check = log.log_step(step, t, &stage_pos, &eval)?;
-            if step % 16 == 0 {
+            if step.is_multiple_of(16) {
                 tick(bar, t, t_end, eval.lyapunov);
             }
             if check.abort {
