@@ -659,9 +659,13 @@ mod tests {
 
     #[test]
     fn timestamps() {
-        let t = std::time::UNIX_EPOCH + std::time::Duration::from_secs(1_797_186_553);
+        let t = std::time::UNIX_EPOCH + std::time::Duration::from_secs(1_797_272_953);
         assert_eq!(utc_timestamp(t, true), "2026-12-14T18:29:13Z");
         assert_eq!(utc_timestamp(t, false), "20261214T182913Z");
+        // A leap day and the epoch.
+        let leap = std::time::UNIX_EPOCH + std::time::Duration::from_secs(951_782_400);
+        assert_eq!(utc_timestamp(leap, true), "2000-02-29T00:00:00Z");
+        assert_eq!(utc_timestamp(std::time::UNIX_EPOCH, true), "1970-01-01T00:00:00Z");
     }
 
     #[test]

@@ -1605,8 +1605,10 @@ mod tests {
     fn sampling_is_pinned() {
         // Fixed expectations: a change of RNG or of the draw order breaks every saved run.
         let pts = sample_box(1, 0, 3, [[0.0, 0.0], [15.0, 15.0]], 3.0).expect("sample");
-        let again = sample_box(1, 0, 3, [[0.0, 0.0], [15.0, 15.0]], 3.0).expect("sample");
-        assert_eq!(pts, again);
+        assert_eq!(pts[0], [6.037284954972721, 1.2057556339467297]);
+        assert_eq!(pts[2], [4.255358869556065, 10.659153355216631]);
+        let blue = sample_box(1, 1, 1, [[45.0, 0.0], [60.0, 15.0]], 3.0).expect("sample");
+        assert_eq!(blue[0], [57.778682412662775, 0.7637004900304217]);
         let other = sample_box(1, 1, 3, [[0.0, 0.0], [15.0, 15.0]], 3.0).expect("sample");
         assert_ne!(pts, other, "each swarm draws from its own stream");
     }

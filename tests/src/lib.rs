@@ -113,6 +113,8 @@ pub struct Isolated {
     pub prefix: String,
     pub scratch: Scratch,
     children: std::sync::Mutex<Vec<std::process::Child>>,
+    /// Prefixes of every run id handed out by [`Isolated::sub_run`], checked like `prefix`.
+    more_prefixes: std::sync::Mutex<Vec<String>>,
 }
 
 impl Isolated {
@@ -123,7 +125,30 @@ impl Isolated {
             run_id,
             scratch: Scratch::new(test),
             children: std::sync::Mutex::new(Vec::new()),
+            more_prefixes: std::sync::Mutex::new(Vec::new()),
         }
+    }
+
+    /// A further run id of this test (for tests that start several runs); its domain is
+    /// checked and cleaned like the test's own.
+    pub fn sub_run(&self, name: &str) -> String {
+        let id = format!("{}-{name}", self.run_id);
+        self.more_prefixes
+            .lock()
+            .expect("prefixes")
+            .push(lbcs::ipc::prefix_for(&id));
+        id
+    }
+
+    fn prefixes(&self) -> Vec<String> {
+        let mut all = vec![self.prefix.clone()];
+        all.extend(
+            self.more_prefixes
+                .lock()
+                .map(|p| p.clone())
+                .unwrap_or_default(),
+        );
+        all
     }
 
     /// Starts a command and keeps it, so that it is killed if the test fails.
@@ -164,8 +189,9 @@ impl Isolated {
     /// Everything with this test's prefix in /dev/shm and under iceoryx2's root path, except
     /// iceoryx2's per-version management file (DESIGN §7).
     pub fn leftovers(&self) -> Vec<PathBuf> {
-        shm_entries(&self.prefix)
-            .into_iter()
+        self.prefixes()
+            .iter()
+            .flat_map(|p| shm_entries(p))
             .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
             .collect()
     }
@@ -180,7 +206,7 @@ impl Isolated {
             let _ = c.kill();
             let _ = c.wait();
         }
-        for p in shm_entries(&self.prefix) {
+        for p in self.prefixes().iter().flat_map(|p| shm_entries(p)) {
             let _ = std::fs::remove_file(&p);
         }
     }

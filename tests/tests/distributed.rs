@@ -46,7 +46,7 @@ fn distributed(
     extra: &[&str],
 ) -> std::path::PathBuf {
     let out = iso.scratch.join(name);
-    let run_id = format!("{}-{name}", iso.run_id);
+    let run_id = iso.sub_run(name);
     let mut args = vec!["run".to_string()];
     if let Some(s) = scenario {
         args.push(s.display().to_string());
@@ -65,15 +65,12 @@ fn distributed(
         o.status,
         String::from_utf8_lossy(&o.stderr)
     );
-    let prefix = lbcs::ipc::prefix_for(&run_id);
-    let left: Vec<_> = std::fs::read_dir("/dev/shm")
-        .into_iter()
-        .flatten()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with(&prefix) && !n.ends_with(".global_mgmt"))
-        .collect();
-    assert!(left.is_empty(), "run {run_id} left {left:?} in /dev/shm");
+    // Nothing of a finished run may be left, before the next one starts.
+    let left = iso.leftovers();
+    assert!(
+        left.is_empty(),
+        "run {run_id} left shared memory behind: {left:?}"
+    );
     out
 }
 
