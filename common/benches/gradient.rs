@@ -104,7 +104,8 @@ fn criterion_benches(c: &mut Criterion) {
 }
 
 /// Best and median of `rounds` timings, each the mean over a batch of ~`batch` wall time.
-/// The best is the number to quote on a shared, noisy machine: noise only ever adds time.
+/// The best is the number to quote on a shared, noisy machine: noise only ever adds time, and
+/// many short batches give the best a fair chance to catch the core undisturbed.
 fn time_per_call(mut f: impl FnMut(), rounds: usize, batch: Duration) -> (f64, f64) {
     let start = Instant::now();
     f();
@@ -137,8 +138,8 @@ fn print_ns_per_pair() {
             || {
                 black_box(all_gradients(&model, black_box(&all), &mut grads));
             },
-            15,
-            Duration::from_millis(200),
+            60,
+            Duration::from_millis(20),
         );
         let pairs = ordered_pairs(n) as f64;
         println!(

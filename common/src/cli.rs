@@ -34,3 +34,10 @@ pub fn exit_with(result: CommandResult) -> ! {
     };
     std::process::exit(if code == exit::OK { 0 } else { code })
 }
+
+/// Writes to stdout without panicking when the reader has gone (`lbcs-world eval | head`).
+pub fn print_stdout(text: &str) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = out.write_all(text.as_bytes()).and_then(|()| out.flush());
+}

@@ -11,6 +11,8 @@
 
 use nalgebra::{Point2, Vector2};
 
+use lanes::{Isa, LANES};
+
 /// Per-swarm gains of eq. (10) and (13).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -176,8 +178,6 @@ pub struct Model {
     pub obstacles: Vec<Obstacle>,
 }
 
-const LANES: usize = 8;
-
 impl Model {
     pub fn new(swarms: Vec<SwarmParams>, obstacles: Vec<Obstacle>) -> Self {
         Model { swarms, obstacles }
@@ -216,6 +216,10 @@ impl Model {
     /// returns S_p, T_p and the smallest collision-set values it saw.
     ///
     /// `centres` must hold [`Model::centre`] of every swarm at `all`.
+    ///
+    /// The widest instruction set the CPU has is picked at run time; every choice gives the
+    /// same bits (see the private `lanes` module), so processes on different x86-64 CPUs
+    /// agree exactly.
     pub fn eval_swarm(
         &self,
         p: usize,
@@ -225,40 +229,57 @@ impl Model {
     ) -> SwarmEval {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx") {
-                // SAFETY: the CPU supports AVX (checked just above). The AVX build runs the
-                // same IEEE operations in the same order (no FMA), so it gives the same bits.
-                return unsafe { self.eval_swarm_avx(p, all, centres, grad) };
+            use lanes::x86::{Avx, Avx512, Sse2};
+            if let Some(isa) = Avx512::detect() {
+                // SAFETY: an `Avx512` token exists only on a CPU with AVX-512F.
+                return unsafe { self.eval_swarm_avx512(isa, p, all, centres, grad) };
             }
+            if let Some(isa) = Avx::detect() {
+                // SAFETY: an `Avx` token exists only on a CPU with AVX.
+                return unsafe { self.eval_swarm_avx(isa, p, all, centres, grad) };
+            }
+            self.eval_swarm_with(Sse2, p, all, centres, grad)
         }
-        self.eval_swarm_portable(p, all, centres, grad)
+        #[cfg(not(target_arch = "x86_64"))]
+        self.eval_swarm_with(lanes::scalar::Scalar, p, all, centres, grad)
     }
 
+    /// [`Model::eval_swarm_with`] compiled with AVX-512F enabled, so that the lane operations
+    /// inline as zmm instructions (a function without the feature could not inline them).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn eval_swarm_avx512(
+        &self,
+        isa: lanes::x86::Avx512,
+        p: usize,
+        all: &[SwarmPositions],
+        centres: &[SwarmCentre],
+        grad: &mut SwarmPositions,
+    ) -> SwarmEval {
+        self.eval_swarm_with(isa, p, all, centres, grad)
+    }
+
+    /// [`Model::eval_swarm_with`] compiled with AVX enabled (ymm registers).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    unsafe fn eval_swarm_avx(
+    fn eval_swarm_avx(
         &self,
+        isa: lanes::x86::Avx,
         p: usize,
         all: &[SwarmPositions],
         centres: &[SwarmCentre],
         grad: &mut SwarmPositions,
     ) -> SwarmEval {
-        self.eval_swarm_inline(p, all, centres, grad)
+        self.eval_swarm_with(isa, p, all, centres, grad)
     }
 
-    fn eval_swarm_portable(
-        &self,
-        p: usize,
-        all: &[SwarmPositions],
-        centres: &[SwarmCentre],
-        grad: &mut SwarmPositions,
-    ) -> SwarmEval {
-        self.eval_swarm_inline(p, all, centres, grad)
-    }
-
+    /// The evaluation itself, on the lanes of `isa`. Everything outside the pair loops is
+    /// scalar code in a fixed order; Rust never contracts `a * b + c` into an FMA nor
+    /// reassociates float sums, so it compiles to the same operations in every build.
     #[inline(always)]
-    fn eval_swarm_inline(
+    fn eval_swarm_with<I: Isa>(
         &self,
+        isa: I,
         p: usize,
         all: &[SwarmPositions],
         centres: &[SwarmCentre],
@@ -278,6 +299,7 @@ impl Model {
         // Intra-swarm pairs, each unordered pair once: Σ_{j≠m} (p_m − p_j)/Q² into grad.
         let half_contact_intra = 2.0 * sp.radius * sp.radius;
         let (inv_q_sum, min_q) = intra_pairs(
+            isa,
             &pos.xs,
             &pos.ys,
             half_contact_intra,
@@ -300,6 +322,7 @@ impl Model {
             let half_contact = 0.5 * rsum * rsum;
             let coef = g.lambda * t_p + self.swarms[l].gains.lambda * centres[l].t;
             let (s, m) = cross_pairs(
+                isa,
                 &pos.xs,
                 &pos.ys,
                 &other.xs,
@@ -491,17 +514,101 @@ fn lane_min(a: &[f64; LANES]) -> f64 {
     a.iter().copied().fold(f64::INFINITY, min_nan_blind)
 }
 
-/// `min` as one compare-and-select, so it vectorises (a NaN never wins; NaN is caught by the
-/// finiteness checks, not by the minimum).
+/// `min` as one compare-and-select (`b < a ? b : a`, what x86 `MINPD b, a` does), so it
+/// vectorises and every build agrees even on signed zeros. A NaN never wins; NaN is caught by
+/// the finiteness checks, not by the minimum.
 #[inline(always)]
 fn min_nan_blind(a: f64, b: f64) -> f64 {
     if b < a { b } else { a }
 }
 
+/// What one pair (i, j) contributes, for eight pairs at once: with d = p_i − p_j,
+/// q = ½|d|² − h (Q or W), inv = 1/q and inv²·d. One division per pair; the square comes
+/// from a multiplication.
+struct PairTerms<I: Isa> {
+    q: I::V,
+    inv: I::V,
+    gx: I::V,
+    gy: I::V,
+}
+
+#[inline(always)]
+fn pair_terms<I: Isa>(isa: I, xi: I::V, yi: I::V, xj: I::V, yj: I::V, h: I::V) -> PairTerms<I> {
+    let dx = xi - xj;
+    let dy = yi - yj;
+    let q = isa.splat(0.5) * (dx * dx + dy * dy) - h;
+    let inv = isa.splat(1.0) / q;
+    let inv2 = inv * inv;
+    PairTerms {
+        q,
+        inv,
+        gx: inv2 * dx,
+        gy: inv2 * dy,
+    }
+}
+
+/// One row's running sums over its partners, per lane: counting the row's partners from 0,
+/// lane l holds partners l, l + 8, l + 16, … added in that order. The lanes are folded by [`lane_sum`] and
+/// [`lane_min`] at the end of the row.
+struct RowSums<I: Isa> {
+    gx: I::V,
+    gy: I::V,
+    inv: I::V,
+    min: I::V,
+}
+
+impl<I: Isa> RowSums<I> {
+    #[inline(always)]
+    fn new(isa: I) -> Self {
+        RowSums {
+            gx: isa.splat(0.0),
+            gy: isa.splat(0.0),
+            inv: isa.splat(0.0),
+            min: isa.splat(f64::INFINITY),
+        }
+    }
+
+    #[inline(always)]
+    fn add(&mut self, isa: I, t: &PairTerms<I>) {
+        self.gx = self.gx + t.gx;
+        self.gy = self.gy + t.gy;
+        self.inv = self.inv + t.inv;
+        self.min = isa.min(self.min, t.q);
+    }
+
+    /// [`RowSums::add`] on the lanes of `m` only: the last, partial group of a row.
+    #[inline(always)]
+    fn add_masked(&mut self, isa: I, m: I::Mask, t: &PairTerms<I>) {
+        self.gx = isa.select(m, self.gx + t.gx, self.gx);
+        self.gy = isa.select(m, self.gy + t.gy, self.gy);
+        self.inv = isa.select(m, self.inv + t.inv, self.inv);
+        self.min = isa.select(m, isa.min(self.min, t.q), self.min);
+    }
+
+    /// (Σ gx, Σ gy, Σ inv, min q) of the row.
+    #[inline(always)]
+    fn fold(&self, isa: I) -> (f64, f64, f64, f64) {
+        (
+            lane_sum(&isa.to_array(self.gx)),
+            lane_sum(&isa.to_array(self.gy)),
+            lane_sum(&isa.to_array(self.inv)),
+            lane_min(&isa.to_array(self.min)),
+        )
+    }
+}
+
 /// For every unordered pair i < j of one swarm: accumulates (p_i − p_j)/Q² into (fx_i, fy_i)
 /// and subtracts it from (fx_j, fy_j). Returns (Σ 1/Q over unordered pairs, min Q).
+///
+/// Pair symmetry halves the divisions, which bound this loop: Q_ij = Q_ji and the term of
+/// (j, i) is minus the term of (i, j), exactly (negating d is exact and |d|² is the same).
+/// Row i runs over j = i+1.. in groups of eight; the partial last group is masked, so a
+/// short row costs one vector step, not up to seven scalar ones. The column updates of
+/// fx_j run in row order i = 0, 1, …, one lane per j, so their order does not depend on
+/// the register width either.
 #[inline(always)]
-fn intra_pairs(
+fn intra_pairs<I: Isa>(
+    isa: I,
     xs: &[f64],
     ys: &[f64],
     half_contact: f64,
@@ -509,70 +616,54 @@ fn intra_pairs(
     fy: &mut [f64],
 ) -> (f64, f64) {
     let n = xs.len();
+    assert!(ys.len() == n && fx.len() == n && fy.len() == n);
+    let h = isa.splat(half_contact);
     let mut inv_sum = 0.0;
     let mut min_q = f64::INFINITY;
     for i in 0..n {
         let (xi, yi) = (xs[i], ys[i]);
+        let (vxi, vyi) = (isa.splat(xi), isa.splat(yi));
         let (fx_head, fx_tail) = fx.split_at_mut(i + 1);
         let (fy_head, fy_tail) = fy.split_at_mut(i + 1);
-        let xt = &xs[i + 1..];
-        let yt = &ys[i + 1..];
-        let mut ax = [0.0; LANES];
-        let mut ay = [0.0; LANES];
-        let mut as_ = [0.0; LANES];
-        let mut am = [f64::INFINITY; LANES];
-        let full = xt.len() / LANES * LANES;
-        for (((xj, yj), fxj), fyj) in xt[..full]
-            .chunks_exact(LANES)
-            .zip(yt[..full].chunks_exact(LANES))
-            .zip(fx_tail[..full].chunks_exact_mut(LANES))
-            .zip(fy_tail[..full].chunks_exact_mut(LANES))
-        {
-            for l in 0..LANES {
-                let dx = xi - xj[l];
-                let dy = yi - yj[l];
-                let q = 0.5 * (dx * dx + dy * dy) - half_contact;
-                let inv = 1.0 / q;
-                let inv2 = inv * inv;
-                as_[l] += inv;
-                am[l] = min_nan_blind(am[l], q);
-                let gx = inv2 * dx;
-                let gy = inv2 * dy;
-                ax[l] += gx;
-                ay[l] += gy;
-                fxj[l] -= gx;
-                fyj[l] -= gy;
-            }
+        let (xc, xr) = xs[i + 1..].as_chunks::<LANES>();
+        let (yc, yr) = ys[i + 1..].as_chunks::<LANES>();
+        let (fxc, fxr) = fx_tail.as_chunks_mut::<LANES>();
+        let (fyc, fyr) = fy_tail.as_chunks_mut::<LANES>();
+        let mut row = RowSums::new(isa);
+        for (((xj, yj), fxj), fyj) in xc.iter().zip(yc).zip(fxc).zip(fyc) {
+            let t = pair_terms(isa, vxi, vyi, isa.load(xj), isa.load(yj), h);
+            row.add(isa, &t);
+            isa.store(isa.load(fxj) - t.gx, fxj);
+            isa.store(isa.load(fyj) - t.gy, fyj);
         }
-        for j in full..xt.len() {
-            let l = j - full;
-            let dx = xi - xt[j];
-            let dy = yi - yt[j];
-            let q = 0.5 * (dx * dx + dy * dy) - half_contact;
-            let inv = 1.0 / q;
-            let inv2 = inv * inv;
-            as_[l] += inv;
-            am[l] = min_nan_blind(am[l], q);
-            let gx = inv2 * dx;
-            let gy = inv2 * dy;
-            ax[l] += gx;
-            ay[l] += gy;
-            fx_tail[j] -= gx;
-            fy_tail[j] -= gy;
+        if !xr.is_empty() {
+            // The padding lanes hold p_i itself: a finite q = −h, computed and discarded.
+            let m = isa.first(xr.len());
+            let (xj, yj) = (isa.load_partial(xr, xi), isa.load_partial(yr, yi));
+            let t = pair_terms(isa, vxi, vyi, xj, yj, h);
+            row.add_masked(isa, m, &t);
+            isa.store_partial(isa.load_partial(fxr, 0.0) - t.gx, fxr);
+            isa.store_partial(isa.load_partial(fyr, 0.0) - t.gy, fyr);
         }
-        fx_head[i] += lane_sum(&ax);
-        fy_head[i] += lane_sum(&ay);
-        inv_sum += lane_sum(&as_);
-        min_q = min_q.min(lane_min(&am));
+        let (gx, gy, inv, min) = row.fold(isa);
+        fx_head[i] += gx;
+        fy_head[i] += gy;
+        inv_sum += inv;
+        min_q = min_nan_blind(min_q, min);
     }
     (inv_sum, min_q)
 }
 
 /// For every i of swarm a and j of swarm b: adds −coef Σ_j (p_i − p_j)/W² to (fx_i, fy_i).
 /// Returns (Σ 1/W, min W).
+///
+/// Only this swarm's side is computed (the other swarm's agent computes the other side), so
+/// each ordered pair costs one division. Row i runs over all of b in groups of eight, the
+/// partial last group masked.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn cross_pairs(
+fn cross_pairs<I: Isa>(
+    isa: I,
     xa: &[f64],
     ya: &[f64],
     xb: &[f64],
@@ -582,47 +673,665 @@ fn cross_pairs(
     fx: &mut [f64],
     fy: &mut [f64],
 ) -> (f64, f64) {
+    assert!(ya.len() == xa.len() && fx.len() == xa.len() && fy.len() == xa.len());
+    assert!(yb.len() == xb.len());
+    let h = isa.splat(half_contact);
+    let (xc, xr) = xb.as_chunks::<LANES>();
+    let (yc, yr) = yb.as_chunks::<LANES>();
+    let tail = isa.first(xr.len());
     let mut inv_sum = 0.0;
     let mut min_w = f64::INFINITY;
-    let full = xb.len() / LANES * LANES;
     for i in 0..xa.len() {
         let (xi, yi) = (xa[i], ya[i]);
-        let mut ax = [0.0; LANES];
-        let mut ay = [0.0; LANES];
-        let mut as_ = [0.0; LANES];
-        let mut am = [f64::INFINITY; LANES];
-        for (xj, yj) in xb[..full]
-            .chunks_exact(LANES)
-            .zip(yb[..full].chunks_exact(LANES))
-        {
-            for l in 0..LANES {
-                let dx = xi - xj[l];
-                let dy = yi - yj[l];
-                let w = 0.5 * (dx * dx + dy * dy) - half_contact;
-                let inv = 1.0 / w;
-                let inv2 = inv * inv;
-                as_[l] += inv;
-                am[l] = min_nan_blind(am[l], w);
-                ax[l] += inv2 * dx;
-                ay[l] += inv2 * dy;
-            }
+        let (vxi, vyi) = (isa.splat(xi), isa.splat(yi));
+        let mut row = RowSums::new(isa);
+        for (xj, yj) in xc.iter().zip(yc) {
+            let t = pair_terms(isa, vxi, vyi, isa.load(xj), isa.load(yj), h);
+            row.add(isa, &t);
         }
-        for j in full..xb.len() {
-            let l = j - full;
-            let dx = xi - xb[j];
-            let dy = yi - yb[j];
-            let w = 0.5 * (dx * dx + dy * dy) - half_contact;
-            let inv = 1.0 / w;
-            let inv2 = inv * inv;
-            as_[l] += inv;
-            am[l] = min_nan_blind(am[l], w);
-            ax[l] += inv2 * dx;
-            ay[l] += inv2 * dy;
+        if !xr.is_empty() {
+            // Padding lanes hold p_i itself, as in `intra_pairs`.
+            let (xj, yj) = (isa.load_partial(xr, xi), isa.load_partial(yr, yi));
+            let t = pair_terms(isa, vxi, vyi, xj, yj, h);
+            row.add_masked(isa, tail, &t);
         }
-        fx[i] -= coef * lane_sum(&ax);
-        fy[i] -= coef * lane_sum(&ay);
-        inv_sum += lane_sum(&as_);
-        min_w = min_w.min(lane_min(&am));
+        let (gx, gy, inv, min) = row.fold(isa);
+        fx[i] -= coef * gx;
+        fy[i] -= coef * gy;
+        inv_sum += inv;
+        min_w = min_nan_blind(min_w, min);
     }
     (inv_sum, min_w)
+}
+
+/// Eight f64 lanes for the pair loops, on whatever registers the CPU has.
+///
+/// The pair loops are written once, against [`Isa`]. Every implementation performs the same
+/// IEEE-754 operation on each of the eight lanes — add, subtract, multiply, divide (all
+/// correctly rounded), compare-and-select — and nothing else: no FMA, no reciprocal
+/// estimate, no horizontal reduction whose order the hardware picks. So the loops give the
+/// same bits on one zmm register (AVX-512F), two ymm (AVX), four xmm (SSE2, the x86-64
+/// baseline) or eight scalars, and a process on a CPU without AVX-512 agrees bit for bit with
+/// one that has it. Lanes are folded to scalars only by `lane_sum`/`lane_min`, in a fixed
+/// order, outside this module.
+///
+/// Why intrinsics and not the auto-vectoriser: from plain 8-element array loops LLVM made
+/// two-lane xmm code with scalar minima and register spills (~4 ns per ordered pair at
+/// N = 4096); with the lanes spelled out, a group of eight pairs is one zmm division and the
+/// loops run at the divider's throughput.
+///
+/// An instruction set is a token type: a value exists only where the CPU supports it, and a
+/// vector exists only if made by a token, so the operations are safe to call and the unsafe
+/// intrinsics inside them are sound.
+mod lanes {
+    use std::ops::{Add, Div, Mul, Sub};
+
+    pub(super) const LANES: usize = 8;
+
+    pub(super) trait Isa: Copy {
+        /// Eight f64 lanes.
+        type V: Copy
+            + Add<Output = Self::V>
+            + Sub<Output = Self::V>
+            + Mul<Output = Self::V>
+            + Div<Output = Self::V>;
+        /// A set of lanes.
+        type Mask: Copy;
+
+        fn splat(self, v: f64) -> Self::V;
+        fn load(self, a: &[f64; LANES]) -> Self::V;
+        fn store(self, v: Self::V, a: &mut [f64; LANES]);
+        /// Lanes `k..` of `m` clear, lanes `..k` set (k < LANES).
+        fn first(self, k: usize) -> Self::Mask;
+        /// Per lane: `a` where `m` is set, else `b`.
+        fn select(self, m: Self::Mask, a: Self::V, b: Self::V) -> Self::V;
+        /// Per lane: `if x < acc { x } else { acc }` (x86 `MINPD x, acc`).
+        fn min(self, acc: Self::V, x: Self::V) -> Self::V;
+
+        #[inline(always)]
+        fn to_array(self, v: Self::V) -> [f64; LANES] {
+            let mut a = [0.0; LANES];
+            self.store(v, &mut a);
+            a
+        }
+
+        /// Lanes `..s.len()` from `s` (shorter than LANES), the others `fill`.
+        #[inline(always)]
+        fn load_partial(self, s: &[f64], fill: f64) -> Self::V {
+            let mut a = [fill; LANES];
+            a[..s.len()].copy_from_slice(s);
+            self.load(&a)
+        }
+
+        /// Stores lanes `..s.len()` (fewer than LANES) into `s`.
+        #[inline(always)]
+        fn store_partial(self, v: Self::V, s: &mut [f64]) {
+            let n = s.len();
+            s.copy_from_slice(&self.to_array(v)[..n]);
+        }
+    }
+
+    /// Plain scalar code: the fallback off x86-64, and the reference the tests compare the
+    /// x86 paths against.
+    #[cfg(any(test, not(target_arch = "x86_64")))]
+    pub(super) mod scalar {
+        use std::ops::{Add, Div, Mul, Sub};
+
+        use super::{Isa, LANES};
+
+        #[derive(Debug, Clone, Copy)]
+        pub(in crate::model) struct Scalar;
+
+        #[derive(Debug, Clone, Copy)]
+        pub(in crate::model) struct ScalarV([f64; LANES]);
+
+        macro_rules! scalar_op {
+            ($tr:ident, $f:ident, $op:tt) => {
+                impl $tr for ScalarV {
+                    type Output = ScalarV;
+                    #[inline(always)]
+                    fn $f(self, o: ScalarV) -> ScalarV {
+                        ScalarV(std::array::from_fn(|l| self.0[l] $op o.0[l]))
+                    }
+                }
+            };
+        }
+        scalar_op!(Add, add, +);
+        scalar_op!(Sub, sub, -);
+        scalar_op!(Mul, mul, *);
+        scalar_op!(Div, div, /);
+
+        impl Isa for Scalar {
+            type V = ScalarV;
+            type Mask = [bool; LANES];
+
+            #[inline(always)]
+            fn splat(self, v: f64) -> ScalarV {
+                ScalarV([v; LANES])
+            }
+            #[inline(always)]
+            fn load(self, a: &[f64; LANES]) -> ScalarV {
+                ScalarV(*a)
+            }
+            #[inline(always)]
+            fn store(self, v: ScalarV, a: &mut [f64; LANES]) {
+                *a = v.0;
+            }
+            #[inline(always)]
+            fn first(self, k: usize) -> [bool; LANES] {
+                std::array::from_fn(|l| l < k)
+            }
+            #[inline(always)]
+            fn select(self, m: [bool; LANES], a: ScalarV, b: ScalarV) -> ScalarV {
+                ScalarV(std::array::from_fn(|l| if m[l] { a.0[l] } else { b.0[l] }))
+            }
+            #[inline(always)]
+            fn min(self, acc: ScalarV, x: ScalarV) -> ScalarV {
+                ScalarV(std::array::from_fn(|l| {
+                    crate::model::min_nan_blind(acc.0[l], x.0[l])
+                }))
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    pub(super) mod x86 {
+        use std::arch::x86_64::*;
+        use std::ops::{Add, Div, Mul, Sub};
+
+        use super::{Isa, LANES};
+
+        /// Implements the four operators on a vector of `R` registers, one intrinsic per
+        /// register.
+        macro_rules! vector_ops {
+            ($v:ident, $add:ident, $sub:ident, $mul:ident, $div:ident) => {
+                vector_ops!(@one $v, Add, add, $add);
+                vector_ops!(@one $v, Sub, sub, $sub);
+                vector_ops!(@one $v, Mul, mul, $mul);
+                vector_ops!(@one $v, Div, div, $div);
+            };
+            (@one $v:ident, $tr:ident, $f:ident, $intr:ident) => {
+                impl $tr for $v {
+                    type Output = $v;
+                    #[inline(always)]
+                    fn $f(self, o: $v) -> $v {
+                        // SAFETY: a vector exists only if its token does, i.e. where the CPU
+                        // supports the instruction set.
+                        $v(std::array::from_fn(|r| unsafe { $intr(self.0[r], o.0[r]) }))
+                    }
+                }
+            };
+        }
+
+        /// SSE2: part of x86-64 itself, always there. Four xmm registers of two lanes.
+        #[derive(Debug, Clone, Copy)]
+        pub(in crate::model) struct Sse2;
+
+        #[derive(Debug, Clone, Copy)]
+        pub(in crate::model) struct Sse2V([__m128d; 4]);
+        vector_ops!(Sse2V, _mm_add_pd, _mm_sub_pd, _mm_mul_pd, _mm_div_pd);
+
+        impl Isa for Sse2 {
+            type V = Sse2V;
+            type Mask = Sse2V;
+
+            // SAFETY (every method): SSE2 is part of x86-64.
+            #[inline(always)]
+            fn splat(self, v: f64) -> Sse2V {
+                Sse2V([unsafe { _mm_set1_pd(v) }; 4])
+            }
+            #[inline(always)]
+            fn load(self, a: &[f64; LANES]) -> Sse2V {
+                // SAFETY: also, `a` holds 8 f64; register r reads a[2r..2r + 2].
+                Sse2V(std::array::from_fn(|r| unsafe {
+                    _mm_loadu_pd(a.as_ptr().add(2 * r))
+                }))
+            }
+            #[inline(always)]
+            fn store(self, v: Sse2V, a: &mut [f64; LANES]) {
+                for (r, &x) in v.0.iter().enumerate() {
+                    // SAFETY: also, `a` holds 8 f64; register r writes a[2r..2r + 2].
+                    unsafe { _mm_storeu_pd(a.as_mut_ptr().add(2 * r), x) };
+                }
+            }
+            #[inline(always)]
+            fn first(self, k: usize) -> Sse2V {
+                Sse2V(std::array::from_fn(|r| unsafe {
+                    let k = _mm_set1_pd(k as f64);
+                    let lane = _mm_setr_pd((2 * r) as f64, (2 * r + 1) as f64);
+                    _mm_cmplt_pd(lane, k)
+                }))
+            }
+            #[inline(always)]
+            fn select(self, m: Sse2V, a: Sse2V, b: Sse2V) -> Sse2V {
+                Sse2V(std::array::from_fn(|r| unsafe {
+                    _mm_or_pd(_mm_and_pd(m.0[r], a.0[r]), _mm_andnot_pd(m.0[r], b.0[r]))
+                }))
+            }
+            #[inline(always)]
+            fn min(self, acc: Sse2V, x: Sse2V) -> Sse2V {
+                Sse2V(std::array::from_fn(|r| unsafe {
+                    _mm_min_pd(x.0[r], acc.0[r])
+                }))
+            }
+            // SSE2 has no masked moves: per register, a full move, a low-half move or none.
+            // (The generic byte copy would call memcpy, which costs more than a short row.)
+            #[inline(always)]
+            fn load_partial(self, s: &[f64], fill: f64) -> Sse2V {
+                let k = s.len();
+                Sse2V(std::array::from_fn(|r| unsafe {
+                    let fill = _mm_set1_pd(fill);
+                    // SAFETY: also, each move reads only elements below k = s.len().
+                    if 2 * r + 1 < k {
+                        _mm_loadu_pd(s.as_ptr().add(2 * r))
+                    } else if 2 * r < k {
+                        _mm_loadl_pd(fill, s.as_ptr().add(2 * r))
+                    } else {
+                        fill
+                    }
+                }))
+            }
+            #[inline(always)]
+            fn store_partial(self, v: Sse2V, s: &mut [f64]) {
+                let k = s.len();
+                for (r, &x) in v.0.iter().enumerate() {
+                    // SAFETY: also, each move writes only elements below k = s.len().
+                    unsafe {
+                        if 2 * r + 1 < k {
+                            _mm_storeu_pd(s.as_mut_ptr().add(2 * r), x);
+                        } else if 2 * r < k {
+                            _mm_store_sd(s.as_mut_ptr().add(2 * r), x);
+                        }
+                    }
+                }
+            }
+        }
+
+        /// AVX: two ymm registers of four lanes. No FMA (a separate feature, never enabled).
+        #[derive(Debug, Clone, Copy)]
+        pub(in crate::model) struct Avx(());
+
+        impl Avx {
+            pub(in crate::model) fn detect() -> Option<Avx> {
+                is_x86_feature_detected!("avx").then_some(Avx(()))
+            }
+        }
+
+        #[derive(Debug, Clone, Copy)]
+        pub(in crate::model) struct AvxV([__m256d; 2]);
+        vector_ops!(
+            AvxV,
+            _mm256_add_pd,
+            _mm256_sub_pd,
+            _mm256_mul_pd,
+            _mm256_div_pd
+        );
+
+        impl Isa for Avx {
+            type V = AvxV;
+            type Mask = AvxV;
+
+            // SAFETY (every method): `self` proves the CPU has AVX.
+            #[inline(always)]
+            fn splat(self, v: f64) -> AvxV {
+                AvxV([unsafe { _mm256_set1_pd(v) }; 2])
+            }
+            #[inline(always)]
+            fn load(self, a: &[f64; LANES]) -> AvxV {
+                // SAFETY: also, `a` holds 8 f64; register r reads a[4r..4r + 4].
+                AvxV(std::array::from_fn(|r| unsafe {
+                    _mm256_loadu_pd(a.as_ptr().add(4 * r))
+                }))
+            }
+            #[inline(always)]
+            fn store(self, v: AvxV, a: &mut [f64; LANES]) {
+                for (r, &x) in v.0.iter().enumerate() {
+                    // SAFETY: also, `a` holds 8 f64; register r writes a[4r..4r + 4].
+                    unsafe { _mm256_storeu_pd(a.as_mut_ptr().add(4 * r), x) };
+                }
+            }
+            #[inline(always)]
+            fn first(self, k: usize) -> AvxV {
+                AvxV(std::array::from_fn(|r| unsafe {
+                    let b = (4 * r) as f64;
+                    let lane = _mm256_setr_pd(b, b + 1.0, b + 2.0, b + 3.0);
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(lane, _mm256_set1_pd(k as f64))
+                }))
+            }
+            #[inline(always)]
+            fn select(self, m: AvxV, a: AvxV, b: AvxV) -> AvxV {
+                AvxV(std::array::from_fn(|r| unsafe {
+                    _mm256_blendv_pd(b.0[r], a.0[r], m.0[r])
+                }))
+            }
+            #[inline(always)]
+            fn min(self, acc: AvxV, x: AvxV) -> AvxV {
+                AvxV(std::array::from_fn(|r| unsafe {
+                    _mm256_min_pd(x.0[r], acc.0[r])
+                }))
+            }
+            // `vmaskmovpd`: masked-off lanes are not accessed, so reading or writing past the
+            // end of `s` is fine; pointers past it are formed with `wrapping_add`.
+            #[inline(always)]
+            fn load_partial(self, s: &[f64], fill: f64) -> AvxV {
+                let m = self.first(s.len());
+                AvxV(std::array::from_fn(|r| unsafe {
+                    let m = _mm256_castpd_si256(m.0[r]);
+                    // SAFETY: also, the masked load reads only elements below s.len().
+                    let v = _mm256_maskload_pd(s.as_ptr().wrapping_add(4 * r), m);
+                    _mm256_blendv_pd(_mm256_set1_pd(fill), v, _mm256_castsi256_pd(m))
+                }))
+            }
+            #[inline(always)]
+            fn store_partial(self, v: AvxV, s: &mut [f64]) {
+                let m = self.first(s.len());
+                for r in 0..2 {
+                    // SAFETY: also, the masked store writes only elements below s.len().
+                    unsafe {
+                        let m = _mm256_castpd_si256(m.0[r]);
+                        _mm256_maskstore_pd(s.as_mut_ptr().wrapping_add(4 * r), m, v.0[r]);
+                    }
+                }
+            }
+        }
+
+        /// AVX-512F: one zmm register holds all eight lanes; masks are native, so the partial
+        /// group of a row is loaded and stored with masked moves.
+        #[derive(Debug, Clone, Copy)]
+        pub(in crate::model) struct Avx512(());
+
+        impl Avx512 {
+            pub(in crate::model) fn detect() -> Option<Avx512> {
+                is_x86_feature_detected!("avx512f").then_some(Avx512(()))
+            }
+        }
+
+        #[derive(Debug, Clone, Copy)]
+        pub(in crate::model) struct Avx512V([__m512d; 1]);
+        vector_ops!(
+            Avx512V,
+            _mm512_add_pd,
+            _mm512_sub_pd,
+            _mm512_mul_pd,
+            _mm512_div_pd
+        );
+
+        impl Isa for Avx512 {
+            type V = Avx512V;
+            type Mask = __mmask8;
+
+            // SAFETY (every method): `self` proves the CPU has AVX-512F.
+            #[inline(always)]
+            fn splat(self, v: f64) -> Avx512V {
+                Avx512V([unsafe { _mm512_set1_pd(v) }])
+            }
+            #[inline(always)]
+            fn load(self, a: &[f64; LANES]) -> Avx512V {
+                // SAFETY: also, `a` holds 8 f64.
+                Avx512V([unsafe { _mm512_loadu_pd(a.as_ptr()) }])
+            }
+            #[inline(always)]
+            fn store(self, v: Avx512V, a: &mut [f64; LANES]) {
+                // SAFETY: also, `a` holds 8 f64.
+                unsafe { _mm512_storeu_pd(a.as_mut_ptr(), v.0[0]) }
+            }
+            #[inline(always)]
+            fn first(self, k: usize) -> __mmask8 {
+                debug_assert!(k < LANES);
+                ((1u32 << k) - 1) as __mmask8
+            }
+            #[inline(always)]
+            fn select(self, m: __mmask8, a: Avx512V, b: Avx512V) -> Avx512V {
+                Avx512V([unsafe { _mm512_mask_blend_pd(m, b.0[0], a.0[0]) }])
+            }
+            #[inline(always)]
+            fn min(self, acc: Avx512V, x: Avx512V) -> Avx512V {
+                Avx512V([unsafe { _mm512_min_pd(x.0[0], acc.0[0]) }])
+            }
+            #[inline(always)]
+            fn load_partial(self, s: &[f64], fill: f64) -> Avx512V {
+                let m = self.first(s.len());
+                // SAFETY: also, the masked load touches only s[..s.len()].
+                Avx512V([unsafe { _mm512_mask_loadu_pd(_mm512_set1_pd(fill), m, s.as_ptr()) }])
+            }
+            #[inline(always)]
+            fn store_partial(self, v: Avx512V, s: &mut [f64]) {
+                let m = self.first(s.len());
+                // SAFETY: also, the masked store touches only s[..s.len()].
+                unsafe { _mm512_mask_storeu_pd(s.as_mut_ptr(), m, v.0[0]) }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// splitmix64: a tiny deterministic generator, enough for test configurations.
+    struct Rng(u64);
+
+    impl Rng {
+        fn unit(&mut self) -> f64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        }
+
+        fn range(&mut self, lo: f64, hi: f64) -> f64 {
+            lo + (hi - lo) * self.unit()
+        }
+    }
+
+    /// Random swarms of the given sizes and random gains, radii and obstacles. Positions are
+    /// uniform in a box of side `side`: a small side packs them, so some pairs are close to
+    /// (or inside) contact and the values span many orders of magnitude.
+    fn random_case(
+        rng: &mut Rng,
+        counts: &[usize],
+        obstacles: usize,
+        side: f64,
+    ) -> (Model, Vec<SwarmPositions>) {
+        let swarms = counts
+            .iter()
+            .map(|&count| SwarmParams {
+                count,
+                radius: rng.range(0.05, 0.8),
+                target: Vector2::new(rng.range(-50.0, 150.0), rng.range(-50.0, 150.0)),
+                target_radius: 0.5,
+                gains: Gains {
+                    alpha: rng.range(0.0, 60.0),
+                    beta: rng.range(0.0, 20.0),
+                    gamma: rng.range(0.0, 1.0),
+                    lambda: rng.range(0.0, 20.0),
+                    eta: rng.range(0.0, 20.0),
+                    mu: 0.001,
+                    phi: 0.001,
+                },
+            })
+            .collect();
+        let obstacles = (0..obstacles)
+            .map(|_| Obstacle {
+                center: Vector2::new(rng.range(0.0, side), rng.range(0.0, side)),
+                radius: rng.range(0.1, 3.0),
+            })
+            .collect();
+        let all = counts
+            .iter()
+            .map(|&n| SwarmPositions {
+                xs: (0..n).map(|_| rng.range(0.0, side)).collect(),
+                ys: (0..n).map(|_| rng.range(0.0, side)).collect(),
+            })
+            .collect();
+        (Model::new(swarms, obstacles), all)
+    }
+
+    /// `eval_swarm` of swarm `p` on every instruction set this CPU has, plain scalar first.
+    fn every_path(
+        model: &Model,
+        p: usize,
+        all: &[SwarmPositions],
+        centres: &[SwarmCentre],
+    ) -> Vec<(&'static str, SwarmEval, SwarmPositions)> {
+        let mut out = Vec::new();
+        let mut run = |name, f: &mut dyn FnMut(&mut SwarmPositions) -> SwarmEval| {
+            // A stale, wrong-sized gradient buffer: eval_swarm must overwrite it fully.
+            let mut grad = SwarmPositions {
+                xs: vec![f64::NAN; 3],
+                ys: vec![1.0; 3],
+            };
+            let e = f(&mut grad);
+            out.push((name, e, grad));
+        };
+        run("scalar", &mut |g| {
+            model.eval_swarm_with(lanes::scalar::Scalar, p, all, centres, g)
+        });
+        #[cfg(target_arch = "x86_64")]
+        {
+            use lanes::x86::{Avx, Avx512, Sse2};
+            run("sse2", &mut |g| {
+                model.eval_swarm_with(Sse2, p, all, centres, g)
+            });
+            if let Some(isa) = Avx::detect() {
+                // SAFETY: the token proves AVX.
+                run("avx", &mut |g| unsafe {
+                    model.eval_swarm_avx(isa, p, all, centres, g)
+                });
+            }
+            if let Some(isa) = Avx512::detect() {
+                // SAFETY: the token proves AVX-512F.
+                run("avx512", &mut |g| unsafe {
+                    model.eval_swarm_avx512(isa, p, all, centres, g)
+                });
+            }
+        }
+        run("dispatch", &mut |g| model.eval_swarm(p, all, centres, g));
+        out
+    }
+
+    fn bits(v: &[f64]) -> Vec<u64> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// The core promise: every instruction-set path gives the same bits — gradient, S, T and
+    /// the three minima — on random configurations whose swarm sizes are not multiples of the
+    /// eight lanes (partial groups, one-individual swarms, rows shorter than a group).
+    #[test]
+    fn every_instruction_set_gives_the_same_bits() {
+        let sizes = [1, 2, 3, 5, 7, 8, 9, 15, 16, 17, 23, 31, 33, 64, 100];
+        let mut rng = Rng(0x5eed);
+        let mut paths_seen = std::collections::BTreeSet::new();
+        let mut cases = 0;
+        for round in 0..120 {
+            let k = 1 + round % 3;
+            let counts: Vec<usize> = (0..k)
+                .map(|_| sizes[(rng.unit() * sizes.len() as f64) as usize])
+                .collect();
+            // Loose, packed (near contact) and overlapping (outside D: the bits must agree
+            // there too, the monitor reports those values).
+            let side = [200.0, 20.0, 3.0][round % 3];
+            let (model, all) = random_case(&mut rng, &counts, round % 4, side);
+            let centres = model.centres(&all);
+            for p in 0..k {
+                let results = every_path(&model, p, &all, &centres);
+                let (_, e0, g0) = &results[0];
+                assert_eq!(g0.len(), counts[p]);
+                for (name, e, g) in &results[1..] {
+                    paths_seen.insert(*name);
+                    let what = format!("{name} vs scalar, swarm {p} of sizes {counts:?}");
+                    assert_eq!(bits(&g.xs), bits(&g0.xs), "grad x: {what}");
+                    assert_eq!(bits(&g.ys), bits(&g0.ys), "grad y: {what}");
+                    let scalars = |e: &SwarmEval| {
+                        bits(&[
+                            e.centroid.x,
+                            e.centroid.y,
+                            e.t,
+                            e.s,
+                            e.min_q,
+                            e.min_w,
+                            e.min_o,
+                        ])
+                    };
+                    assert_eq!(scalars(e), scalars(e0), "S, T, minima: {what}");
+                }
+                cases += 1;
+            }
+        }
+        eprintln!("compared {cases} swarm evaluations on paths {paths_seen:?}");
+        #[cfg(target_arch = "x86_64")]
+        {
+            assert!(paths_seen.contains("sse2"));
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                assert!(paths_seen.contains("avx512"));
+            }
+        }
+    }
+
+    /// The pair loops (symmetry, lanes, masked tails) against DESIGN §1 written out directly,
+    /// over ordered pairs with no tricks.
+    #[test]
+    fn pair_loops_match_the_formula() {
+        let mut rng = Rng(7);
+        for round in 0..40 {
+            let counts: Vec<usize> = (0..1 + round % 3)
+                .map(|_| 1 + (rng.unit() * 40.0) as usize)
+                .collect();
+            let (model, all) = random_case(&mut rng, &counts, round % 3, 150.0);
+            let centres = model.centres(&all);
+            for (p, pos) in all.iter().enumerate() {
+                let sp = &model.swarms[p];
+                let g = sp.gains;
+                let (c, t_p) = (centres[p].centroid, centres[p].t);
+                let n = pos.len();
+                let mut s = 0.0;
+                let mut grad = vec![Vector2::zeros(); n];
+                let (mut min_q, mut min_w, mut min_o) =
+                    (f64::INFINITY, f64::INFINITY, f64::INFINITY);
+                for (m, gm) in grad.iter_mut().enumerate() {
+                    let pm = pos.point(m);
+                    s += g.gamma * 0.5 * (pm.coords - c).norm_squared();
+                    for j in (0..n).filter(|&j| j != m) {
+                        let q = half_gap(pm, pos.point(j), 2.0 * sp.radius);
+                        s += g.beta / q;
+                        min_q = min_q.min(q);
+                        *gm -= 2.0 * g.beta * t_p * (pm - pos.point(j)) / (q * q);
+                    }
+                    for (l, other) in all.iter().enumerate().filter(|&(l, _)| l != p) {
+                        let rl = model.swarms[l].radius;
+                        let coef = g.lambda * t_p + model.swarms[l].gains.lambda * centres[l].t;
+                        for j in 0..other.len() {
+                            let w = half_gap(pm, other.point(j), sp.radius + rl);
+                            s += g.lambda / w;
+                            min_w = min_w.min(w);
+                            *gm -= coef * (pm - other.point(j)) / (w * w);
+                        }
+                    }
+                    for ob in &model.obstacles {
+                        let o = half_gap(pm, Point2::from(ob.center), sp.radius + ob.radius);
+                        s += g.eta / o;
+                        min_o = min_o.min(o);
+                        *gm -= g.eta * t_p * (pm.coords - ob.center) / (o * o);
+                    }
+                }
+                for (m, gm) in grad.iter_mut().enumerate() {
+                    *gm += (g.alpha + s) * (c - sp.target) / n as f64
+                        + g.gamma * t_p * (pos.vector(m) - c);
+                }
+
+                let mut out = SwarmPositions::default();
+                let e = model.eval_swarm(p, &all, &centres, &mut out);
+                let close =
+                    |a: f64, b: f64| (a - b).abs() <= 1e-10 * a.abs().max(b.abs()).max(1e-3);
+                assert!(close(e.s, s), "S {} vs {}", e.s, s);
+                assert_eq!((e.min_q, e.min_w, e.min_o), (min_q, min_w, min_o));
+                let scale = grad.iter().map(|v| v.norm()).fold(1e-3, f64::max);
+                for (m, gm) in grad.iter().enumerate() {
+                    let d = (out.vector(m) - gm).norm();
+                    assert!(d <= 1e-10 * scale, "grad {m}: {} vs {gm}", out.vector(m));
+                }
+            }
+        }
+    }
 }

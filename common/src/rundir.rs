@@ -665,7 +665,10 @@ mod tests {
         // A leap day and the epoch.
         let leap = std::time::UNIX_EPOCH + std::time::Duration::from_secs(951_782_400);
         assert_eq!(utc_timestamp(leap, true), "2000-02-29T00:00:00Z");
-        assert_eq!(utc_timestamp(std::time::UNIX_EPOCH, true), "1970-01-01T00:00:00Z");
+        assert_eq!(
+            utc_timestamp(std::time::UNIX_EPOCH, true),
+            "1970-01-01T00:00:00Z"
+        );
     }
 
     #[test]

@@ -3,6 +3,8 @@
 //! the agents' numbers), writes the run directory's logs, reports violations, and tells the
 //! world how far it has logged so the agents never run more than a window ahead of it.
 
+mod plot;
+
 use std::path::PathBuf;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -23,15 +25,19 @@ use serde_json::json;
 #[command(
     name = "lbcs-monitor",
     version,
-    about = "Logs L(x) and checks the collision sets of a distributed lbcs run (spawned by lbcs-world)"
+    about = "Logs L(x) and checks the collision sets of a distributed lbcs run (spawned by lbcs-world)",
+    subcommand_negates_reqs = true,
+    args_conflicts_with_subcommands = true
 )]
 struct Cli {
+    #[command(subcommand)]
+    command: Option<Sub>,
     /// Run id (lbcs-world prints it; it selects the run's iceoryx2 domain).
-    #[arg(long)]
-    run: String,
+    #[arg(long, required = true)]
+    run: Option<String>,
     /// Run directory to write.
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, required = true)]
+    out: Option<PathBuf>,
     /// How long to wait for the run's world to answer, in milliseconds.
     #[arg(long, default_value_t = 10_000)]
     join_timeout_ms: u64,
@@ -41,23 +47,46 @@ struct Cli {
     quiet: u8,
 }
 
+#[derive(clap::Subcommand, Debug)]
+enum Sub {
+    /// Redraw the plots of a run directory from its files alone.
+    Plot {
+        /// The run directory.
+        dir: PathBuf,
+    },
+}
+
 fn main() {
     let cli = Cli::parse();
     lbcs::cli::init_logging(cli.verbose, cli.quiet);
-    lbcs::cli::exit_with(run(&cli));
+    let result = match (&cli.command, &cli.run, &cli.out) {
+        (Some(Sub::Plot { dir }), _, _) => plot::render(dir).map(|files| {
+            lbcs::cli::print_stdout(&format!(
+                "wrote {} in {}\n",
+                files.join(", "),
+                dir.display()
+            ));
+            exit::OK
+        }),
+        (None, Some(run_id), Some(out)) => run(run_id, out, cli.join_timeout_ms),
+        _ => Err(Failure::bad_input(
+            "error: give --run and --out, or the `plot` subcommand",
+        )),
+    };
+    lbcs::cli::exit_with(result);
 }
 
 type StateSub = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>;
 
-fn run(cli: &Cli) -> CommandResult {
-    ipc::validate_run_id(&cli.run)?;
-    let cfg = ipc::config_for(&cli.run)?;
+fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResult {
+    ipc::validate_run_id(run_id)?;
+    let cfg = ipc::config_for(run_id)?;
     let node = ipc::node(&cfg, ipc::MONITOR_NODE)?;
     let (mut world, r) = join::join(
         &node,
         &cfg,
-        &cli.run,
-        Duration::from_millis(cli.join_timeout_ms),
+        run_id,
+        Duration::from_millis(join_timeout_ms),
         None,
     )?;
     let swarms = r.model.swarm_count();
@@ -87,7 +116,7 @@ fn run(cli: &Cli) -> CommandResult {
     let inbox = ipc::Inbox::new(&own_events)?;
     let guard = inbox.attach()?;
 
-    let mut log = RunLog::create(&cli.out, &r)?;
+    let mut log = RunLog::create(out, &r)?;
     let method = r.scenario.time.integrator;
     let dt = r.scenario.time.dt;
     let per = integrate::rounds_per_step(method);
@@ -210,8 +239,11 @@ fn run(cli: &Cli) -> CommandResult {
         restarts: u64::from(clock.restarts),
         faults: u64::from(clock.faults),
     })?;
-    write_json(&cli.out.join("summary.json"), &summary)?;
+    write_json(&out.join("summary.json"), &summary)?;
     drop(services);
+    if let Err(f) = plot::render(out) {
+        tracing::warn!("{}", f.message);
+    }
     Ok(if terminated {
         exit::INTERRUPTED
     } else {

@@ -35,3 +35,36 @@ fn every_example_scenario_checks() {
         "expected the paper, three-swarm and four-swarm scenarios, found {seen}"
     );
 }
+
+/// The plots exist after `reference` and `lbcs-monitor plot` redraws them from the files alone.
+#[test]
+fn runs_leave_plots_that_can_be_redrawn() {
+    let scratch = lbcs_tests::Scratch::new("plots");
+    let out = scratch.join("run");
+    let o = output(world(&[
+        "reference",
+        "--t-end",
+        "120",
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    assert_eq!(o.status.code(), Some(1), "t = 120 is too early to arrive");
+    let pngs = ["lyapunov.png", "velocities.png", "positions.png"];
+    for p in pngs {
+        let bytes = std::fs::read(out.join(p)).unwrap_or_else(|e| panic!("{p}: {e}"));
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{p} is a PNG");
+        assert!(
+            bytes.len() > 20_000,
+            "{p} has content ({} bytes)",
+            bytes.len()
+        );
+        std::fs::remove_file(out.join(p)).unwrap();
+    }
+    let mut plot = std::process::Command::new(lbcs_tests::bin("lbcs-monitor"));
+    plot.arg("plot").arg(&out);
+    let o = output(plot);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for p in pngs {
+        assert!(out.join(p).exists(), "{p} redrawn");
+    }
+}

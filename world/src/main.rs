@@ -121,17 +121,20 @@ fn main() {
 fn dispatch(command: Command) -> CommandResult {
     match command {
         Command::Scenario => {
-            print!("{}", scenario::PAPER_TOML);
+            lbcs::cli::print_stdout(scenario::PAPER_TOML);
             Ok(exit::OK)
         }
         Command::Check { scenario: path } => {
             let r = scenario::load(Some(&path), &Overrides::default())?;
-            println!("{}", report::describe(&r, &path.display().to_string()));
+            lbcs::cli::print_stdout(&format!(
+                "{}\n",
+                report::describe(&r, &path.display().to_string())
+            ));
             Ok(exit::OK)
         }
         Command::Eval { scenario: path } => {
             let r = scenario::load(path.as_deref(), &Overrides::default())?;
-            println!("{}", report::eval_json(&r));
+            lbcs::cli::print_stdout(&format!("{}\n", report::eval_json(&r)));
             Ok(exit::OK)
         }
         Command::Run {
@@ -157,6 +160,7 @@ fn dispatch(command: Command) -> CommandResult {
             }
             let out = args.out_dir(&r);
             let summary = reference::run(&r, &out)?;
+            report::draw_plots(&out);
             report::print_summary(&summary, &out, args.json);
             Ok(summary.verdict.exit_code())
         }

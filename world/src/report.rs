@@ -6,6 +6,29 @@ use lbcs::rundir::{Summary, Verdict};
 use lbcs::scenario::{Integrator, Resolved};
 use serde_json::json;
 
+/// Draws the run directory's plots with `lbcs-monitor plot` (the monitor owns the plotting);
+/// a missing monitor binary costs the pictures, not the run.
+pub fn draw_plots(dir: &Path) {
+    let monitor = std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(|d| d.join("lbcs-monitor")))
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| "lbcs-monitor".into());
+    match std::process::Command::new(&monitor)
+        .arg("plot")
+        .arg(dir)
+        .stdout(std::process::Stdio::null())
+        .status()
+    {
+        Ok(s) if s.success() => {}
+        Ok(s) => tracing::warn!(
+            "plotting failed ({s}); redraw with `lbcs-monitor plot {}`",
+            dir.display()
+        ),
+        Err(e) => tracing::warn!("cannot run `{}` to draw the plots: {e}", monitor.display()),
+    }
+}
+
 /// One paragraph on what a valid scenario describes (`check`).
 pub fn describe(r: &Resolved, label: &str) -> String {
     let s = &r.scenario;
@@ -69,7 +92,10 @@ pub fn eval_json(r: &Resolved) -> String {
 /// The end-of-run summary: human text on stdout, or `summary.json` with `--json`.
 pub fn print_summary(s: &Summary, dir: &Path, json: bool) {
     if json {
-        println!("{}", serde_json::to_string_pretty(s).unwrap_or_default());
+        lbcs::cli::print_stdout(&format!(
+            "{}\n",
+            serde_json::to_string_pretty(s).unwrap_or_default()
+        ));
         return;
     }
     let verdict = match s.verdict {
@@ -122,5 +148,5 @@ pub fn print_summary(s: &Summary, dir: &Path, json: bool) {
         s.violations,
         dir.display()
     ));
-    println!("{out}");
+    lbcs::cli::print_stdout(&format!("{out}\n"));
 }

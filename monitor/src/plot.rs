@@ -1,0 +1,544 @@
+//! The pictures of a run directory, drawn from its files alone (`scenario.toml` and the CSV
+//! logs), so `lbcs-monitor plot RUN_DIR` can redraw them any time:
+//! `lyapunov.png` (paper Fig. 4), `velocities.png` (Fig. 5), `positions.png` (Figs. 3, 6).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use lbcs::error::Failure;
+use lbcs::scenario::{self, Overrides, Resolved};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+const SWARM_COLOURS: [RGBColor; 8] = [
+    RGBColor(214, 39, 40),
+    RGBColor(31, 119, 180),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(23, 190, 207),
+    RGBColor(227, 119, 194),
+    RGBColor(140, 86, 75),
+];
+const VIOLATION: RGBColor = RGBColor(200, 0, 0);
+const FONT: &str = "sans-serif";
+
+fn colour(k: usize) -> RGBColor {
+    SWARM_COLOURS[k % SWARM_COLOURS.len()]
+}
+
+fn plot_err(what: &str, e: impl std::fmt::Display) -> Failure {
+    Failure::runtime(format!("cannot draw {what}: {e}"))
+}
+
+/// One logged trajectory step: its time and, per swarm, (x, y, speed) of each individual.
+type Snapshot = (f64, Vec<Vec<(f64, f64, f64)>>);
+
+/// A violation from `events.jsonl`: step, t and the individuals as (swarm index, id).
+struct Violation {
+    step: u64,
+    t: f64,
+    who: Vec<(usize, usize)>,
+}
+
+/// The run's data as the plots need it.
+struct RunData {
+    resolved: Resolved,
+    names: Vec<String>,
+    /// (t, L) per logged step.
+    lyapunov: Vec<(f64, f64)>,
+    trajectory: BTreeMap<u64, Snapshot>,
+    violations: Vec<Violation>,
+}
+
+fn read_csv(dir: &Path, name: &str) -> Result<Vec<csv::StringRecord>, Failure> {
+    let path = dir.join(name);
+    let mut rd = csv::Reader::from_path(&path)
+        .map_err(|e| Failure::bad_input(format!("error: cannot read `{}`: {e}", path.display())))?;
+    rd.records().collect::<Result<Vec<_>, _>>().map_err(|e| {
+        Failure::bad_input(format!(
+            "error: `{}` is not a valid log: {e}",
+            path.display()
+        ))
+    })
+}
+
+fn field<T: std::str::FromStr>(
+    rec: &csv::StringRecord,
+    i: usize,
+    file: &str,
+) -> Result<T, Failure> {
+    rec.get(i).and_then(|s| s.parse().ok()).ok_or_else(|| {
+        Failure::bad_input(format!(
+            "error: `{file}`: bad value in column {i} of row {:?}",
+            rec
+        ))
+    })
+}
+
+fn load(dir: &Path) -> Result<RunData, Failure> {
+    let scenario_path = dir.join("scenario.toml");
+    let resolved = scenario::load(Some(&scenario_path), &Overrides::default())?;
+    let names: Vec<String> = resolved
+        .scenario
+        .swarm
+        .iter()
+        .map(|s| s.name.clone())
+        .collect();
+    let index = |n: &str| names.iter().position(|x| x == n);
+    let mut lyapunov = Vec::new();
+    for rec in read_csv(dir, "lyapunov.csv")? {
+        lyapunov.push((
+            field(&rec, 1, "lyapunov.csv")?,
+            field(&rec, 2, "lyapunov.csv")?,
+        ));
+    }
+    let mut trajectory: BTreeMap<u64, Snapshot> = BTreeMap::new();
+    for rec in read_csv(dir, "trajectory.csv")? {
+        let step: u64 = field(&rec, 0, "trajectory.csv")?;
+        let t: f64 = field(&rec, 1, "trajectory.csv")?;
+        let k = rec.get(2).and_then(index).ok_or_else(|| {
+            Failure::bad_input(format!(
+                "error: `trajectory.csv` names an unknown swarm in {rec:?}"
+            ))
+        })?;
+        let (x, y, vx, vy): (f64, f64, f64, f64) = (
+            field(&rec, 4, "trajectory.csv")?,
+            field(&rec, 5, "trajectory.csv")?,
+            field(&rec, 6, "trajectory.csv")?,
+            field(&rec, 7, "trajectory.csv")?,
+        );
+        let entry = trajectory
+            .entry(step)
+            .or_insert_with(|| (t, vec![Vec::new(); names.len()]));
+        entry.1[k].push((x, y, vx.hypot(vy)));
+    }
+    let mut violations = Vec::new();
+    if let Ok(text) = std::fs::read_to_string(dir.join("events.jsonl")) {
+        for line in text.lines() {
+            let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+                continue;
+            };
+            if v["kind"] != "violation" {
+                continue;
+            }
+            let who = v["individuals"]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|i| {
+                            Some((index(i["swarm"].as_str()?)?, i["id"].as_u64()? as usize))
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            violations.push(Violation {
+                step: v["step"].as_u64().unwrap_or(0),
+                t: v["t"].as_f64().unwrap_or(0.0),
+                who,
+            });
+        }
+    }
+    Ok(RunData {
+        resolved,
+        names,
+        lyapunov,
+        trajectory,
+        violations,
+    })
+}
+
+fn register_font() {
+    // Registering twice is harmless; the font ships inside the binary, so plots never depend
+    // on what fonts a machine has.
+    let _ = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
+    let _ = plotters::style::register_font(FONT, FontStyle::Bold, dejavu::sans::bold());
+}
+
+/// Draws the three plots of the run directory `dir`.
+pub fn render(dir: &Path) -> Result<Vec<String>, Failure> {
+    register_font();
+    let data = load(dir)?;
+    let mut written = Vec::new();
+    let path = dir.join("lyapunov.png");
+    lyapunov_plot(
+        &BitMapBackend::new(&path, (1200, 900)).into_drawing_area(),
+        &data,
+    )
+    .map_err(|e| plot_err("lyapunov.png", e))?;
+    written.push("lyapunov.png".to_string());
+    let path = dir.join("velocities.png");
+    velocity_plot(
+        &BitMapBackend::new(&path, (1200, 650)).into_drawing_area(),
+        &data,
+    )
+    .map_err(|e| plot_err("velocities.png", e))?;
+    written.push("velocities.png".to_string());
+    let snapshots = snapshot_steps(&data);
+    let cols = if snapshots.len() > 2 {
+        2
+    } else {
+        snapshots.len().max(1)
+    };
+    let rows = snapshots.len().div_ceil(cols).max(1);
+    let path = dir.join("positions.png");
+    positions_plot(
+        &BitMapBackend::new(&path, (700 * cols as u32, 700 * rows as u32)).into_drawing_area(),
+        &data,
+        &snapshots,
+        cols,
+    )
+    .map_err(|e| plot_err("positions.png", e))?;
+    written.push("positions.png".to_string());
+    Ok(written)
+}
+
+type DrawResult = Result<(), Box<dyn std::error::Error>>;
+
+fn lyapunov_plot(root: &DrawingArea<BitMapBackend, Shift>, d: &RunData) -> DrawResult {
+    root.fill(&WHITE)?;
+    let (upper, lower) = root.split_vertically(450);
+    let t_max = d.lyapunov.last().map_or(1.0, |p| p.0).max(1e-9);
+    let l_max = d
+        .lyapunov
+        .iter()
+        .map(|p| p.1)
+        .filter(|l| l.is_finite())
+        .fold(0.0, f64::max)
+        * 1.05;
+    let positive: Vec<f64> = d
+        .lyapunov
+        .iter()
+        .map(|p| p.1)
+        .filter(|l| l.is_finite() && *l > 0.0)
+        .collect();
+    let l_min_pos = positive.iter().copied().fold(f64::INFINITY, f64::min);
+    let title = format!("Lyapunov function L(t) — {}", d.resolved.scenario.name);
+
+    let mut lin = ChartBuilder::on(&upper)
+        .caption(format!("{title} (linear)"), (FONT, 24))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(90)
+        .build_cartesian_2d(0.0..t_max, 0.0..l_max.max(1e-12))?;
+    lin.configure_mesh()
+        .x_desc("t")
+        .y_desc("L(x)")
+        .y_label_formatter(&|v| format!("{v:.2e}"))
+        .label_style((FONT, 16))
+        .draw()?;
+    let finite: Vec<(f64, f64)> = d
+        .lyapunov
+        .iter()
+        .copied()
+        .filter(|p| p.1.is_finite())
+        .collect();
+    lin.draw_series(LineSeries::new(
+        finite.iter().copied(),
+        BLUE.stroke_width(2),
+    ))?
+    .label("L(x(t))")
+    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+    draw_violation_lines(&mut lin, d, 0.0, l_max)?;
+    lin.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font((FONT, 16))
+        .draw()?;
+
+    if positive.is_empty() {
+        return Ok(());
+    }
+    let (lo, hi) = (l_min_pos * 0.5, l_max.max(l_min_pos * 2.0));
+    let mut log = ChartBuilder::on(&lower)
+        .caption(format!("{title} (log scale)"), (FONT, 24))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(90)
+        .build_cartesian_2d(0.0..t_max, (lo..hi).log_scale())?;
+    log.configure_mesh()
+        .x_desc("t")
+        .y_desc("L(x)")
+        .y_label_formatter(&|v| format!("{v:.0e}"))
+        .label_style((FONT, 16))
+        .draw()?;
+    log.draw_series(LineSeries::new(
+        finite.iter().copied().filter(|p| p.1 > 0.0),
+        BLUE.stroke_width(2),
+    ))?
+    .label("L(x(t))")
+    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+    draw_violation_lines(&mut log, d, lo, hi)?;
+    log.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font((FONT, 16))
+        .draw()?;
+    Ok(())
+}
+
+fn draw_violation_lines<'a, Y>(
+    chart: &mut ChartContext<
+        'a,
+        BitMapBackend<'a>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, Y>,
+    >,
+    d: &RunData,
+    lo: f64,
+    hi: f64,
+) -> DrawResult
+where
+    Y: Ranged<ValueType = f64>,
+{
+    let mut first = true;
+    for Violation { t, .. } in &d.violations {
+        let series = chart.draw_series(std::iter::once(PathElement::new(
+            vec![(*t, lo), (*t, hi)],
+            VIOLATION.stroke_width(2),
+        )))?;
+        if first {
+            series
+                .label(format!("violation (first at t = {t})"))
+                .legend(|(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], VIOLATION.stroke_width(2))
+                });
+            first = false;
+        }
+    }
+    Ok(())
+}
+
+fn velocity_plot(root: &DrawingArea<BitMapBackend, Shift>, d: &RunData) -> DrawResult {
+    root.fill(&WHITE)?;
+    let t_max = d.trajectory.values().last().map_or(1.0, |v| v.0).max(1e-9);
+    let v_max = d
+        .trajectory
+        .values()
+        .flat_map(|(_, sw)| sw.iter().flatten().map(|p| p.2))
+        .filter(|v| v.is_finite())
+        .fold(0.0, f64::max)
+        .max(1e-12)
+        * 1.05;
+    let mut chart = ChartBuilder::on(root)
+        .caption(
+            format!("Speed of every individual — {}", d.resolved.scenario.name),
+            (FONT, 24),
+        )
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0.0..t_max, 0.0..v_max)?;
+    chart
+        .configure_mesh()
+        .x_desc("t")
+        .y_desc("|v| = sqrt(vx² + vy²)")
+        .label_style((FONT, 16))
+        .draw()?;
+    for (k, name) in d.names.iter().enumerate() {
+        let c = colour(k);
+        let n = d.resolved.scenario.swarm[k].count;
+        for i in 0..n {
+            let pts = d
+                .trajectory
+                .values()
+                .filter_map(|(t, sw)| sw[k].get(i).map(|p| (*t, p.2)))
+                .filter(|p| p.1.is_finite());
+            let s = chart.draw_series(LineSeries::new(pts, c.mix(0.8).stroke_width(1)))?;
+            if i == 0 {
+                s.label(format!("swarm {name} ({n})"))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
+                    });
+            }
+        }
+    }
+    draw_violation_lines(&mut chart, d, 0.0, v_max)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font((FONT, 16))
+        .draw()?;
+    Ok(())
+}
+
+/// Trajectory steps nearest to the snapshot times (DESIGN §2: 0, 22, 113 and the end).
+fn snapshot_steps(d: &RunData) -> Vec<u64> {
+    let t_last = d.trajectory.values().last().map_or(0.0, |v| v.0);
+    let wanted = [0.0, 22.0, 113.0, t_last];
+    let mut steps: Vec<u64> = Vec::new();
+    for t in wanted {
+        if t > t_last {
+            continue;
+        }
+        let best = d
+            .trajectory
+            .iter()
+            .min_by(|a, b| (a.1.0 - t).abs().total_cmp(&(b.1.0 - t).abs()))
+            .map(|(s, _)| *s);
+        if let Some(s) = best
+            && !steps.contains(&s)
+        {
+            steps.push(s);
+        }
+    }
+    steps
+}
+
+fn disk(cx: f64, cy: f64, r: f64) -> Vec<(f64, f64)> {
+    (0..32)
+        .map(|i| {
+            let a = i as f64 / 32.0 * std::f64::consts::TAU;
+            (cx + r * a.cos(), cy + r * a.sin())
+        })
+        .collect()
+}
+
+fn positions_plot(
+    root: &DrawingArea<BitMapBackend, Shift>,
+    d: &RunData,
+    steps: &[u64],
+    cols: usize,
+) -> DrawResult {
+    root.fill(&WHITE)?;
+    let sc = &d.resolved.scenario;
+    // One square view for every panel, so sizes and distances compare across them.
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    let mut grow = |x: f64, y: f64, r: f64| {
+        if x.is_finite() && y.is_finite() {
+            x0 = x0.min(x - r);
+            x1 = x1.max(x + r);
+            y0 = y0.min(y - r);
+            y1 = y1.max(y + r);
+        }
+    };
+    for (_, sw) in d.trajectory.values() {
+        for p in sw.iter().flatten() {
+            grow(p.0, p.1, 0.5);
+        }
+    }
+    for s in &sc.swarm {
+        grow(s.target.center[0], s.target.center[1], s.target.radius);
+    }
+    for o in &sc.obstacle {
+        grow(o.center[0], o.center[1], o.radius);
+    }
+    let half = ((x1 - x0).max(y1 - y0) / 2.0 + 2.0).max(1.0);
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let (xr, yr) = ((cx - half)..(cx + half), (cy - half)..(cy + half));
+
+    let rows = steps.len().div_ceil(cols).max(1);
+    let panels = root.split_evenly((rows, cols));
+    let first_violation = d.violations.first();
+    for (panel, step) in panels.iter().zip(steps) {
+        let (t, _) = &d.trajectory[step];
+        let mut chart = ChartBuilder::on(panel)
+            .caption(format!("{} at t = {t}", sc.name), (FONT, 22))
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(xr.clone(), yr.clone())?;
+        chart
+            .configure_mesh()
+            .x_desc("x")
+            .y_desc("y")
+            .label_style((FONT, 14))
+            .draw()?;
+        for (o, ob) in sc.obstacle.iter().enumerate() {
+            let s = chart.draw_series(std::iter::once(Polygon::new(
+                disk(ob.center[0], ob.center[1], ob.radius),
+                RGBColor(120, 120, 120).filled(),
+            )))?;
+            if o == 0 {
+                s.label("obstacle").legend(|(x, y)| {
+                    Rectangle::new(
+                        [(x, y - 5), (x + 14, y + 5)],
+                        RGBColor(120, 120, 120).filled(),
+                    )
+                });
+            }
+        }
+        for (k, sw) in sc.swarm.iter().enumerate() {
+            let c = colour(k);
+            // Paths so far.
+            for i in 0..sw.count {
+                let path = d
+                    .trajectory
+                    .range(..=step)
+                    .filter_map(|(_, (_, s))| s[k].get(i).map(|p| (p.0, p.1)));
+                chart.draw_series(LineSeries::new(path, c.mix(0.35).stroke_width(1)))?;
+            }
+            // Target disk and its centre.
+            let (gx, gy) = (sw.target.center[0], sw.target.center[1]);
+            chart.draw_series(std::iter::once(Polygon::new(
+                disk(gx, gy, sw.target.radius),
+                c.mix(0.15).filled(),
+            )))?;
+            chart.draw_series(std::iter::once(Cross::new((gx, gy), 7, c.stroke_width(2))))?;
+            // Individuals as disks of their true radius, and the centroid.
+            let now = &d.trajectory[step].1[k];
+            let series = chart.draw_series(
+                now.iter()
+                    .map(|p| Polygon::new(disk(p.0, p.1, sw.radius), c.filled())),
+            )?;
+            series
+                .label(format!("swarm {} (target ✕)", sw.name))
+                .legend(move |(x, y)| Circle::new((x + 7, y), 5, c.filled()));
+            if !now.is_empty() {
+                let n = now.len() as f64;
+                let (mx, my) = (
+                    now.iter().map(|p| p.0).sum::<f64>() / n,
+                    now.iter().map(|p| p.1).sum::<f64>() / n,
+                );
+                chart.draw_series(std::iter::once(TriangleMarker::new(
+                    (mx, my),
+                    7,
+                    BLACK.filled(),
+                )))?;
+            }
+        }
+        if let Some(v) = first_violation
+            && v.step == *step
+        {
+            let vt = v.t;
+            let pts: Vec<(f64, f64)> = v
+                .who
+                .iter()
+                .filter_map(|(k, i)| d.trajectory[step].1.get(*k)?.get(*i).map(|p| (p.0, p.1)))
+                .collect();
+            chart
+                .draw_series(
+                    pts.into_iter()
+                        .map(|p| Cross::new(p, 12, VIOLATION.stroke_width(3))),
+                )?
+                .label(format!("violation at t = {vt}"))
+                .legend(|(x, y)| Cross::new((x + 7, y), 6, VIOLATION.stroke_width(2)));
+        }
+        chart
+            .draw_series(std::iter::once(TriangleMarker::new(
+                (f64::NAN, f64::NAN),
+                0,
+                BLACK.filled(),
+            )))?
+            .label("centroid")
+            .legend(|(x, y)| TriangleMarker::new((x + 7, y), 6, BLACK.filled()));
+        // One legend, on the first panel, above the middle where starts and targets are not.
+        if step == &steps[0] {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperMiddle)
+                .background_style(WHITE.mix(0.6))
+                .border_style(BLACK)
+                .label_font((FONT, 14))
+                .draw()?;
+        }
+    }
+    root.present()?;
+    Ok(())
+}
