@@ -86,11 +86,14 @@ fn fixed(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, Fai
     let mut next: Vec<SwarmPositions> = positions.clone();
     let mut rounds = 0u64;
     let mut outcome = Outcome::Finished;
+    // Steps completed so far: fewer than `steps` when a violation aborts the run.
+    let mut done = 0u64;
     for round in 0.. {
         let at = integrate::fixed_round_pos(method, dt, round);
         let eval = r.model.evaluate(&positions);
         rounds += 1;
         if at.stage == 0 {
+            done = at.step;
             let check = log.log_step(at.step, at.t, &positions, &eval)?;
             if at.step.is_multiple_of(64) {
                 tick(bar, at.t, t_end, eval.lyapunov);
@@ -111,7 +114,7 @@ fn fixed(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, Fai
         outcome,
         reason: String::new(),
         rounds,
-        accepted: steps,
+        accepted: done,
         rejected: 0,
     })
 }
