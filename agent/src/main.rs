@@ -206,7 +206,8 @@ fn run(cli: &Cli) -> CommandResult {
             }
             for (p, got) in peers.iter().zip(have.iter_mut()) {
                 if !*got {
-                    *got = receive_label(p, round, &mut positions[p.index])?;
+                    *got =
+                        ipc::receive_label(&p.sub, p.index, round, Some(&mut positions[p.index]))?;
                 }
             }
             let allowed = round < final_round && round < clock.horizon;
@@ -289,38 +290,8 @@ impl RoundTimes {
 
 struct Peer {
     index: usize,
-    sub: iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>,
+    sub: ipc::StateSubscriber,
     notifier: Notifier<Svc>,
     _svc: ipc::StateService,
     _events: ipc::EventService,
-}
-
-/// Reads a peer's samples up to the one labelled `round` and copies its positions; leaves any
-/// later sample queued in shared memory for the next round.
-fn receive_label(p: &Peer, round: u64, into: &mut SwarmPositions) -> Result<bool, Failure> {
-    loop {
-        let Some(sample) = p
-            .sub
-            .receive()
-            .map_err(|e| Failure::runtime(format!("cannot read swarm {}: {e:?}", p.index)))?
-        else {
-            return Ok(false);
-        };
-        let h = sample.user_header();
-        if h.round < round {
-            continue;
-        }
-        if h.round > round {
-            return Err(Failure::runtime(format!(
-                "error: swarm {} published state {} while this agent waited for {round}: a state was lost",
-                p.index, h.round
-            )));
-        }
-        let payload = sample.payload();
-        into.xs.clear();
-        into.ys.clear();
-        into.xs.extend(payload.iter().map(|i| i.x));
-        into.ys.extend(payload.iter().map(|i| i.y));
-        return Ok(true);
-    }
 }

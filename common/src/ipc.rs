@@ -10,6 +10,7 @@ use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::waitset::WaitSetRunResult;
 
 use crate::error::Failure;
+use crate::model::SwarmPositions;
 use crate::wire::{Clock, Individual, Progress, StateHeader, fnv1a};
 
 pub type Svc = ipc::Service;
@@ -336,4 +337,43 @@ pub fn notifier(
         .notifier_builder()
         .create()
         .map_err(|e| Failure::runtime(format!("cannot create notifier: {e:?}")))
+}
+
+pub type StateSubscriber = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>;
+
+/// Reads swarm k's samples up to the one labelled `label`, copying its positions into `into`
+/// when given. Older samples (history) are skipped; later ones stay queued in shared memory for
+/// the next call. Returns false while the sample has not arrived; a later label first means a
+/// sample was lost, which the protocol's buffer sizes rule out.
+pub fn receive_label(
+    sub: &StateSubscriber,
+    k: usize,
+    label: u64,
+    into: Option<&mut SwarmPositions>,
+) -> Result<bool, Failure> {
+    loop {
+        let Some(sample) = sub
+            .receive()
+            .map_err(|e| Failure::runtime(format!("cannot read swarm {k}: {e:?}")))?
+        else {
+            return Ok(false);
+        };
+        let round = sample.user_header().round;
+        if round < label {
+            continue;
+        }
+        if round > label {
+            return Err(Failure::runtime(format!(
+                "error: swarm {k} published state {round} while state {label} was awaited: a state was lost"
+            )));
+        }
+        if let Some(into) = into {
+            let payload = sample.payload();
+            into.xs.clear();
+            into.ys.clear();
+            into.xs.extend(payload.iter().map(|i| i.x));
+            into.ys.extend(payload.iter().map(|i| i.y));
+        }
+        return Ok(true);
+    }
 }

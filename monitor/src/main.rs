@@ -11,13 +11,12 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use clap::Parser;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate;
-use lbcs::ipc::{self, StateQos, Svc};
+use lbcs::ipc::{self, StateQos};
 use lbcs::join::{self, LIVENESS_PERIOD};
 use lbcs::model::SwarmPositions;
 use lbcs::rundir::{Outcome, RunEnd, RunLog, write_json};
 use lbcs::wire::{
-    Individual, LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase, Progress,
-    StateHeader, StopReason,
+    LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase, Progress, StopReason,
 };
 use serde_json::json;
 
@@ -76,8 +75,6 @@ fn main() {
     lbcs::cli::exit_with(result);
 }
 
-type StateSub = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>;
-
 fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResult {
     ipc::validate_run_id(run_id)?;
     let cfg = ipc::config_for(run_id)?;
@@ -95,7 +92,7 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
         window: r.scenario.lockstep.window as usize,
     };
     let mut services = Vec::new();
-    let mut subs: Vec<StateSub> = Vec::new();
+    let mut subs: Vec<ipc::StateSubscriber> = Vec::new();
     for k in 0..swarms {
         let svc = ipc::state_service(&node, k, qos)?;
         subs.push(
@@ -145,13 +142,9 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
                 let label = progress.next_round;
                 for (k, got) in have.iter_mut().enumerate() {
                     if !*got {
-                        *got = receive_label(
-                            &subs[k],
-                            k,
-                            label,
-                            &mut positions[k],
-                            label.is_multiple_of(per),
-                        )?;
+                        // Only step starts are logged: other stages need no copy.
+                        let into = label.is_multiple_of(per).then_some(&mut positions[k]);
+                        *got = ipc::receive_label(&subs[k], k, label, into)?;
                     }
                 }
                 if !have.iter().all(|&h| h) {
@@ -249,41 +242,4 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
     } else {
         exit::OK
     })
-}
-
-/// Reads swarm k's samples up to the one labelled `label`; copies its positions when `copy`.
-/// Later samples stay queued in shared memory.
-fn receive_label(
-    sub: &StateSub,
-    k: usize,
-    label: u64,
-    into: &mut SwarmPositions,
-    copy: bool,
-) -> Result<bool, Failure> {
-    loop {
-        let Some(sample) = sub
-            .receive()
-            .map_err(|e| Failure::runtime(format!("cannot read swarm {k}: {e:?}")))?
-        else {
-            return Ok(false);
-        };
-        let h = sample.user_header();
-        if h.round < label {
-            continue;
-        }
-        if h.round > label {
-            return Err(Failure::runtime(format!(
-                "error: the monitor missed state {label} of swarm {k} (next one is {}): the window is larger than the buffers",
-                h.round
-            )));
-        }
-        if copy {
-            let payload = sample.payload();
-            into.xs.clear();
-            into.ys.clear();
-            into.xs.extend(payload.iter().map(|i| i.x));
-            into.ys.extend(payload.iter().map(|i| i.y));
-        }
-        return Ok(true);
-    }
 }
