@@ -193,6 +193,8 @@ fn run(cli: &Cli) -> CommandResult {
     let _ = monitor.notify();
 
     let mut round = 0u64;
+    // Reused every round: no allocation on the per-round path.
+    let mut centres = Vec::with_capacity(swarms);
     let mut round_times = RoundTimes::new(final_round);
     let mut have = vec![false; peers.len()];
     let mut horizon_notified = u64::MAX;
@@ -227,7 +229,13 @@ fn run(cli: &Cli) -> CommandResult {
         }
 
         let at = integrate::fixed_round_pos(method, dt, round);
-        let centres = r.model.centres(&positions);
+        centres.clear();
+        centres.extend(
+            positions
+                .iter()
+                .enumerate()
+                .map(|(l, p)| r.model.centre(l, p)),
+        );
         let eval = r.model.eval_swarm(k, &positions, &centres, &mut grad);
         r.model.gradient_to_velocity(k, &grad, &mut vel);
         stepper.advance(at.stage, &vel, &mut next);

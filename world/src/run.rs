@@ -441,7 +441,13 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
         out.display()
     );
 
-    let ending = supervise(r, opts, &mut domain, &inbox, &mut children, started);
+    let ending =
+        supervise(r, opts, &mut domain, &inbox, &mut children, started).unwrap_or_else(|f| {
+            Ending {
+                reason: StopReason::Faulted,
+                message: f.message,
+            }
+        });
     domain.clock.phase = Phase::Stop as u32;
     domain.clock.stop_reason = ending.reason as u32;
     domain.publish_clock()?;
@@ -503,23 +509,6 @@ fn progress_bar(r: &Resolved) -> ProgressBar {
 }
 
 fn supervise(
-    r: &Resolved,
-    opts: &RunOptions,
-    d: &mut Domain,
-    inbox: &ipc::Inbox,
-    children: &mut Children,
-    started: Instant,
-) -> Ending {
-    match supervise_inner(r, opts, d, inbox, children, started) {
-        Ok(e) => e,
-        Err(f) => Ending {
-            reason: StopReason::Faulted,
-            message: f.message,
-        },
-    }
-}
-
-fn supervise_inner(
     r: &Resolved,
     opts: &RunOptions,
     d: &mut Domain,
