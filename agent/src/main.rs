@@ -86,18 +86,6 @@ fn run(cli: &Cli) -> CommandResult {
     let name = r.scenario.swarm[k].name.clone();
     let n = r.start[k].len();
 
-    let own_service = ipc::state_service(&node, k, qos)?;
-    let publisher = own_service
-        .publisher_builder()
-        .initial_max_slice_len(n)
-        .allocation_strategy(AllocationStrategy::Static)
-        .create()
-        .map_err(|e| {
-            Failure::bad_input(format!(
-                "error: flag `--swarm`: swarm `{name}` of run `{}` already has an agent ({e:?})\n  fix: each swarm takes exactly one agent; stop the other one first",
-                cli.run
-            ))
-        })?;
     let mut peers = Vec::new();
     for l in (0..swarms).filter(|&l| l != k) {
         let svc = ipc::state_service(&node, l, qos)?;
@@ -116,6 +104,21 @@ fn run(cli: &Cli) -> CommandResult {
             _events: events,
         });
     }
+    // Subscribed to every peer before publishing: the world starts the run once every state
+    // service has its publisher, and an agent's publisher must imply its subscriptions (a
+    // watcher's subscription may make the subscriber counts look complete early).
+    let own_service = ipc::state_service(&node, k, qos)?;
+    let publisher = own_service
+        .publisher_builder()
+        .initial_max_slice_len(n)
+        .allocation_strategy(AllocationStrategy::Static)
+        .create()
+        .map_err(|e| {
+            Failure::bad_input(format!(
+                "error: flag `--swarm`: swarm `{name}` of run `{}` already has an agent ({e:?})\n  fix: each swarm takes exactly one agent; stop the other one first",
+                cli.run
+            ))
+        })?;
     let monitor_events = ipc::event_service(&node, ipc::names::MONITOR_EVENTS)?;
     let monitor = ipc::notifier(&monitor_events)?;
     let own_events = ipc::event_service(&node, &ipc::names::agent_events(k))?;

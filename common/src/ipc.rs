@@ -113,7 +113,33 @@ fn open_err(name: &str, e: impl std::fmt::Debug) -> Failure {
 /// `lbcs/swarm/<k>/state`: `[Individual]` with a [`StateHeader`]; one publisher (the agent).
 pub fn state_service(node: &Node<Svc>, k: usize, qos: StateQos) -> Result<StateService, Failure> {
     let name = names::state(k);
-    node.service_builder(&service_name(&name)?)
+    state_builder(node, &name, qos)?
+        .open_or_create()
+        .map_err(|e| open_err(&name, e))
+}
+
+/// Opens an existing state service (for watchers, which must never create one).
+pub fn open_state_service(
+    node: &Node<Svc>,
+    k: usize,
+    qos: StateQos,
+) -> Result<StateService, Failure> {
+    let name = names::state(k);
+    state_builder(node, &name, qos)?
+        .open()
+        .map_err(|e| open_err(&name, e))
+}
+
+fn state_builder(
+    node: &Node<Svc>,
+    name: &str,
+    qos: StateQos,
+) -> Result<
+    iceoryx2::service::builder::publish_subscribe::Builder<[Individual], StateHeader, Svc>,
+    Failure,
+> {
+    Ok(node
+        .service_builder(&service_name(name)?)
         .publish_subscribe::<[Individual]>()
         .user_header::<StateHeader>()
         .max_publishers(1)
@@ -122,9 +148,7 @@ pub fn state_service(node: &Node<Svc>, k: usize, qos: StateQos) -> Result<StateS
         .history_size(1)
         .subscriber_max_buffer_size(qos.buffer())
         .subscriber_max_borrowed_samples(2)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| open_err(&name, e))
+        .enable_safe_overflow(true))
 }
 
 fn single_value_service<T: std::fmt::Debug + ZeroCopySend>(

@@ -9,5 +9,6 @@ pub mod ipc;
 pub mod join;
 pub mod model;
 pub mod rundir;
+pub mod runs;
 pub mod scenario;
 pub mod wire;

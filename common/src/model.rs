@@ -133,6 +133,24 @@ pub struct SwarmEval {
     pub min_w: f64,
     /// Smallest O between this swarm and any obstacle (+∞ without obstacles).
     pub min_o: f64,
+    /// The same three minima as lengths: the smallest gap between disk edges within the
+    /// swarm, to any other swarm's disks and to any obstacle (negative when disks overlap).
+    /// Q, W and O order pairs by the gap only for one sum of radii, so these are taken per
+    /// other swarm and per obstacle before the minimum.
+    pub gap_q: f64,
+    pub gap_w: f64,
+    pub gap_o: f64,
+}
+
+/// The gap between two disk edges, |p − q| − rsum, from the half gap ½(|p − q|² − rsum²)
+/// (+∞ stays +∞; NaN stays NaN).
+pub fn edge_gap(half_gap: f64, rsum: f64) -> f64 {
+    let d2 = 2.0 * half_gap + rsum * rsum;
+    if d2.is_nan() {
+        f64::NAN
+    } else {
+        d2.max(0.0).sqrt() - rsum
+    }
 }
 
 /// The whole configuration evaluated: what `eval`, the monitor and the reference log.
@@ -142,6 +160,10 @@ pub struct Evaluation {
     pub min_q: f64,
     pub min_w: f64,
     pub min_o: f64,
+    /// Smallest edge gaps (see [`SwarmEval::gap_q`]).
+    pub gap_q: f64,
+    pub gap_w: f64,
+    pub gap_o: f64,
     pub swarms: Vec<SwarmEval>,
     pub gradients: Vec<SwarmPositions>,
     pub velocities: Vec<SwarmPositions>,
@@ -314,6 +336,7 @@ impl Model {
         // Inter-swarm pairs, from this swarm's side: the weight λ_p T_p + λ_l T_l.
         let mut inv_w_sum = 0.0;
         let mut min_w = f64::INFINITY;
+        let mut gap_w = f64::INFINITY;
         for (l, other) in all.iter().enumerate() {
             if l == p {
                 continue;
@@ -334,26 +357,31 @@ impl Model {
             );
             inv_w_sum += s;
             min_w = min_w.min(m);
+            gap_w = min_nan_blind(gap_w, edge_gap(m, rsum));
         }
 
         // Obstacles: few, so a plain loop.
         let mut inv_o_sum = 0.0;
         let mut min_o = f64::INFINITY;
+        let mut gap_o = f64::INFINITY;
         let obstacle_coef = g.eta * t_p;
         for ob in &self.obstacles {
             let rsum = sp.radius + ob.radius;
             let half_contact = 0.5 * rsum * rsum;
+            let mut min_this = f64::INFINITY;
             for i in 0..n {
                 let dx = pos.xs[i] - ob.center.x;
                 let dy = pos.ys[i] - ob.center.y;
                 let o = 0.5 * (dx * dx + dy * dy) - half_contact;
                 let inv = 1.0 / o;
                 inv_o_sum += inv;
-                min_o = min_o.min(o);
+                min_this = min_this.min(o);
                 let f = obstacle_coef * (inv * inv);
                 grad.xs[i] -= f * dx;
                 grad.ys[i] -= f * dy;
             }
+            min_o = min_o.min(min_this);
+            gap_o = min_nan_blind(gap_o, edge_gap(min_this, rsum));
         }
 
         // Cohesion Σ_i R_pi.
@@ -384,6 +412,9 @@ impl Model {
             min_q,
             min_w,
             min_o,
+            gap_q: edge_gap(min_q, 2.0 * sp.radius),
+            gap_w,
+            gap_o,
         }
     }
 
@@ -415,6 +446,9 @@ impl Model {
             min_q: swarms.iter().map(|s| s.min_q).fold(f64::INFINITY, f64::min),
             min_w: swarms.iter().map(|s| s.min_w).fold(f64::INFINITY, f64::min),
             min_o: swarms.iter().map(|s| s.min_o).fold(f64::INFINITY, f64::min),
+            gap_q: swarms.iter().map(|s| s.gap_q).fold(f64::INFINITY, f64::min),
+            gap_w: swarms.iter().map(|s| s.gap_w).fold(f64::INFINITY, f64::min),
+            gap_o: swarms.iter().map(|s| s.gap_o).fold(f64::INFINITY, f64::min),
             swarms,
             gradients,
             velocities,
@@ -1289,6 +1323,9 @@ mod tests {
                 let mut grad = vec![Vector2::zeros(); n];
                 let (mut min_q, mut min_w, mut min_o) =
                     (f64::INFINITY, f64::INFINITY, f64::INFINITY);
+                // Edge gaps straight from distances, not through Q, W and O.
+                let (mut gap_q, mut gap_w, mut gap_o) =
+                    (f64::INFINITY, f64::INFINITY, f64::INFINITY);
                 for (m, gm) in grad.iter_mut().enumerate() {
                     let pm = pos.point(m);
                     s += g.gamma * 0.5 * (pm.coords - c).norm_squared();
@@ -1296,6 +1333,7 @@ mod tests {
                         let q = half_gap(pm, pos.point(j), 2.0 * sp.radius);
                         s += g.beta / q;
                         min_q = min_q.min(q);
+                        gap_q = gap_q.min((pm - pos.point(j)).norm() - 2.0 * sp.radius);
                         *gm -= 2.0 * g.beta * t_p * (pm - pos.point(j)) / (q * q);
                     }
                     for (l, other) in all.iter().enumerate().filter(|&(l, _)| l != p) {
@@ -1305,6 +1343,7 @@ mod tests {
                             let w = half_gap(pm, other.point(j), sp.radius + rl);
                             s += g.lambda / w;
                             min_w = min_w.min(w);
+                            gap_w = gap_w.min((pm - other.point(j)).norm() - sp.radius - rl);
                             *gm -= coef * (pm - other.point(j)) / (w * w);
                         }
                     }
@@ -1312,6 +1351,7 @@ mod tests {
                         let o = half_gap(pm, Point2::from(ob.center), sp.radius + ob.radius);
                         s += g.eta / o;
                         min_o = min_o.min(o);
+                        gap_o = gap_o.min((pm.coords - ob.center).norm() - sp.radius - ob.radius);
                         *gm -= g.eta * t_p * (pm.coords - ob.center) / (o * o);
                     }
                 }
@@ -1326,6 +1366,18 @@ mod tests {
                     |a: f64, b: f64| (a - b).abs() <= 1e-10 * a.abs().max(b.abs()).max(1e-3);
                 assert!(close(e.s, s), "S {} vs {}", e.s, s);
                 assert_eq!((e.min_q, e.min_w, e.min_o), (min_q, min_w, min_o));
+                for (got, want, set) in [
+                    (e.gap_q, gap_q, "Q"),
+                    (e.gap_w, gap_w, "W"),
+                    (e.gap_o, gap_o, "O"),
+                ] {
+                    let ok = if want.is_finite() {
+                        (got - want).abs() <= 1e-9 * want.abs().max(1.0)
+                    } else {
+                        got == want
+                    };
+                    assert!(ok, "gap {set}: {got} vs {want}");
+                }
                 let scale = grad.iter().map(|v| v.norm()).fold(1e-3, f64::max);
                 for (m, gm) in grad.iter().enumerate() {
                     let d = (out.vector(m) - gm).norm();

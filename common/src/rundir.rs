@@ -71,6 +71,12 @@ pub struct Summary {
     pub final_centroid_distance: serde_json::Map<String, Value>,
     /// Whether each centroid ended inside its target disk, by swarm name.
     pub arrived: serde_json::Map<String, Value>,
+    /// Time of the first logged step with each centroid inside its target disk (null: never).
+    pub arrival_t: serde_json::Map<String, Value>,
+    /// The closest approach between disk edges over the run, as a length (negative: overlap),
+    /// within a swarm, between swarms and to an obstacle, each with when it happened (null
+    /// when the set is empty).
+    pub clearance: Clearances,
     pub violations: u64,
     pub rounds: u64,
     pub wall_s: f64,
@@ -79,6 +85,31 @@ pub struct Summary {
     pub rejected_steps: u64,
     pub restarts: u64,
     pub faults: u64,
+}
+
+/// [`Summary::clearance`].
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Clearances {
+    pub within_swarm: Option<Closest>,
+    pub between_swarms: Option<Closest>,
+    pub obstacle: Option<Closest>,
+}
+
+/// A smallest gap and the first logged step where it occurred.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Closest {
+    pub gap: f64,
+    pub step: u64,
+    pub t: f64,
+}
+
+impl Closest {
+    /// Keeps the smaller gap; a NaN gap is reported as non-finite elsewhere, not here.
+    fn update(slot: &mut Option<Closest>, gap: f64, step: u64, t: f64) {
+        if gap.is_finite() && slot.is_none_or(|c| gap < c.gap) {
+            *slot = Some(Closest { gap, step, t });
+        }
+    }
 }
 
 impl Summary {
@@ -106,7 +137,9 @@ impl Summary {
             min_w: None,
             min_o: None,
             final_centroid_distance: names.clone().map(|n| (n, Value::Null)).collect(),
-            arrived: names.map(|n| (n, json!(false))).collect(),
+            arrived: names.clone().map(|n| (n, json!(false))).collect(),
+            arrival_t: names.map(|n| (n, Value::Null)).collect(),
+            clearance: Clearances::default(),
             violations: 0,
             rounds: 0,
             wall_s,
@@ -171,6 +204,8 @@ struct Stats {
     first_violation: Option<String>,
     distances: Vec<f64>,
     arrived: Vec<bool>,
+    arrival_t: Vec<Option<f64>>,
+    clearance: Clearances,
 }
 
 /// Formats f64 so it reads back to the same value (shortest round trip).
@@ -242,6 +277,8 @@ impl RunLog {
                 first_violation: None,
                 distances: vec![f64::NAN; k],
                 arrived: vec![false; k],
+                arrival_t: vec![None; k],
+                clearance: Clearances::default(),
             },
         })
     }
@@ -291,9 +328,17 @@ impl RunLog {
             self.swarms
                 .write_record(row)
                 .map_err(|e| csv_err("swarms.csv", e))?;
+            let arrived = self.model.arrived(k, sw.centroid);
             self.stats.distances[k] = dist;
-            self.stats.arrived[k] = self.model.arrived(k, sw.centroid);
+            self.stats.arrived[k] = arrived;
+            if arrived && self.stats.arrival_t[k].is_none() {
+                self.stats.arrival_t[k] = Some(t);
+            }
         }
+        let c = &mut self.stats.clearance;
+        Closest::update(&mut c.within_swarm, eval.gap_q, step, t);
+        Closest::update(&mut c.between_swarms, eval.gap_w, step, t);
+        Closest::update(&mut c.obstacle, eval.gap_o, step, t);
         let write_traj = step.is_multiple_of(self.trajectory_every);
         if write_traj {
             self.write_trajectory(step, t, positions, &eval.velocities)?;
@@ -524,6 +569,13 @@ impl RunLog {
                 .zip(&s.arrived)
                 .map(|(n, a)| (n.clone(), json!(a)))
                 .collect(),
+            arrival_t: self
+                .names
+                .iter()
+                .zip(&s.arrival_t)
+                .map(|(n, t)| (n.clone(), json!(t)))
+                .collect(),
+            clearance: s.clearance.clone(),
             violations: s.violations,
             rounds: end.rounds,
             wall_s: end.wall_s,

@@ -215,7 +215,23 @@ pub struct MonitorSpec {
     pub trajectory_every: u64,
     pub lyapunov_tolerance: f64,
     pub on_violation: OnViolation,
+    /// Times of the panels of `positions.png`; resolved to [`default_snapshots`] when left out.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub snapshots: Option<Vec<f64>>,
 }
+
+/// The paper's snapshot times (its Figs. 3 and 6: t = 0, 22, 113) and the end of the run.
+pub fn default_snapshots(t_end: f64) -> Vec<f64> {
+    let mut times: Vec<f64> = [0.0, 22.0, 113.0]
+        .into_iter()
+        .filter(|&t| t < t_end)
+        .collect();
+    times.push(t_end);
+    times
+}
+
+/// Most panels `positions.png` draws.
+pub const MAX_SNAPSHOTS: usize = 12;
 
 impl Default for MonitorSpec {
     fn default() -> Self {
@@ -223,6 +239,7 @@ impl Default for MonitorSpec {
             trajectory_every: 20,
             lyapunov_tolerance: 1e-9,
             on_violation: OnViolation::Abort,
+            snapshots: None,
         }
     }
 }
@@ -925,6 +942,33 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
             "use a small relative tolerance such as 1e-9",
         ));
     }
+    if let Some(times) = &m.snapshots {
+        if times.is_empty() || times.len() > MAX_SNAPSHOTS {
+            return Err(problem(
+                vec![Key("monitor"), Key("snapshots")],
+                format!(
+                    "snapshots must list 1 to {MAX_SNAPSHOTS} times, got {}",
+                    times.len()
+                ),
+                format!(
+                    "leave it out for the default {:?}",
+                    default_snapshots(s.time.t_end)
+                ),
+            ));
+        }
+        for (i, &t) in times.iter().enumerate() {
+            if !t.is_finite() || t < 0.0 || t > s.time.t_end {
+                return Err(problem(
+                    vec![Key("monitor"), Key("snapshots"), Index(i)],
+                    format!(
+                        "snapshot time {t} is outside the run [0, t_end = {}]",
+                        s.time.t_end
+                    ),
+                    "use times between 0 and t_end",
+                ));
+            }
+        }
+    }
     let sup = &s.supervision;
     for (key, v) in [
         ("startup_timeout_ms", sup.startup_timeout_ms),
@@ -1132,6 +1176,9 @@ fn sample_box(
 fn resolve(mut s: Scenario) -> Result<Resolved, Problem> {
     use Seg::{Index, Key};
     let seed = s.seed;
+    if s.monitor.snapshots.is_none() {
+        s.monitor.snapshots = Some(default_snapshots(s.time.t_end));
+    }
     let mut sampled = vec![false; s.swarm.len()];
     for (k, sw) in s.swarm.iter_mut().enumerate() {
         if let Some(b) = sw.start.bbox {

@@ -92,6 +92,8 @@ pub struct Progress {
     pub step: u64,
     pub t: f64,
     pub lyapunov: f64,
+    /// Smallest gap between disk edges at that step, over all pairs and obstacles.
+    pub gap: f64,
     pub violations: u64,
     /// Bit set of `PROGRESS_*`.
     pub flags: u32,
@@ -148,11 +150,11 @@ impl StopReason {
 
 /// The description the layout hash is computed from. Change it (and the version number in it)
 /// with any change to the payloads above or to what their fields mean.
-const LAYOUT_DESCRIPTION: &str = "lbcs-wire-v1;\
+const LAYOUT_DESCRIPTION: &str = "lbcs-wire-v2;\
     Individual{x:f64,y:f64,vx:f64,vy:f64};\
     StateHeader{layout_hash:u64,round:u64,step:u64,swarm:u32,stage:u32,count:u32,pid:u32,t:f64,dt:f64,cx:f64,cy:f64,prev_t:f64,prev_s:f64,error_sum:f64,proposed_dt:f64};\
     Clock{layout_hash:u64,seq:u64,horizon:u64,final_round:u64,started_unix_ns:u64,phase:u32,stop_reason:u32,world_pid:u32,restarts:u32,faults:u32,window:u32};\
-    Progress{layout_hash:u64,next_round:u64,step:u64,t:f64,lyapunov:f64,violations:u64,flags:u32,pid:u32};\
+    Progress{layout_hash:u64,next_round:u64,step:u64,t:f64,lyapunov:f64,gap:f64,violations:u64,flags:u32,pid:u32};\
     iceoryx2=0.10.0";
 
 /// FNV-1a, 64 bit.
@@ -182,7 +184,7 @@ mod tests {
         assert_eq!(size_of::<Individual>(), 32);
         assert_eq!(size_of::<StateHeader>(), 8 * 3 + 4 * 4 + 8 * 8);
         assert_eq!(size_of::<Clock>(), 8 * 5 + 4 * 6);
-        assert_eq!(size_of::<Progress>(), 8 * 6 + 4 * 2);
+        assert_eq!(size_of::<Progress>(), 8 * 7 + 4 * 2);
         assert_eq!(align_of::<StateHeader>(), 8);
     }
 }

@@ -4,6 +4,7 @@
 //! world how far it has logged so the agents never run more than a window ahead of it.
 
 mod plot;
+mod watch;
 
 use std::path::PathBuf;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -53,6 +54,21 @@ enum Sub {
         /// The run directory.
         dir: PathBuf,
     },
+    /// Show a live status line of a run in progress (read-only); without RUN_ID, list the
+    /// runs in progress.
+    Watch {
+        /// Run id, as `lbcs-world run` prints it (or `watch` lists it).
+        run_id: Option<String>,
+        /// Refresh period of the status line, in milliseconds.
+        #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(10..=60_000))]
+        interval_ms: u64,
+        /// How long to wait for the run to answer, in milliseconds.
+        #[arg(long, default_value_t = 2_000)]
+        join_timeout_ms: u64,
+        /// Print one status line and exit.
+        #[arg(long)]
+        once: bool,
+    },
 }
 
 fn main() {
@@ -66,6 +82,21 @@ fn main() {
                 dir.display()
             ));
             exit::OK
+        }),
+        (
+            Some(Sub::Watch {
+                run_id,
+                interval_ms,
+                join_timeout_ms,
+                once,
+            }),
+            _,
+            _,
+        ) => watch::watch(&watch::WatchArgs {
+            run_id: run_id.clone(),
+            interval: Duration::from_millis(*interval_ms),
+            join_timeout: Duration::from_millis(*join_timeout_ms),
+            once: *once,
         }),
         (None, Some(run_id), Some(out)) => run(run_id, out, cli.join_timeout_ms),
         _ => Err(Failure::bad_input(
@@ -123,6 +154,7 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
         step: 0,
         t: 0.0,
         lyapunov: f64::NAN,
+        gap: f64::NAN,
         violations: 0,
         flags: PROGRESS_READY,
         pid: std::process::id(),
@@ -159,6 +191,7 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
                     progress.step = step;
                     progress.t = t;
                     progress.lyapunov = eval.lyapunov;
+                    progress.gap = eval.gap_q.min(eval.gap_w).min(eval.gap_o);
                     if check.violation {
                         progress.violations += 1;
                     }

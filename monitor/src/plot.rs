@@ -1,6 +1,7 @@
 //! The pictures of a run directory, drawn from its files alone (`scenario.toml` and the CSV
 //! logs), so `lbcs-monitor plot RUN_DIR` can redraw them any time:
-//! `lyapunov.png` (paper Fig. 4), `velocities.png` (Fig. 5), `positions.png` (Figs. 3, 6).
+//! `lyapunov.png` (paper Fig. 4), `velocities.png` (Fig. 5), `positions.png` (Figs. 3, 6),
+//! each also as SVG for papers and slides.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -156,25 +157,10 @@ fn register_font() {
     let _ = plotters::style::register_font(FONT, FontStyle::Bold, dejavu::sans::bold());
 }
 
-/// Draws the three plots of the run directory `dir`.
+/// Draws the three plots of the run directory `dir`, as PNG and as SVG.
 pub fn render(dir: &Path) -> Result<Vec<String>, Failure> {
     register_font();
     let data = load(dir)?;
-    let mut written = Vec::new();
-    let path = dir.join("lyapunov.png");
-    lyapunov_plot(
-        &BitMapBackend::new(&path, (1200, 900)).into_drawing_area(),
-        &data,
-    )
-    .map_err(|e| plot_err("lyapunov.png", e))?;
-    written.push("lyapunov.png".to_string());
-    let path = dir.join("velocities.png");
-    velocity_plot(
-        &BitMapBackend::new(&path, (1200, 650)).into_drawing_area(),
-        &data,
-    )
-    .map_err(|e| plot_err("velocities.png", e))?;
-    written.push("velocities.png".to_string());
     let snapshots = snapshot_steps(&data);
     let cols = if snapshots.len() > 2 {
         2
@@ -182,21 +168,56 @@ pub fn render(dir: &Path) -> Result<Vec<String>, Failure> {
         snapshots.len().max(1)
     };
     let rows = snapshots.len().div_ceil(cols).max(1);
-    let path = dir.join("positions.png");
-    positions_plot(
-        &BitMapBackend::new(&path, (700 * cols as u32, 700 * rows as u32)).into_drawing_area(),
-        &data,
-        &snapshots,
-        cols,
-    )
-    .map_err(|e| plot_err("positions.png", e))?;
-    written.push("positions.png".to_string());
+    let positions_size = (700 * cols as u32, 700 * rows as u32);
+    let mut written = Vec::new();
+    let mut draw = |name: &str,
+                    size: (u32, u32),
+                    png: &dyn Fn(&DrawingArea<BitMapBackend, Shift>) -> DrawResult,
+                    svg: &dyn Fn(&DrawingArea<SVGBackend, Shift>) -> DrawResult|
+     -> Result<(), Failure> {
+        let file = format!("{name}.png");
+        let path = dir.join(&file);
+        let root = BitMapBackend::new(&path, size).into_drawing_area();
+        png(&root)
+            .and_then(|()| Ok(root.present()?))
+            .map_err(|e| plot_err(&file, e))?;
+        written.push(file);
+        let file = format!("{name}.svg");
+        let path = dir.join(&file);
+        let root = SVGBackend::new(&path, size).into_drawing_area();
+        svg(&root)
+            .and_then(|()| Ok(root.present()?))
+            .map_err(|e| plot_err(&file, e))?;
+        written.push(file);
+        Ok(())
+    };
+    draw(
+        "lyapunov",
+        (1200, 900),
+        &|root| lyapunov_plot(root, &data),
+        &|root| lyapunov_plot(root, &data),
+    )?;
+    draw(
+        "velocities",
+        (1200, 650),
+        &|root| velocity_plot(root, &data),
+        &|root| velocity_plot(root, &data),
+    )?;
+    draw(
+        "positions",
+        positions_size,
+        &|root| positions_plot(root, &data, &snapshots, cols),
+        &|root| positions_plot(root, &data, &snapshots, cols),
+    )?;
     Ok(written)
 }
 
 type DrawResult = Result<(), Box<dyn std::error::Error>>;
 
-fn lyapunov_plot(root: &DrawingArea<BitMapBackend, Shift>, d: &RunData) -> DrawResult {
+fn lyapunov_plot<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, d: &RunData) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
     root.fill(&WHITE)?;
     let (upper, lower) = root.split_vertically(450);
     let t_max = d.lyapunov.last().map_or(1.0, |p| p.0).max(1e-9);
@@ -278,18 +299,15 @@ fn lyapunov_plot(root: &DrawingArea<BitMapBackend, Shift>, d: &RunData) -> DrawR
     Ok(())
 }
 
-fn draw_violation_lines<'a, Y>(
-    chart: &mut ChartContext<
-        'a,
-        BitMapBackend<'a>,
-        Cartesian2d<plotters::coord::types::RangedCoordf64, Y>,
-    >,
+fn draw_violation_lines<'a, DB: DrawingBackend + 'a, Y>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, Y>>,
     d: &RunData,
     lo: f64,
     hi: f64,
 ) -> DrawResult
 where
     Y: Ranged<ValueType = f64>,
+    DB::ErrorType: 'static,
 {
     let mut first = true;
     for Violation { t, .. } in &d.violations {
@@ -309,7 +327,10 @@ where
     Ok(())
 }
 
-fn velocity_plot(root: &DrawingArea<BitMapBackend, Shift>, d: &RunData) -> DrawResult {
+fn velocity_plot<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, d: &RunData) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
     root.fill(&WHITE)?;
     let t_max = d.trajectory.values().last().map_or(1.0, |v| v.0).max(1e-9);
     let v_max = d
@@ -363,15 +384,19 @@ fn velocity_plot(root: &DrawingArea<BitMapBackend, Shift>, d: &RunData) -> DrawR
     Ok(())
 }
 
-/// Trajectory steps nearest to the snapshot times (DESIGN §2: 0, 22, 113 and the end).
+/// Trajectory steps nearest to the snapshot times (`[monitor] snapshots`). A run that ended
+/// early shows its last state for the times it did not reach.
 fn snapshot_steps(d: &RunData) -> Vec<u64> {
     let t_last = d.trajectory.values().last().map_or(0.0, |v| v.0);
-    let wanted = [0.0, 22.0, 113.0, t_last];
+    let sc = &d.resolved.scenario;
+    let wanted = sc
+        .monitor
+        .snapshots
+        .clone()
+        .unwrap_or_else(|| scenario::default_snapshots(sc.time.t_end));
     let mut steps: Vec<u64> = Vec::new();
     for t in wanted {
-        if t > t_last {
-            continue;
-        }
+        let t = t.min(t_last);
         let best = d
             .trajectory
             .iter()
@@ -395,12 +420,15 @@ fn disk(cx: f64, cy: f64, r: f64) -> Vec<(f64, f64)> {
         .collect()
 }
 
-fn positions_plot(
-    root: &DrawingArea<BitMapBackend, Shift>,
+fn positions_plot<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
     d: &RunData,
     steps: &[u64],
     cols: usize,
-) -> DrawResult {
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
     root.fill(&WHITE)?;
     let sc = &d.resolved.scenario;
     // One square view for every panel, so sizes and distances compare across them.

@@ -195,6 +195,8 @@ fn cases() -> Vec<Case> {
         case("stop_fault_without_duration", check(append(&fault(5, "agent:blue", "stop"))), &[&f_header, "field `fault[0].duration_ms`", "`stop`", "duration_ms"]),
         case("fault_unknown_action", check(append(&fault(5, "agent:red", "explode"))), &["field `fault[0].action`", "`explode`", "kill"]),
         case("window_zero", check(append("\n[lockstep]\nwindow = 0\n")), &["line 28, column 10", "field `lockstep.window`", "between 1 and"]),
+        case("snapshot_beyond_t_end", check(edit(BASE, "trajectory_every = 20", "snapshots = [0, 0.5, 3]")), &["line 25, column 22", "field `monitor.snapshots[2]`", "outside the run"]),
+        case("snapshots_empty", check(edit(BASE, "trajectory_every = 20", "snapshots = []")), &["line 25, column 13", "field `monitor.snapshots`", "1 to 12 times"]),
         case("trajectory_every_zero", check(edit(BASE, "trajectory_every = 20", "trajectory_every = 0")), &["line 25, column 20", "field `monitor.trajectory_every`", "at least 1"]),
         // --- `eval` reads the same file through the same checks ----------------------------
         case("eval_count_zero", Run::Eval(edit(BASE, "count = 2", "count = 0")), &["line 11, column 9", "field `swarm[0].count`"]),

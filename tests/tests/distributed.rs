@@ -5,7 +5,9 @@
 use std::path::Path;
 use std::time::Duration;
 
-use lbcs_tests::{Isolated, isolated, output, read, scenario_file, summary, world};
+use lbcs_tests::{
+    Isolated, NoSpawnWorld, command, isolated, output, read, scenario_file, summary, world,
+};
 
 const DATA_FILES: [&str; 5] = [
     "scenario.toml",
@@ -281,44 +283,6 @@ fn ctrl_c_mid_run_exits_130_with_well_formed_partial_logs() {
     });
 }
 
-/// Starts `lbcs-world run --no-spawn` and returns its pid and the command lines it printed.
-fn no_spawn_world(iso: &Isolated, out: &Path, extra: &[&str]) -> (u32, Vec<Vec<String>>) {
-    use std::io::BufRead;
-    let mut args = vec![
-        "run",
-        "--no-spawn",
-        "--out",
-        out.to_str().unwrap(),
-        "--run-id",
-        &iso.run_id,
-    ];
-    args.extend_from_slice(extra);
-    let mut cmd = world(&args);
-    cmd.stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped());
-    let mut child = cmd.spawn().expect("spawn world");
-    let stderr = child.stderr.take().expect("stderr");
-    let pid = child.id();
-    let mut lines = std::io::BufReader::new(stderr).lines();
-    let mut commands = Vec::new();
-    let first = lines.next().expect("world prints").expect("utf8");
-    assert!(first.contains("waiting for its processes"), "{first}");
-    while commands.len() < 3 {
-        let l = lines.next().expect("a command line").expect("utf8");
-        commands.push(l.split_whitespace().map(str::to_string).collect::<Vec<_>>());
-    }
-    // Keep draining stderr so the world never blocks on a full pipe.
-    std::thread::spawn(move || for _ in lines {});
-    iso.adopt(child);
-    (pid, commands)
-}
-
-fn command(words: &[String]) -> std::process::Command {
-    let mut c = std::process::Command::new(&words[0]);
-    c.args(&words[1..]);
-    c
-}
-
 #[test]
 fn no_spawn_runs_with_processes_started_by_hand() {
     isolated("nospawn", |iso| {
@@ -329,7 +293,10 @@ fn no_spawn_runs_with_processes_started_by_hand() {
             "t = 50 is too early to arrive"
         );
         let out = iso.scratch.join("run");
-        let (world_pid, commands) = no_spawn_world(iso, &out, &["--t-end", "50"]);
+        let NoSpawnWorld {
+            pid: world_pid,
+            commands,
+        } = iso.no_spawn_world(&out, 2, &["--t-end", "50"], &[]);
         assert!(commands[0][0].ends_with("lbcs-monitor"), "{commands:?}");
         assert!(commands[1][0].ends_with("lbcs-agent") && commands[1].contains(&"red".to_string()));
         assert!(
@@ -352,7 +319,10 @@ fn no_spawn_runs_with_processes_started_by_hand() {
 fn a_second_agent_for_a_swarm_is_refused() {
     isolated("second", |iso| {
         let out = iso.scratch.join("run");
-        let (world_pid, commands) = no_spawn_world(iso, &out, &["--t-end", "20"]);
+        let NoSpawnWorld {
+            pid: world_pid,
+            commands,
+        } = iso.no_spawn_world(&out, 2, &["--t-end", "20"], &[]);
         // The first agent says when it holds the swarm's only publisher slot.
         let mut first_cmd = command(&commands[1]);
         first_cmd.arg("-v").stderr(std::process::Stdio::piped());
@@ -405,7 +375,10 @@ fn a_second_agent_for_a_swarm_is_refused() {
 fn an_agent_with_a_foreign_layout_is_refused() {
     isolated("layout", |iso| {
         let out = iso.scratch.join("run");
-        let (world_pid, commands) = no_spawn_world(iso, &out, &["--t-end", "20"]);
+        let NoSpawnWorld {
+            pid: world_pid,
+            commands,
+        } = iso.no_spawn_world(&out, 2, &["--t-end", "20"], &[]);
         let mut foreign = command(&commands[1]);
         foreign.args(["--layout-hash", "deadbeefdeadbeef"]);
         let o = output(foreign);

@@ -466,3 +466,127 @@ fn aborted_fixed_step_reference_reports_the_steps_it_took() {
         "accepted_steps of an aborted run: {summary:#}"
     );
 }
+
+/// The summary's closest approaches and arrival times, recomputed from the logs: distances
+/// straight from `trajectory.csv` (every step), arrivals from `swarms.csv`. The radii differ
+/// between swarms, so a minimum of W alone would pick the wrong pair.
+#[test]
+fn summary_reports_clearances_as_lengths_and_arrival_times() {
+    let scratch = Scratch::new("clearance");
+    let base = std::fs::read_to_string(lbcs_tests::scenario_file("three-swarms-obstacle.toml"))
+        .expect("example scenario");
+    let mut text = base
+        .replacen(
+            "radius = 0.5\ntarget = { center = [8.0",
+            "radius = 0.8\ntarget = { center = [8.0",
+            1,
+        )
+        .replacen(
+            "radius = 0.5\ntarget = { center = [30.0",
+            "radius = 0.3\ntarget = { center = [30.0",
+            1,
+        );
+    assert!(text.contains("radius = 0.8") && text.contains("radius = 0.3"));
+    text.push_str("\n[monitor]\ntrajectory_every = 1\n");
+    let file = scratch.file("radii.toml", &text);
+    let (out, run) = reference(&scratch.join("r"), &[file.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(matches!(out.status.code(), Some(0 | 1)), "{stdout}");
+    let summary = json(&run.join("summary.json"));
+    let radii = [0.5, 0.8, 0.3];
+    let names = ["red", "blue", "green"];
+    let (obstacle, obstacle_r) = ((30.0, 30.0), 4.0);
+
+    // step → every individual (swarm, x, y)
+    let (header, rows) = csv(&run.join("trajectory.csv"));
+    let (cs, cw, cx, cy) = (
+        column(&header, "step"),
+        column(&header, "swarm"),
+        column(&header, "x"),
+        column(&header, "y"),
+    );
+    let mut steps: std::collections::BTreeMap<u64, Vec<(usize, f64, f64)>> = Default::default();
+    for r in &rows {
+        let k = names.iter().position(|n| *n == r[cw]).expect("known swarm");
+        steps.entry(r[cs].parse().unwrap()).or_default().push((
+            k,
+            parse_f64(&r[cx]),
+            parse_f64(&r[cy]),
+        ));
+    }
+    let mut best = [(f64::INFINITY, 0u64); 3]; // within, between, obstacle
+    for (&step, inds) in &steps {
+        for (a, &(ka, xa, ya)) in inds.iter().enumerate() {
+            let to_obstacle = (xa - obstacle.0).hypot(ya - obstacle.1) - radii[ka] - obstacle_r;
+            if to_obstacle < best[2].0 {
+                best[2] = (to_obstacle, step);
+            }
+            for &(kb, xb, yb) in &inds[a + 1..] {
+                let gap = (xa - xb).hypot(ya - yb) - radii[ka] - radii[kb];
+                let set = usize::from(ka != kb);
+                if gap < best[set].0 {
+                    best[set] = (gap, step);
+                }
+            }
+        }
+    }
+    for (key, (gap, step)) in ["within_swarm", "between_swarms", "obstacle"]
+        .iter()
+        .zip(best)
+    {
+        let c = &summary["clearance"][key];
+        let got = c["gap"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key}: {summary:#}"));
+        assert!(
+            (got - gap).abs() <= 1e-9,
+            "{key}: summary {got}, from the trajectory {gap}"
+        );
+        assert_eq!(c["step"].as_u64(), Some(step), "{key}");
+        assert!(
+            stdout.contains(&format!("{got:.4} at t = {}", c["t"].as_f64().unwrap())),
+            "{key} in the human summary:\n{stdout}"
+        );
+    }
+
+    let (header, rows) = csv(&run.join("swarms.csv"));
+    let (ct, cw, cd) = (
+        column(&header, "t"),
+        column(&header, "swarm"),
+        column(&header, "target_distance"),
+    );
+    for name in names {
+        let first = rows
+            .iter()
+            .find(|r| r[cw] == name && parse_f64(&r[cd]) <= 1.0)
+            .map(|r| parse_f64(&r[ct]));
+        // serde_json's default float parsing is not exact; 1e-9 is far below one step.
+        let near = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) => (a - b).abs() <= 1e-9,
+            (a, b) => a == b,
+        };
+        assert!(
+            near(summary["arrival_t"][name].as_f64(), first),
+            "{name}: {first:?}"
+        );
+        let line = stdout
+            .lines()
+            .find(|l| l.trim_start().starts_with(&format!("swarm {name}:")))
+            .unwrap_or_else(|| panic!("swarm {name} in:\n{stdout}"));
+        match first {
+            Some(t) => {
+                let shown = line
+                    .split("entered its target disk at t = ")
+                    .nth(1)
+                    .and_then(|rest| rest.split(';').next())
+                    .map(parse_f64);
+                assert!(near(shown, Some(t)), "{line}");
+            }
+            None => assert!(line.contains("never entered"), "{line}"),
+        }
+    }
+    assert!(
+        names.iter().any(|n| summary["arrival_t"][n].is_f64()),
+        "some swarm arrives by t = 600: {summary:#}"
+    );
+}

@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use lbcs::rundir::{Summary, Verdict};
+use lbcs::rundir::{Closest, Summary, Verdict};
 use lbcs::scenario::{Integrator, Resolved};
 use serde_json::json;
 
@@ -102,9 +102,8 @@ pub fn print_summary(s: &Summary, dir: &Path, json: bool) {
         Verdict::Ok => "OK".to_string(),
         other => format!("{other:?}").to_uppercase(),
     };
-    let opt = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |v| format!("{v:.6e}"));
     let mut out = format!(
-        "{verdict}{}\n  L: {:.6e} → {:.6e} over {} steps to t = {} ({}, dt {})\n  min Q {}   min W {}   min O {}\n",
+        "{verdict}{}\n  L: {:.6e} → {:.6e} over {} steps to t = {} ({}, dt {})\n",
         if s.reason.is_empty() {
             String::new()
         } else {
@@ -116,17 +115,31 @@ pub fn print_summary(s: &Summary, dir: &Path, json: bool) {
         s.t_end,
         s.integrator,
         s.dt,
-        opt(s.min_q),
-        opt(s.min_w),
-        opt(s.min_o),
     );
+    let closest = |c: &Option<Closest>| {
+        c.map_or_else(
+            || "—".to_string(),
+            |c| format!("{:.4} at t = {}", c.gap, c.t),
+        )
+    };
+    out.push_str(&format!(
+        "  closest approach, edge to edge: within a swarm {}; between swarms {}; to an obstacle {}\n",
+        closest(&s.clearance.within_swarm),
+        closest(&s.clearance.between_swarms),
+        closest(&s.clearance.obstacle),
+    ));
     for (name, arrived) in &s.arrived {
         let d = s.final_centroid_distance.get(name).and_then(|v| v.as_f64());
+        let entered = s.arrival_t.get(name).and_then(|v| v.as_f64());
         out.push_str(&format!(
-            "  swarm {name}: centroid {} from its target{}\n",
-            d.map_or_else(|| "—".into(), |d| format!("{d:.4}")),
+            "  swarm {name}: {}; ends {} from its target{}\n",
+            entered.map_or_else(
+                || "never entered its target disk".to_string(),
+                |t| format!("centroid entered its target disk at t = {t}")
+            ),
+            d.map_or_else(|| "—".into(), |d| format!("{d:.4e}")),
             if arrived.as_bool() == Some(true) {
-                ", arrived"
+                ""
             } else {
                 ", NOT arrived"
             }

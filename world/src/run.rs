@@ -232,6 +232,9 @@ impl Domain {
         }
     }
 
+    /// Every agent and the monitor create their subscriptions before their publisher, so a
+    /// publisher on every state service and on the progress service means no start sample can
+    /// be missed. The subscriber count alone would not do: watchers subscribe too.
     fn everyone_connected(&self, swarms: usize) -> bool {
         let states_ok = self.states.iter().all(|s| {
             let d = s.dynamic_config();
@@ -390,6 +393,18 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     let started = Instant::now();
     let (mut domain, inbox) = create_domain(r, &run_id)?;
     let swarms = r.model.swarm_count();
+    // Lets `lbcs-monitor watch` find the run; a run it cannot list still runs.
+    let _listed = lbcs::runs::register(&lbcs::runs::RunEntry {
+        run_id: run_id.clone(),
+        world_pid: std::process::id(),
+        scenario: r.scenario.name.clone(),
+        swarms,
+        individuals: r.start.iter().map(|p| p.len()).sum(),
+        started: lbcs::rundir::utc_timestamp(SystemTime::now(), true),
+        out: std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf()),
+    })
+    .inspect_err(|f| tracing::warn!("{}", f.message))
+    .ok();
     let out_arg = out.display().to_string();
     let monitor_args = vec!["--run".to_string(), run_id.clone(), "--out".into(), out_arg];
     let agent_args = |k: usize| {
@@ -598,6 +613,9 @@ fn supervise(
         if wake == Wake::Terminate {
             break interrupted();
         }
+        // A watcher that joins mid-run gets the scenario and clock history from this.
+        let _ = d.scenario_pub.update_connections();
+        let _ = d.clock_pub.update_connections();
         d.latest_progress(&mut progress)?;
         if let Some(p) = progress {
             if p.flags & PROGRESS_ABORT != 0 {

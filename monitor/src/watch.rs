@@ -1,0 +1,246 @@
+//! `lbcs-monitor watch`: a read-only view of runs in progress. Without a run id it lists the
+//! runs; with one it attaches to that run's domain and prints a status line until the run
+//! stops. It only subscribes (to the clock, the monitor's progress and the swarm states, each
+//! with a one-sample buffer and safe overflow), so it can neither slow the run nor change it.
+
+use std::io::{IsTerminal, Write};
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::NodeWaitFailure;
+use lbcs::error::{CommandResult, Failure, exit};
+use lbcs::ipc::{self, StateQos};
+use lbcs::join;
+use lbcs::runs;
+use lbcs::wire::{Clock, Phase, Progress, StopReason};
+
+pub struct WatchArgs {
+    pub run_id: Option<String>,
+    pub interval: Duration,
+    pub join_timeout: Duration,
+    pub once: bool,
+}
+
+pub fn watch(args: &WatchArgs) -> CommandResult {
+    match &args.run_id {
+        None => {
+            lbcs::cli::print_stdout(&list_text(&runs::list()));
+            Ok(exit::OK)
+        }
+        Some(run_id) => attach(run_id, args),
+    }
+}
+
+fn list_text(list: &[runs::RunEntry]) -> String {
+    if list.is_empty() {
+        return format!(
+            "no runs in progress (looked in {})\n",
+            runs::registry_dir().display()
+        );
+    }
+    let width = list
+        .iter()
+        .map(|r| r.run_id.len())
+        .max()
+        .unwrap_or(6)
+        .max(6);
+    let mut out = format!(
+        "{:width$}  {:>8}  {:>6}  {:>11}  {:20}  OUT\n",
+        "RUN ID", "PID", "SWARMS", "INDIVIDUALS", "STARTED"
+    );
+    for r in list {
+        out.push_str(&format!(
+            "{:width$}  {:>8}  {:>6}  {:>11}  {:20}  {}\n",
+            r.run_id,
+            r.world_pid,
+            r.swarms,
+            r.individuals,
+            r.started,
+            r.out.display()
+        ));
+    }
+    out.push_str("attach with: lbcs-monitor watch RUN_ID\n");
+    out
+}
+
+fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
+    ipc::validate_run_id(run_id)?;
+    let cfg = ipc::config_for(run_id)?;
+    let node = ipc::node(&cfg, &format!("lbcs-watch-{}", std::process::id()))?;
+    let (mut world, r) = join::join(&node, &cfg, run_id, args.join_timeout, None).map_err(|f| {
+        if f.code == exit::RUNTIME_FAULT && runs::find(run_id).is_none() {
+            let known: Vec<String> = runs::list().into_iter().map(|r| r.run_id).collect();
+            Failure::bad_input(format!(
+                "error: no run `{run_id}` is in progress\n  fix: {}",
+                if known.is_empty() {
+                    "start one with `lbcs-world run`".to_string()
+                } else {
+                    format!("runs in progress: {}", known.join(", "))
+                }
+            ))
+        } else {
+            f
+        }
+    })?;
+    let swarms = r.model.swarm_count();
+    let qos = StateQos {
+        swarms,
+        window: r.scenario.lockstep.window as usize,
+    };
+    let mut services = Vec::new();
+    let mut states = Vec::new();
+    for k in 0..swarms {
+        let svc = ipc::open_state_service(&node, k, qos)?;
+        states.push(
+            svc.subscriber_builder()
+                .buffer_size(1)
+                .create()
+                .map_err(|e| Failure::runtime(format!("cannot subscribe to swarm {k}: {e:?}")))?,
+        );
+        services.push(svc);
+    }
+    let progress_service = ipc::progress_service(&node)?;
+    let progress_sub = progress_service
+        .subscriber_builder()
+        .buffer_size(1)
+        .create()
+        .map_err(|e| Failure::runtime(format!("cannot subscribe to the progress: {e:?}")))?;
+
+    let names: Vec<&str> = r.scenario.swarm.iter().map(|s| s.name.as_str()).collect();
+    let tty = std::io::stdout().is_terminal();
+    let mut status = Status {
+        rounds: vec![None; swarms],
+        progress: None,
+        rate: RoundRate::default(),
+    };
+    eprintln!(
+        "watching run {run_id}: scenario `{}`, {swarms} swarm(s), t_end {}",
+        r.scenario.name, r.scenario.time.t_end
+    );
+    loop {
+        let clock = world.poll()?;
+        for (sub, slot) in states.iter().zip(status.rounds.iter_mut()) {
+            while let Ok(Some(s)) = sub.receive() {
+                *slot = Some(s.user_header().round);
+            }
+        }
+        while let Ok(Some(p)) = progress_sub.receive() {
+            status.progress = Some(*p.payload());
+        }
+        let slowest = status.rounds.iter().flatten().min().copied();
+        let rate = status.rate.update(slowest);
+        let line = status.line(&clock, &names, r.scenario.time.t_end, rate);
+        let phase = Phase::from_u32(clock.phase);
+        let shown = if tty {
+            out(&format!("\r\x1b[2K{line}"))
+        } else {
+            out(&format!("{line}\n"))
+        };
+        if shown.is_err() {
+            // The reader went away (`watch RUN | head`): nothing left to show.
+            return Ok(exit::OK);
+        }
+        let end_line = || if tty { out("\n") } else { Ok(()) };
+        if phase == Phase::Stop || args.once {
+            let _ = end_line();
+            if phase == Phase::Stop {
+                let how = match StopReason::from_u32(clock.stop_reason) {
+                    StopReason::Finished => "finished",
+                    StopReason::Aborted => "aborted on a violation",
+                    StopReason::Faulted => "stopped after a fault",
+                    StopReason::Interrupted => "interrupted",
+                };
+                let _ = out(&format!("run {run_id} {how}\n"));
+            }
+            return Ok(exit::OK);
+        }
+        match node.wait(args.interval) {
+            Err(NodeWaitFailure::TerminationRequest) => {
+                let _ = end_line();
+                return Ok(exit::INTERRUPTED);
+            }
+            _ => {
+                if !ipc::node_alive(&cfg, ipc::WORLD_NODE) {
+                    let _ = end_line();
+                    return Err(Failure::runtime(format!(
+                        "error: the world of run `{run_id}` is gone"
+                    )));
+                }
+            }
+        }
+    }
+}
+
+fn out(text: &str) -> std::io::Result<()> {
+    let mut stdout = std::io::stdout().lock();
+    stdout.write_all(text.as_bytes())?;
+    stdout.flush()
+}
+
+struct Status {
+    rounds: Vec<Option<u64>>,
+    progress: Option<Progress>,
+    rate: RoundRate,
+}
+
+impl Status {
+    fn line(&self, clock: &Clock, names: &[&str], t_end: f64, rate: Option<f64>) -> String {
+        let phase = match Phase::from_u32(clock.phase) {
+            Phase::Joining => "joining",
+            Phase::Running => "running",
+            Phase::Stop => "stopped",
+        };
+        let mut line = format!("[{phase}]");
+        match &self.progress {
+            Some(p) if p.lyapunov.is_finite() || p.step > 0 => line.push_str(&format!(
+                " t {:.2}/{t_end}  L {:.4e}  min gap {:.3}  violations {}",
+                p.t, p.lyapunov, p.gap, p.violations
+            )),
+            _ => line.push_str(" t —"),
+        }
+        if let Some(rate) = rate {
+            line.push_str(&format!("  {rate:.0} rounds/s"));
+        }
+        line.push_str("  rounds");
+        for (name, round) in names.iter().zip(&self.rounds) {
+            match round {
+                Some(r) => line.push_str(&format!(" {name} {r}")),
+                None => line.push_str(&format!(" {name} —")),
+            }
+        }
+        line.push_str(&format!("/{}", clock.final_round));
+        if clock.restarts > 0 || clock.faults > 0 {
+            line.push_str(&format!(
+                "  restarts {} faults {}",
+                clock.restarts, clock.faults
+            ));
+        }
+        line
+    }
+}
+
+/// Rounds per second of the slowest agent, over the last second or so.
+#[derive(Default)]
+struct RoundRate {
+    mark: Option<(Instant, u64)>,
+    rate: Option<f64>,
+}
+
+impl RoundRate {
+    fn update(&mut self, round: Option<u64>) -> Option<f64> {
+        let Some(round) = round else {
+            return self.rate;
+        };
+        let now = Instant::now();
+        match self.mark {
+            None => self.mark = Some((now, round)),
+            Some((then, r0)) => {
+                let dt = now.duration_since(then).as_secs_f64();
+                if dt >= 0.5 {
+                    self.rate = Some(round.saturating_sub(r0) as f64 / dt);
+                    self.mark = Some((now, round));
+                }
+            }
+        }
+        self.rate
+    }
+}
