@@ -9,10 +9,10 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use lbcs::error::{CommandResult, Failure, exit};
-use lbcs::integrate::{self, FixedStepper};
+use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, TrialEnd};
 use lbcs::ipc::{self, StateQos, Svc, Wake};
 use lbcs::join::{self, LIVENESS_PERIOD};
-use lbcs::model::SwarmPositions;
+use lbcs::model::{SwarmEval, SwarmPositions};
 use lbcs::scenario::Integrator;
 use lbcs::wire::{Individual, LAYOUT_HASH, Phase, StateHeader};
 
@@ -72,12 +72,6 @@ fn run(cli: &Cli) -> CommandResult {
             names.len() - 1
         ))
     })?;
-    let method = r.scenario.time.integrator;
-    if method == Integrator::Dopri5 {
-        return Err(Failure::bad_input(
-            "error: field `time.integrator`: dopri5 is not available in distributed runs yet\n  fix: use rk4 or euler with `run`, or dopri5 with `reference`",
-        ));
-    }
     let swarms = r.model.swarm_count();
     let qos = StateQos {
         swarms,
@@ -138,60 +132,56 @@ fn run(cli: &Cli) -> CommandResult {
         world.check_wake(inbox.wait(&guard, LIVENESS_PERIOD)?)?;
     }
 
-    let dt = r.scenario.time.dt;
     let final_round = world.clock.final_round;
     let window = u64::from(world.clock.window.max(1));
     let notify_every = (window / 2).max(1);
-    let mut stepper = FixedStepper::new(method, dt, &r.start[k]);
+    let mut integration = Integration::new(&r, k);
     let mut positions: Vec<SwarmPositions> = r.start.clone();
     let mut next = SwarmPositions::zeros(n);
     let mut grad = SwarmPositions::zeros(n);
     let mut vel = SwarmPositions::zeros(n);
     let pid = std::process::id();
 
-    let publish =
-        |round: u64, pos: &SwarmPositions, vel: &SwarmPositions, prev_t: f64, prev_s: f64| {
-            let at = integrate::fixed_round_pos(method, dt, round);
-            let centre = r.model.centre(k, pos);
-            let header = StateHeader {
-                layout_hash: LAYOUT_HASH,
-                round,
-                step: at.step,
-                swarm: k as u32,
-                stage: at.stage,
-                count: n as u32,
-                pid,
-                t: at.t,
-                dt,
-                cx: centre.centroid.x,
-                cy: centre.centroid.y,
-                prev_t,
-                prev_s,
-                error_sum: 0.0,
-                proposed_dt: 0.0,
-            };
-            let mut sample = publisher
-                .loan_slice_uninit(n)
-                .map_err(|e| Failure::runtime(format!("cannot loan a state sample: {e:?}")))?;
-            *sample.user_header_mut() = header;
-            let sample = sample.write_from_fn(|i| Individual {
-                x: pos.xs[i],
-                y: pos.ys[i],
-                vx: vel.xs[i],
-                vy: vel.ys[i],
-            });
-            sample
-                .send()
-                .map_err(|e| Failure::runtime(format!("cannot publish state {round}: {e:?}")))?;
-            Ok::<(), Failure>(())
+    let publish = |round: u64, label: &Label, pos: &SwarmPositions, vel: &SwarmPositions| {
+        let centre = r.model.centre(k, pos);
+        let header = StateHeader {
+            layout_hash: LAYOUT_HASH,
+            round,
+            step: label.step,
+            swarm: k as u32,
+            stage: label.stage,
+            count: n as u32,
+            pid,
+            t: label.t,
+            dt: label.dt,
+            cx: centre.centroid.x,
+            cy: centre.centroid.y,
+            prev_t: label.prev_t,
+            prev_s: label.prev_s,
+            error: label.error,
         };
+        let mut sample = publisher
+            .loan_slice_uninit(n)
+            .map_err(|e| Failure::runtime(format!("cannot loan a state sample: {e:?}")))?;
+        *sample.user_header_mut() = header;
+        let sample = sample.write_from_fn(|i| Individual {
+            x: pos.xs[i],
+            y: pos.ys[i],
+            vx: vel.xs[i],
+            vy: vel.ys[i],
+        });
+        sample
+            .send()
+            .map_err(|e| Failure::runtime(format!("cannot publish state {round}: {e:?}")))?;
+        Ok::<(), Failure>(())
+    };
     let wake_peers = |peers: &[Peer]| {
         for p in peers {
             let _ = p.notifier.notify();
         }
     };
 
-    publish(0, &r.start[k], &vel, f64::NAN, f64::NAN)?;
+    publish(0, &integration.start_label(), &r.start[k], &vel)?;
     wake_peers(&peers);
     let _ = monitor.notify();
 
@@ -199,8 +189,12 @@ fn run(cli: &Cli) -> CommandResult {
     // Reused every round: no allocation on the per-round path.
     let mut centres = Vec::with_capacity(swarms);
     let mut round_times = RoundTimes::new(final_round);
-    let mut have = vec![false; peers.len()];
+    let mut have: Vec<Option<f64>> = vec![None; peers.len()];
+    let mut errors = vec![0.0; swarms];
     let mut horizon_notified = u64::MAX;
+    // Set when this agent has published its last state (the run's end, or a step size
+    // underflow that the monitor sees too); it then only waits for the world's stop.
+    let mut done = false;
     loop {
         // Wait for permission (the horizon) and for every peer's state labelled `round`.
         loop {
@@ -210,13 +204,14 @@ fn run(cli: &Cli) -> CommandResult {
                 return Ok(exit::OK);
             }
             for (p, got) in peers.iter().zip(have.iter_mut()) {
-                if !*got {
+                if got.is_none() {
                     *got =
-                        ipc::receive_label(&p.sub, p.index, round, Some(&mut positions[p.index]))?;
+                        ipc::receive_label(&p.sub, p.index, round, Some(&mut positions[p.index]))?
+                            .map(|h| h.error);
                 }
             }
-            let allowed = round < final_round && round < clock.horizon;
-            if allowed && have.iter().all(|&h| h) {
+            let allowed = !done && round < final_round && round < clock.horizon;
+            if allowed && have.iter().all(Option::is_some) {
                 break;
             }
             if !allowed && horizon_notified != round {
@@ -231,28 +226,234 @@ fn run(cli: &Cli) -> CommandResult {
             world.check_wake(wake)?;
         }
 
-        let at = integrate::fixed_round_pos(method, dt, round);
-        centres.clear();
-        centres.extend(
-            positions
-                .iter()
-                .enumerate()
-                .map(|(l, p)| r.model.centre(l, p)),
+        let eval = if integration.evaluates(round) {
+            centres.clear();
+            centres.extend(
+                positions
+                    .iter()
+                    .enumerate()
+                    .map(|(l, p)| r.model.centre(l, p)),
+            );
+            let eval = r.model.eval_swarm(k, &positions, &centres, &mut grad);
+            r.model.gradient_to_velocity(k, &grad, &mut vel);
+            Some(eval)
+        } else {
+            None
+        };
+        for (p, e) in peers.iter().zip(&have) {
+            errors[p.index] = e.unwrap_or(f64::NAN);
+        }
+        let label = integration.advance(
+            round,
+            eval.as_ref(),
+            &positions[k],
+            &mut vel,
+            &mut errors,
+            &mut next,
         );
-        let eval = r.model.eval_swarm(k, &positions, &centres, &mut grad);
-        r.model.gradient_to_velocity(k, &grad, &mut vel);
-        stepper.advance(at.stage, &vel, &mut next);
+        have.fill(None);
         round += 1;
-        publish(round, &next, &vel, eval.t, eval.s)?;
+        let Some(label) = label else {
+            done = true;
+            let _ = monitor.notify();
+            continue;
+        };
+        publish(round, &label, &next, &vel)?;
         round_times.lap();
         std::mem::swap(&mut positions[k], &mut next);
-        have.fill(false);
         wake_peers(&peers);
         if round.is_multiple_of(notify_every)
             || round >= world.clock.horizon
             || round == final_round
         {
             let _ = monitor.notify();
+        }
+    }
+}
+
+/// The header fields of a published state besides the fixed ones.
+struct Label {
+    step: u64,
+    stage: u32,
+    t: f64,
+    dt: f64,
+    /// T_k and S_k of the round that computed this state (NaN when it evaluated nothing).
+    prev_t: f64,
+    prev_s: f64,
+    /// dopri5: this swarm's contribution to the trial's error norm.
+    error: f64,
+}
+
+/// One swarm's integration, round by round: the reference's steppers, driven by labels.
+// One value per agent process: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
+enum Integration {
+    Fixed {
+        method: Integrator,
+        dt: f64,
+        stepper: FixedStepper,
+    },
+    Adaptive(Adaptive),
+}
+
+/// dopri5 in lockstep. A trial step takes seven rounds: stages 1–6 evaluate the controllers
+/// at the stage positions (stage 6 at the candidate end point, whose velocity is k7 and, by
+/// FSAL, the next step's k1); the seventh round, stage 0, evaluates nothing — its input
+/// carries every swarm's error contribution in the headers, from which every agent (and the
+/// monitor) takes the same decision with its own [`AdaptiveClock`].
+struct Adaptive {
+    k: usize,
+    rtol: f64,
+    atol: f64,
+    stepper: Dopri5Stepper,
+    clock: AdaptiveClock,
+    /// Start time and size of the current trial.
+    t0: f64,
+    h: f64,
+    /// No stage of this trial left the domain of L.
+    in_domain: bool,
+    /// This swarm's error contribution to the trial that just ended.
+    own_error: f64,
+}
+
+impl Integration {
+    fn new(r: &lbcs::scenario::Resolved, k: usize) -> Self {
+        let time = &r.scenario.time;
+        match time.integrator {
+            Integrator::Dopri5 => Integration::Adaptive(Adaptive {
+                k,
+                rtol: time.rtol,
+                atol: time.atol,
+                stepper: Dopri5Stepper::new(&r.start[k]),
+                clock: AdaptiveClock::new(time.dt, time.t_end, time.rtol, time.atol),
+                t0: 0.0,
+                h: 0.0,
+                in_domain: true,
+                own_error: 0.0,
+            }),
+            method => Integration::Fixed {
+                method,
+                dt: time.dt,
+                stepper: FixedStepper::new(method, time.dt, &r.start[k]),
+            },
+        }
+    }
+
+    fn start_label(&self) -> Label {
+        let dt = match self {
+            Integration::Fixed { dt, .. } => *dt,
+            Integration::Adaptive(_) => 0.0,
+        };
+        Label {
+            step: 0,
+            stage: 0,
+            t: 0.0,
+            dt,
+            prev_t: f64::NAN,
+            prev_s: f64::NAN,
+            error: 0.0,
+        }
+    }
+
+    fn evaluates(&self, round: u64) -> bool {
+        match self {
+            Integration::Fixed { .. } => true,
+            Integration::Adaptive(_) => {
+                round == 0 || !round.is_multiple_of(integrate::rounds_per_step(Integrator::Dopri5))
+            }
+        }
+    }
+
+    /// Round `round`: `eval` and `vel` are this swarm's evaluation at the round's positions
+    /// (when [`Integration::evaluates`]), `errors` every swarm's error contribution from the
+    /// round's headers (this swarm's own entry is filled in here). Writes the next state into
+    /// `next` (and the velocity to publish into `vel`) and returns its label, or None when
+    /// this swarm publishes nothing more.
+    fn advance(
+        &mut self,
+        round: u64,
+        eval: Option<&SwarmEval>,
+        current: &SwarmPositions,
+        vel: &mut SwarmPositions,
+        errors: &mut [f64],
+        next: &mut SwarmPositions,
+    ) -> Option<Label> {
+        let (prev_t, prev_s) = eval.map_or((f64::NAN, f64::NAN), |e| (e.t, e.s));
+        match self {
+            Integration::Fixed {
+                method,
+                dt,
+                stepper,
+            } => {
+                let stage = integrate::fixed_round_pos(*method, *dt, round).stage;
+                stepper.advance(stage, vel, next);
+                let at = integrate::fixed_round_pos(*method, *dt, round + 1);
+                Some(Label {
+                    step: at.step,
+                    stage: at.stage,
+                    t: at.t,
+                    dt: *dt,
+                    prev_t,
+                    prev_s,
+                    error: 0.0,
+                })
+            }
+            Integration::Adaptive(a) => {
+                let stage = (round % integrate::rounds_per_step(Integrator::Dopri5)) as u32;
+                if stage == 0 {
+                    if round == 0 {
+                        a.stepper.advance(0, vel, 0.0, next);
+                    } else {
+                        errors[a.k] = a.own_error;
+                        if let TrialEnd::Accepted { .. } = a.clock.end_trial(errors.iter().copied())
+                        {
+                            a.stepper.accept();
+                        }
+                        if a.clock.finished() {
+                            return None;
+                        }
+                        vel.clone_from(a.stepper.k1());
+                    }
+                    // An underflow ends the run; the monitor finds it from the same headers.
+                    a.h = a.clock.begin_trial().ok()?;
+                    a.t0 = a.clock.t();
+                    a.in_domain = true;
+                    a.stepper.first_stage_positions(a.h, next);
+                    return Some(a.label(1, prev_t, prev_s, 0.0));
+                }
+                let e = eval.expect("stages 1-6 evaluate");
+                a.in_domain &= e.min_q > 0.0 && e.min_w > 0.0 && e.min_o > 0.0;
+                a.stepper.advance(stage, vel, a.h, next);
+                if stage < 6 {
+                    return Some(a.label(stage + 1, prev_t, prev_s, 0.0));
+                }
+                a.own_error = integrate::swarm_trial_error(
+                    a.stepper.scaled_error(a.h, a.rtol, a.atol),
+                    a.in_domain,
+                );
+                // The trial's end: the candidate end point again, with k7 and the error.
+                next.clone_from(current);
+                Some(a.label(0, prev_t, prev_s, a.own_error))
+            }
+        }
+    }
+}
+
+impl Adaptive {
+    fn label(&self, stage: u32, prev_t: f64, prev_s: f64, error: f64) -> Label {
+        let c = if stage == 0 {
+            1.0
+        } else {
+            integrate::dp5::C[stage as usize]
+        };
+        Label {
+            step: self.clock.step,
+            stage,
+            t: self.t0 + c * self.h,
+            dt: self.h,
+            prev_t,
+            prev_s,
+            error,
         }
     }
 }

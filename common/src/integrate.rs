@@ -254,9 +254,12 @@ impl Dopri5Stepper {
         }
     }
 
-    /// Σ_i ((err_i)/(atol + rtol·max(|x0_i|, |x_new_i|)))² over both coordinates, after stage 6.
-    pub fn error_sum(&self, dt: f64, rtol: f64, atol: f64) -> f64 {
-        let mut sum = 0.0;
+    /// max_i |err_i| / (atol + rtol·max(|x0_i|, |x_new_i|)) over both coordinates of every
+    /// individual, after stage 6 (NaN if any estimate is NaN). The max norm asks every
+    /// coordinate to meet its tolerance (stricter than an RMS norm), and combining swarms by
+    /// max is exact in any order.
+    pub fn scaled_error(&self, dt: f64, rtol: f64, atol: f64) -> f64 {
+        let mut worst = 0.0;
         for c in 0..2 {
             let (x0, x1) = if c == 0 {
                 (&self.x0.xs, &self.x_new.xs)
@@ -275,11 +278,10 @@ impl Dopri5Stepper {
                 }
                 let err = dt * e;
                 let scale = atol + rtol * x0[i].abs().max(x1[i].abs());
-                let r = err / scale;
-                sum += r * r;
+                worst = max_or_nan(worst, (err / scale).abs());
             }
         }
-        sum
+        worst
     }
 
     /// Accept the step: the end point becomes the start and k7 becomes k1 (FSAL).
@@ -350,7 +352,7 @@ impl StepControl {
         }
     }
 
-    /// `err` is the RMS of the scaled error over all coordinates; `in_domain` is false when a
+    /// `err` is the [`error_norm`] of the trial; `in_domain` is false when a
     /// stage or the end point left the domain of L, which always rejects.
     pub fn decide(&mut self, err: f64, dt: f64, in_domain: bool) -> StepDecision {
         if !in_domain || !err.is_finite() {
@@ -384,8 +386,126 @@ impl StepControl {
     }
 }
 
-/// Combines per-swarm error sums (in swarm order) into the RMS norm the controller takes.
-pub fn error_norm(per_swarm_sums: impl IntoIterator<Item = f64>, coordinates: usize) -> f64 {
-    let total: f64 = per_swarm_sums.into_iter().sum();
-    (total / coordinates as f64).sqrt()
+/// Combines the swarms' scaled errors into the norm the controller takes: their maximum,
+/// NaN if any is NaN.
+pub fn error_norm(per_swarm: impl IntoIterator<Item = f64>) -> f64 {
+    per_swarm.into_iter().fold(0.0, max_or_nan)
+}
+
+fn max_or_nan(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
+/// What one swarm contributes to a trial step's error norm: its scaled error, or +∞ when one
+/// of its stage (or end) positions left the domain of L. Agents publish this one number in
+/// their headers, and every process combines them with [`error_norm`]: a step that left D
+/// anywhere gets a non-finite norm, which [`StepControl::decide`] rejects, exactly as if
+/// `in_domain` were false.
+pub fn swarm_trial_error(scaled_error: f64, stayed_in_domain: bool) -> f64 {
+    if stayed_in_domain {
+        scaled_error
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// Outcome of a trial step for whoever follows the adaptive clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TrialEnd {
+    /// Accepted: the step's number and its end time.
+    Accepted {
+        step: u64,
+        t: f64,
+    },
+    Rejected,
+}
+
+/// Time and step size of a dopri5 run: where the next trial step starts, how long it is, and
+/// what the controller decides at its end. The reference, every agent and the monitor each
+/// run their own copy on the same error norms, so they agree on every decision without
+/// asking anyone.
+#[derive(Debug, Clone)]
+pub struct AdaptiveClock {
+    control: StepControl,
+    t_end: f64,
+    dt_min: f64,
+    /// Start of the current (or next) trial step.
+    t: f64,
+    /// Proposed size of the next trial step.
+    dt: f64,
+    /// Current trial: its size, and whether it ends the run.
+    trial: Option<(f64, bool)>,
+    pub step: u64,
+    pub accepted: u64,
+    pub rejected: u64,
+}
+
+impl AdaptiveClock {
+    pub fn new(dt: f64, t_end: f64, rtol: f64, atol: f64) -> Self {
+        AdaptiveClock {
+            control: StepControl::new(rtol, atol),
+            t_end,
+            dt_min: 1e-12 * t_end.max(1.0),
+            t: 0.0,
+            dt,
+            trial: None,
+            step: 0,
+            accepted: 0,
+            rejected: 0,
+        }
+    }
+
+    /// Time of the last accepted step.
+    pub fn t(&self) -> f64 {
+        self.t
+    }
+
+    pub fn finished(&self) -> bool {
+        self.t >= self.t_end
+    }
+
+    /// Starts a trial step and returns its size; the last one is cut to end exactly at t_end.
+    /// Fails with a message when the step size has underflowed.
+    pub fn begin_trial(&mut self) -> Result<f64, String> {
+        let last = self.t + self.dt >= self.t_end;
+        let h = if last { self.t_end - self.t } else { self.dt };
+        if h < self.dt_min {
+            return Err(format!(
+                "step size underflow at t = {} (dt = {h:e})",
+                self.t
+            ));
+        }
+        self.trial = Some((h, last));
+        Ok(h)
+    }
+
+    /// Size of the current trial step.
+    pub fn trial_dt(&self) -> Option<f64> {
+        self.trial.map(|(h, _)| h)
+    }
+
+    /// Ends the current trial with the contributions of every swarm (see
+    /// [`swarm_trial_error`]).
+    pub fn end_trial(&mut self, swarm_errors: impl IntoIterator<Item = f64>) -> TrialEnd {
+        let (h, last) = self.trial.take().expect("a trial step in progress");
+        let err = error_norm(swarm_errors);
+        let decision = self.control.decide(err, h, true);
+        self.dt = decision.next_dt;
+        if decision.accept {
+            self.accepted += 1;
+            self.step += 1;
+            self.t = if last { self.t_end } else { self.t + h };
+            TrialEnd::Accepted {
+                step: self.step,
+                t: self.t,
+            }
+        } else {
+            self.rejected += 1;
+            TrialEnd::Rejected
+        }
+    }
 }

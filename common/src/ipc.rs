@@ -367,20 +367,20 @@ pub type StateSubscriber = iceoryx2::port::subscriber::Subscriber<Svc, [Individu
 
 /// Reads swarm k's samples up to the one labelled `label`, copying its positions into `into`
 /// when given. Older samples (history) are skipped; later ones stay queued in shared memory for
-/// the next call. Returns false while the sample has not arrived; a later label first means a
+/// the next call. Returns None while the sample has not arrived, else its header; a later label first means a
 /// sample was lost, which the protocol's buffer sizes rule out.
 pub fn receive_label(
     sub: &StateSubscriber,
     k: usize,
     label: u64,
     into: Option<&mut SwarmPositions>,
-) -> Result<bool, Failure> {
+) -> Result<Option<StateHeader>, Failure> {
     loop {
         let Some(sample) = sub
             .receive()
             .map_err(|e| Failure::runtime(format!("cannot read swarm {k}: {e:?}")))?
         else {
-            return Ok(false);
+            return Ok(None);
         };
         let round = sample.user_header().round;
         if round < label {
@@ -398,6 +398,6 @@ pub fn receive_label(
             into.xs.extend(payload.iter().map(|i| i.x));
             into.ys.extend(payload.iter().map(|i| i.y));
         }
-        return Ok(true);
+        return Ok(Some(*sample.user_header()));
     }
 }

@@ -640,6 +640,10 @@ pub struct Meta {
     pub dt: f64,
     pub swarms: usize,
     pub individuals: usize,
+    /// The iceoryx2 `global.prefix` of a distributed run's domain (for `iox2` and other
+    /// outside tools); absent for a reference run, which has none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub iceoryx2_prefix: Option<String>,
 }
 
 impl Meta {
@@ -656,6 +660,7 @@ impl Meta {
             dt: resolved.scenario.time.dt,
             swarms: resolved.model.swarm_count(),
             individuals: resolved.model.individual_count(),
+            iceoryx2_prefix: None,
         }
     }
 }

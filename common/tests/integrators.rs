@@ -5,7 +5,7 @@
 //! * rk4 at dt = 0.05 to t = 800: L never increases from one step to the next, Q > 0 and W > 0
 //!   at every round, both centroids arrive;
 //! * convergence order: halving dt divides the end-point error by ≈ 2 (euler) and ≈ 16 (rk4);
-//! * dopri5 at rtol = atol = 1e-10 agrees with rk4 at dt = 0.005 at t = 800, and tightened
+//! * dopri5 at rtol = atol = 1e-10 agrees with rk4 at dt = 0.002 at t = 800, and tightened
 //!   (1e-12 against dt = 0.00125) the two agree to a few 1e-9 at t = 200;
 //! * dopri5 from a stiff start rejects steps and never accepts one that leaves the domain, at
 //!   a tolerance where the error control alone would.
@@ -86,7 +86,6 @@ fn dopri5(
     rtol: f64,
     atol: f64,
 ) -> AdaptiveRun {
-    let coordinates = 2 * model.individual_count();
     let mut control = StepControl::new(rtol, atol);
     let mut steppers: Vec<Dopri5Stepper> = start.iter().map(Dopri5Stepper::new).collect();
     let mut stage_pos = start.to_vec();
@@ -133,10 +132,7 @@ fn dopri5(
                 end_l = eval.lyapunov;
             }
         }
-        let err = integrate::error_norm(
-            steppers.iter().map(|st| st.error_sum(h, rtol, atol)),
-            coordinates,
-        );
+        let err = integrate::error_norm(steppers.iter().map(|st| st.scaled_error(h, rtol, atol)));
         let decision = control.decide(err, h, ok);
         if decision.accept {
             run.accepted += 1;
@@ -286,11 +282,11 @@ fn dopri5_agrees_with_fine_rk4_on_the_paper_scenario() {
     let t_end = r.scenario.time.t_end;
     assert_eq!(t_end, 800.0);
     let adaptive = dopri5(&r.model, &r.start, r.scenario.time.dt, t_end, 1e-10, 1e-10);
-    let rk4 = end_state(&r, Integrator::Rk4, 0.005, t_end);
+    let rk4 = end_state(&r, Integrator::Rk4, 0.002, t_end);
     let diff = max_abs_diff(&adaptive.end, &rk4);
     eprintln!(
         "dopri5 (rtol = atol = 1e-10): {} accepted, {} rejected steps, dt {:e}..{:e}; \
-         max |x_dopri5 − x_rk4(dt 0.005)| at t = 800: {diff:e}",
+         max |x_dopri5 − x_rk4(dt 0.002)| at t = 800: {diff:e}",
         adaptive.accepted, adaptive.rejected, adaptive.min_dt, adaptive.max_dt
     );
     assert!(diff <= 1e-7, "dopri5 and rk4 differ by {diff:e} at t = 800");

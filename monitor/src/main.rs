@@ -11,11 +11,12 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use clap::Parser;
 use lbcs::error::{CommandResult, Failure, exit};
-use lbcs::integrate;
+use lbcs::integrate::{self, AdaptiveClock, TrialEnd};
 use lbcs::ipc::{self, StateQos};
 use lbcs::join::{self, LIVENESS_PERIOD};
 use lbcs::model::SwarmPositions;
 use lbcs::rundir::{Outcome, RunEnd, RunLog, write_json};
+use lbcs::scenario::Integrator;
 use lbcs::wire::{
     LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase, Progress, StopReason,
 };
@@ -163,7 +164,13 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
     world.notify_world();
 
     let mut positions: Vec<SwarmPositions> = r.start.clone();
-    let mut have = vec![false; swarms];
+    let mut have: Vec<Option<f64>> = vec![None; swarms];
+    let mut adaptive = (method == Integrator::Dopri5).then(|| {
+        let time = &r.scenario.time;
+        AdaptiveClock::new(time.dt, time.t_end, time.rtol, time.atol)
+    });
+    // Why the run must stop when it is not a violation (a dopri5 step size underflow).
+    let mut abort_reason = String::new();
     let mut stop_reason = None;
     let mut terminated = false;
     loop {
@@ -172,20 +179,42 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
         if progress.flags & (PROGRESS_ABORT | PROGRESS_FINISHED) == 0 {
             loop {
                 let label = progress.next_round;
+                let step_start = label.is_multiple_of(per);
                 for (k, got) in have.iter_mut().enumerate() {
-                    if !*got {
+                    if got.is_none() {
                         // Only step starts are logged: other stages need no copy.
-                        let into = label.is_multiple_of(per).then_some(&mut positions[k]);
-                        *got = ipc::receive_label(&subs[k], k, label, into)?;
+                        let into = step_start.then_some(&mut positions[k]);
+                        *got = ipc::receive_label(&subs[k], k, label, into)?.map(|h| h.error);
                     }
                 }
-                if !have.iter().all(|&h| h) {
+                if !have.iter().all(Option::is_some) {
                     break;
                 }
-                have.fill(false);
-                if label.is_multiple_of(per) {
+                let errors = have.iter().map(|e| e.unwrap_or(f64::NAN));
+                // The step this label completes, if any, by the same rules as the agents.
+                let logged = if !step_start {
+                    None
+                } else if let Some(clock) = adaptive.as_mut() {
+                    let end = if label == 0 {
+                        Some((0, 0.0))
+                    } else {
+                        match clock.end_trial(errors) {
+                            TrialEnd::Accepted { step, t } => Some((step, t)),
+                            TrialEnd::Rejected => None,
+                        }
+                    };
+                    if end.is_some_and(|(s, _)| s > 0) && clock.finished() {
+                        progress.flags |= PROGRESS_FINISHED;
+                    } else if let Err(why) = clock.begin_trial() {
+                        abort_reason = why;
+                    }
+                    end
+                } else {
                     let step = label / per;
-                    let t = integrate::step_time(step, dt);
+                    Some((step, integrate::step_time(step, dt)))
+                };
+                have.fill(None);
+                if let Some((step, t)) = logged {
                     let eval = r.model.evaluate(&positions);
                     let check = log.log_step(step, t, &positions, &eval)?;
                     progress.step = step;
@@ -197,10 +226,19 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
                     }
                     if check.abort {
                         progress.flags |= PROGRESS_ABORT;
+                        // A violation outranks whatever the step controller said next.
+                        progress.flags &= !PROGRESS_FINISHED;
+                        abort_reason.clear();
                     }
                 }
+                if !abort_reason.is_empty() {
+                    progress.flags |= PROGRESS_ABORT;
+                }
                 progress.next_round = label + 1;
-                if label >= world.clock.final_round && world.clock.final_round > 0 {
+                if adaptive.is_none()
+                    && label >= world.clock.final_round
+                    && world.clock.final_round > 0
+                {
                     progress.flags |= PROGRESS_FINISHED;
                 }
                 if progress.flags & (PROGRESS_ABORT | PROGRESS_FINISHED) != 0 {
@@ -235,7 +273,7 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
     let clock = world.clock;
     let (outcome, reason) = match stop_reason {
         Some(StopReason::Finished) => (Outcome::Finished, String::new()),
-        Some(StopReason::Aborted) => (Outcome::Aborted, String::new()),
+        Some(StopReason::Aborted) => (Outcome::Aborted, abort_reason),
         Some(StopReason::Faulted) => (
             Outcome::Faulted,
             "the world stopped the run after a fault".to_string(),
@@ -260,8 +298,8 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
         dt,
         rounds,
         wall_s,
-        accepted_steps: progress.step,
-        rejected_steps: 0,
+        accepted_steps: adaptive.as_ref().map_or(progress.step, |c| c.accepted),
+        rejected_steps: adaptive.as_ref().map_or(0, |c| c.rejected),
         restarts: u64::from(clock.restarts),
         faults: u64::from(clock.faults),
     })?;

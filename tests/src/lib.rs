@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
+pub mod tools;
+
 /// Directory that holds the workspace's binaries for the profile the tests were built with.
 pub fn bin_dir() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
@@ -222,7 +224,8 @@ fn shm_entries(prefix: &str) -> Vec<PathBuf> {
     ] {
         if let Ok(rd) = std::fs::read_dir(dir) {
             for e in rd.flatten() {
-                if e.file_name().to_string_lossy().starts_with(prefix) && e.path().is_file() {
+                // Files and event sockets alike.
+                if e.file_name().to_string_lossy().starts_with(prefix) && !e.path().is_dir() {
                     out.push(e.path());
                 }
             }
@@ -246,6 +249,66 @@ pub fn isolated(test: &str, body: impl FnOnce(&Isolated)) {
         "run {} left shared memory behind: {left:?}",
         iso.run_id
     );
+}
+
+/// A world started with `lbcs-world run --no-spawn`.
+#[derive(Debug)]
+pub struct NoSpawnWorld {
+    pub pid: u32,
+    /// The command lines it printed: the monitor's, then each agent's.
+    pub commands: Vec<Vec<String>>,
+}
+
+impl Isolated {
+    /// Starts `lbcs-world run --no-spawn` in this test's domain (run id [`Isolated::run_id`]),
+    /// with `envs` set, and reads the command lines it prints for the monitor and `swarms`
+    /// agents. The world is killed if the test fails.
+    pub fn no_spawn_world(
+        &self,
+        out: &Path,
+        swarms: usize,
+        extra: &[&str],
+        envs: &[(&str, &Path)],
+    ) -> NoSpawnWorld {
+        use std::io::BufRead;
+        let mut args = vec![
+            "run",
+            "--no-spawn",
+            "--out",
+            out.to_str().expect("utf-8 path"),
+            "--run-id",
+            &self.run_id,
+        ];
+        args.extend_from_slice(extra);
+        let mut cmd = world(&args);
+        cmd.stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped());
+        for (k, v) in envs {
+            cmd.env(k, v);
+        }
+        let mut child = cmd.spawn().expect("spawn world");
+        let stderr = child.stderr.take().expect("stderr");
+        let pid = child.id();
+        self.adopt(child);
+        let mut lines = std::io::BufReader::new(stderr).lines();
+        let first = lines.next().expect("world prints").expect("utf8");
+        assert!(first.contains("waiting for its processes"), "{first}");
+        let mut commands = Vec::new();
+        while commands.len() < swarms + 1 {
+            let l = lines.next().expect("a command line").expect("utf8");
+            commands.push(l.split_whitespace().map(str::to_string).collect::<Vec<_>>());
+        }
+        // Keep draining stderr so the world never blocks on a full pipe.
+        std::thread::spawn(move || for _ in lines {});
+        NoSpawnWorld { pid, commands }
+    }
+}
+
+/// A `Command` from a command line printed by the world.
+pub fn command(words: &[String]) -> Command {
+    let mut c = Command::new(&words[0]);
+    c.args(&words[1..]);
+    c
 }
 
 /// Reads a file of a run directory.

@@ -122,6 +122,9 @@ fn bit_identical(test: &str, scenario: Option<&Path>, common: &[&str], variants:
                 let s = summary(&out);
                 assert_eq!(s["verdict"], expected, "{flags:?}: {s}");
                 assert_eq!(s["mode"], "run");
+                for key in ["steps", "accepted_steps", "rejected_steps"] {
+                    assert_eq!(s[key], summary(&reference)[key], "{key} {flags:?}");
+                }
             }
         }
     });
@@ -397,5 +400,95 @@ fn an_agent_with_a_foreign_layout_is_refused() {
             iso.wait(world_pid, Duration::from_secs(15)).code(),
             Some(130)
         );
+    });
+}
+
+/// dopri5 across processes: every agent and the monitor take the same accept/reject decisions
+/// from the error contributions in the headers, so the run equals the reference bit for bit —
+/// with a strict barrier and with a wide window, on two, three and four swarms.
+#[test]
+fn dopri5_is_bit_identical_to_reference() {
+    let dopri5: &[&str] = &["--integrator", "dopri5"];
+    bit_identical(
+        "dopri5-paper",
+        None,
+        dopri5,
+        &[&["--window", "1"], &["--window", "512"]],
+    );
+    let three = scenario_file("three-swarms-obstacle.toml");
+    bit_identical(
+        "dopri5-three",
+        Some(&three),
+        dopri5,
+        &[&["--window", "1"], &["--window", "64"]],
+    );
+    let four = scenario_file("four-swarms.toml");
+    bit_identical(
+        "dopri5-four",
+        Some(&four),
+        dopri5,
+        &[&["--window", "1"], &["--window", "64"]],
+    );
+}
+
+/// A crowded start with loose tolerances: steps are rejected (some because a stage left the
+/// domain), rolled back in every agent, and the run still equals the reference.
+#[test]
+fn dopri5_rejections_are_taken_everywhere_alike() {
+    let stiff = scenario_file("stiff-start.toml");
+    bit_identical(
+        "dopri5-stiff",
+        Some(&stiff),
+        &[],
+        &[&["--window", "1"], &["--window", "100"]],
+    );
+}
+
+/// Accuracy of the distributed adaptive run: at rtol = atol = 1e-10 the end state of the
+/// paper scenario agrees with rk4 at dt = 0.002 (whose own error is far smaller) to 1e-7.
+#[test]
+fn dopri5_run_at_tight_tolerance_agrees_with_fine_rk4() {
+    isolated("dopri5-accuracy", |iso| {
+        let text = lbcs::scenario::PAPER_TOML
+            .replacen("integrator = \"rk4\"", "integrator = \"dopri5\"", 1)
+            .replacen("rtol = 1e-9", "rtol = 1e-10", 1)
+            .replacen("atol = 1e-9", "atol = 1e-10", 1);
+        assert!(
+            text.contains("dopri5\"")
+                && text.contains("rtol = 1e-10")
+                && text.contains("atol = 1e-10")
+        );
+        let file = iso.scratch.file("tight.toml", &text);
+        let adaptive = distributed(iso, "dopri5", Some(&file), &[]);
+        let rk4 = reference(iso, "rk4", None, &["--dt", "0.002"]);
+        let last_positions = |dir: &Path| -> Vec<(f64, f64)> {
+            let text = read(dir, "trajectory.csv");
+            let rows: Vec<Vec<&str>> = text
+                .lines()
+                .skip(1)
+                .map(|l| l.split(',').collect())
+                .collect();
+            let last_step = rows.last().expect("rows")[0];
+            assert_eq!(rows.last().unwrap()[1], "800.0", "ends at t = 800");
+            rows.iter()
+                .filter(|r| r[0] == last_step)
+                .map(|r| (r[4].parse().unwrap(), r[5].parse().unwrap()))
+                .collect()
+        };
+        let (a, b) = (last_positions(&adaptive), last_positions(&rk4));
+        assert_eq!(a.len(), 16);
+        assert_eq!(a.len(), b.len());
+        let diff = a
+            .iter()
+            .zip(&b)
+            .map(|(p, q)| (p.0 - q.0).abs().max((p.1 - q.1).abs()))
+            .fold(0.0, f64::max);
+        let s = summary(&adaptive);
+        eprintln!(
+            "dopri5 at 1e-10: {} accepted, {} rejected; max |x − x_rk4(0.002)| at t = 800: {diff:e}",
+            s["accepted_steps"], s["rejected_steps"]
+        );
+        assert!(diff <= 1e-7, "{diff:e}");
+        assert!(s["accepted_steps"].as_u64().is_some_and(|n| n > 100), "{s}");
     });
 }

@@ -135,9 +135,16 @@ fn iox2_lists_the_services_and_nodes_of_a_live_run() {
         let state = iox2_json(&dir, &["service", "details", "lbcs/swarm/0/state"]);
         let types = &state["pattern"]["PublishSubscribe"]["message_type_details"];
         assert_eq!(types["payload"]["type_name"], "lbcs::Individual", "{state}");
-        assert_eq!(types["payload"]["size"], 32, "{state}");
+        assert_eq!(
+            types["payload"]["size"],
+            std::mem::size_of::<lbcs::wire::Individual>(),
+            "{state}"
+        );
         assert_eq!(types["user_header"]["type_name"], "lbcs::StateHeader");
-        assert_eq!(types["user_header"]["size"], 104);
+        assert_eq!(
+            types["user_header"]["size"],
+            std::mem::size_of::<lbcs::wire::StateHeader>()
+        );
 
         // Ctrl-C ends the waiting run: exit 130, and `isolated` checks nothing is left.
         // SAFETY: kill has no memory-safety preconditions.

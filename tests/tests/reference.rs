@@ -356,42 +356,13 @@ fn eval_prints_the_design_keys_and_the_numbers_of_step_0() {
 /// Two swarms of four packed at Q = W = O = 0.05, targets ~70 away, dopri5 with a first trial
 /// step of 1 and loose tolerances: the error control alone accepts a step into a contact at
 /// the first step (W ≈ −0.25 when the domain check is removed); the reference must reject it.
-const STIFF: &str = r#"
-name = "stiff"
-[time]
-t_end = 800.0
-dt = 1.0
-integrator = "dopri5"
-rtol = 1e-2
-atol = 1e-2
-
-[[swarm]]
-name = "red"
-count = 4
-radius = 0.5
-target = { center = [50.0, 50.0], radius = 0.5 }
-start = { positions = [[0.0, 0.0], [1.0488088481701516, 0.0], [0.0, 1.0488088481701516], [1.0488088481701516, 1.0488088481701516]] }
-gains = { alpha = 50.0, beta = 10.0, gamma = 0.1, lambda = 10.0, eta = 10.0, mu = 0.001, phi = 0.001 }
-
-[[swarm]]
-name = "blue"
-count = 4
-radius = 0.5
-target = { center = [-50.0, 50.0], radius = 0.5 }
-start = { positions = [[-1.0488088481701516, 0.0], [-2.097617696340303, 0.0], [-1.0488088481701516, 1.0488088481701516], [-2.097617696340303, 1.0488088481701516]] }
-gains = { alpha = 50.0, beta = 10.0, gamma = 0.1, lambda = 10.0, eta = 10.0, mu = 0.001, phi = 0.001 }
-
-[[obstacle]]
-center = [0.5244044240850758, 2.38484776975889]
-radius = 0.9
-"#;
 
 #[test]
 fn dopri5_reference_from_a_stiff_start_rejects_steps_and_stays_in_the_domain() {
     let scratch = Scratch::new("reference-stiff");
-    let file = scratch.file("stiff.toml", STIFF);
+    let file = lbcs_tests::scenario_file("stiff-start.toml");
     let (out, run) = reference(&scratch.join("a"), &[file.to_str().expect("UTF-8 path")]);
-    expect_exit(&out, 0, "lbcs-world reference stiff.toml");
+    expect_exit(&out, 0, "lbcs-world reference scenarios/stiff-start.toml");
     let summary = json(&run.join("summary.json"));
     assert_eq!(summary["verdict"], "ok", "summary: {summary:#}");
     assert_eq!(summary["violations"], 0);
@@ -441,7 +412,8 @@ fn aborted_fixed_step_reference_reports_the_steps_it_took() {
     // Euler with dt = 0.5 from the stiff start: the first step breaks a barrier, the monitor
     // check aborts the run (on_violation = "abort") at step 1.
     let scratch = Scratch::new("reference-abort");
-    let text = STIFF
+    let text = std::fs::read_to_string(lbcs_tests::scenario_file("stiff-start.toml"))
+        .expect("scenarios/stiff-start.toml")
         .replace("integrator = \"dopri5\"", "integrator = \"euler\"")
         .replace("dt = 1.0", "dt = 0.5")
         .replace("t_end = 800.0", "t_end = 10.0");

@@ -1,6 +1,7 @@
-//! The example scenarios in `scenarios/` are valid, and `paper.toml` is the embedded default.
+//! The example scenarios in `scenarios/` are valid and run clean, and `paper.toml` is the embedded
+//! default.
 
-use lbcs_tests::{output, scenario_file, world};
+use lbcs_tests::{Scratch, output, scenario_file, world};
 
 #[test]
 fn paper_file_is_the_embedded_default() {
@@ -14,7 +15,8 @@ fn paper_file_is_the_embedded_default() {
 }
 
 #[test]
-fn every_example_scenario_checks() {
+fn every_example_scenario_checks_and_runs_clean() {
+    let scratch = Scratch::new("examples");
     let dir = scenario_file("");
     let mut seen = 0;
     for entry in std::fs::read_dir(&dir).expect("scenarios/") {
@@ -27,12 +29,29 @@ fn every_example_scenario_checks() {
                 path.display(),
                 String::from_utf8_lossy(&o.stderr)
             );
+            // And it runs clean: no violation, every swarm arrives.
+            let out = scratch.join(&format!("run-{seen}"));
+            let o = output(world(&[
+                "reference",
+                path.to_str().expect("utf8 path"),
+                "--out",
+                out.to_str().expect("utf8 path"),
+                "--json",
+            ]));
+            let summary: serde_json::Value =
+                serde_json::from_slice(&o.stdout).expect("--json prints the summary");
+            assert_eq!(
+                (o.status.code(), &summary["verdict"]),
+                (Some(0), &serde_json::json!("ok")),
+                "{}: {summary:#}",
+                path.display()
+            );
             seen += 1;
         }
     }
     assert!(
-        seen >= 3,
-        "expected the paper, three-swarm and four-swarm scenarios, found {seen}"
+        seen >= 4,
+        "expected the paper, three-swarm, four-swarm and stiff-start scenarios, found {seen}"
     );
 }
 

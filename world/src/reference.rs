@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use lbcs::error::Failure;
-use lbcs::integrate::{self, Dopri5Stepper, FixedStepper, StepControl};
+use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, TrialEnd};
 use lbcs::model::{Evaluation, SwarmPositions};
 use lbcs::rundir::{Meta, Outcome, RunEnd, RunLog, Summary, write_json};
 use lbcs::scenario::{Integrator, Resolved};
@@ -137,24 +137,24 @@ fn advance_all(
 fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, Failure> {
     let time = &r.scenario.time;
     let t_end = time.t_end;
-    let coordinates = 2 * r.model.individual_count();
-    let mut control = StepControl::new(time.rtol, time.atol);
+    let mut clock = AdaptiveClock::new(time.dt, t_end, time.rtol, time.atol);
     let mut steppers: Vec<Dopri5Stepper> = r.start.iter().map(Dopri5Stepper::new).collect();
     let mut stage_pos = r.start.clone();
     let mut next = r.start.clone();
+    let tally = |clock: &AdaptiveClock, outcome, reason: String, rounds| Tally {
+        outcome,
+        reason,
+        rounds,
+        accepted: clock.accepted,
+        rejected: clock.rejected,
+    };
 
     // Stage 0 of the first step; afterwards k1 comes from the previous step's last stage.
     let eval0 = r.model.evaluate(&stage_pos);
     let mut rounds = 1u64;
     let first = log.log_step(0, 0.0, &stage_pos, &eval0)?;
     if first.abort {
-        return Ok(Tally {
-            outcome: Outcome::Aborted,
-            reason: String::new(),
-            rounds,
-            accepted: 0,
-            rejected: 0,
-        });
+        return Ok(tally(&clock, Outcome::Aborted, String::new(), rounds));
     }
     for (st, (v, nx)) in steppers
         .iter_mut()
@@ -163,32 +163,22 @@ fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, 
         st.advance(0, v, 0.0, nx);
     }
 
-    let dt_min = 1e-12 * t_end.max(1.0);
-    let mut t = 0.0f64;
-    let mut dt = time.dt;
-    let mut step = 0u64;
-    let (mut accepted, mut rejected) = (0u64, 0u64);
-    while t < t_end {
-        let last = t + dt >= t_end;
-        let h = if last { t_end - t } else { dt };
-        if h < dt_min {
-            return Ok(Tally {
-                outcome: Outcome::Aborted,
-                reason: format!("step size underflow at t = {t} (dt = {h:e})"),
-                rounds,
-                accepted,
-                rejected,
-            });
-        }
+    while !clock.finished() {
+        let h = match clock.begin_trial() {
+            Ok(h) => h,
+            Err(why) => return Ok(tally(&clock, Outcome::Aborted, why, rounds)),
+        };
         for (st, sp) in steppers.iter().zip(stage_pos.iter_mut()) {
             st.first_stage_positions(h, sp);
         }
-        let mut in_domain = true;
+        let mut in_domain = vec![true; steppers.len()];
         let mut end_eval = None;
         for stage in 1..=6u32 {
             let eval = r.model.evaluate(&stage_pos);
             rounds += 1;
-            in_domain &= eval.min_q > 0.0 && eval.min_w > 0.0 && eval.min_o > 0.0;
+            for (ok, sw) in in_domain.iter_mut().zip(&eval.swarms) {
+                *ok &= sw.min_q > 0.0 && sw.min_w > 0.0 && sw.min_o > 0.0;
+            }
             for (st, (v, nx)) in steppers
                 .iter_mut()
                 .zip(eval.velocities.iter().zip(&mut next))
@@ -201,17 +191,10 @@ fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, 
                 end_eval = Some(eval);
             }
         }
-        let err = integrate::error_norm(
-            steppers
-                .iter()
-                .map(|st| st.error_sum(h, time.rtol, time.atol)),
-            coordinates,
-        );
-        let decision = control.decide(err, h, in_domain);
-        if decision.accept {
-            accepted += 1;
-            step += 1;
-            t = if last { t_end } else { t + h };
+        let errors = steppers.iter().zip(&in_domain).map(|(st, &ok)| {
+            integrate::swarm_trial_error(st.scaled_error(h, time.rtol, time.atol), ok)
+        });
+        if let TrialEnd::Accepted { step, t } = clock.end_trial(errors) {
             for st in &mut steppers {
                 st.accept();
             }
@@ -221,24 +204,9 @@ fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, 
                 tick(bar, t, t_end, eval.lyapunov);
             }
             if check.abort {
-                return Ok(Tally {
-                    outcome: Outcome::Aborted,
-                    reason: String::new(),
-                    rounds,
-                    accepted,
-                    rejected,
-                });
+                return Ok(tally(&clock, Outcome::Aborted, String::new(), rounds));
             }
-        } else {
-            rejected += 1;
         }
-        dt = decision.next_dt;
     }
-    Ok(Tally {
-        outcome: Outcome::Finished,
-        reason: String::new(),
-        rounds,
-        accepted,
-        rejected,
-    })
+    Ok(tally(&clock, Outcome::Finished, String::new(), rounds))
 }

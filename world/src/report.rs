@@ -89,6 +89,13 @@ pub fn eval_json(r: &Resolved) -> String {
     serde_json::to_string_pretty(&v).unwrap_or_default()
 }
 
+/// A time for people: four decimals at most, no trailing zeros (`summary.json` has it exact).
+fn short_time(t: f64) -> String {
+    let s = format!("{t:.4}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" { "0".into() } else { s.to_string() }
+}
+
 /// The end-of-run summary: human text on stdout, or `summary.json` with `--json`.
 pub fn print_summary(s: &Summary, dir: &Path, json: bool) {
     if json {
@@ -119,7 +126,7 @@ pub fn print_summary(s: &Summary, dir: &Path, json: bool) {
     let closest = |c: &Option<Closest>| {
         c.map_or_else(
             || "—".to_string(),
-            |c| format!("{:.4} at t = {}", c.gap, c.t),
+            |c| format!("{:.4} at t = {}", c.gap, short_time(c.t)),
         )
     };
     out.push_str(&format!(
@@ -135,7 +142,7 @@ pub fn print_summary(s: &Summary, dir: &Path, json: bool) {
             "  swarm {name}: {}; ends {} from its target{}\n",
             entered.map_or_else(
                 || "never entered its target disk".to_string(),
-                |t| format!("centroid entered its target disk at t = {t}")
+                |t| format!("centroid entered its target disk at t = {}", short_time(t))
             ),
             d.map_or_else(|| "—".into(), |d| format!("{d:.4e}")),
             if arrived.as_bool() == Some(true) {

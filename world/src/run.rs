@@ -310,7 +310,12 @@ fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Fai
         services.push(svc);
     }
     let method = r.scenario.time.integrator;
-    let final_round = r.fixed_steps() * integrate::rounds_per_step(method);
+    // An adaptive run's length is known only when its last step is accepted; the monitor
+    // says so then.
+    let final_round = match method {
+        Integrator::Dopri5 => u64::MAX,
+        _ => r.fixed_steps() * integrate::rounds_per_step(method),
+    };
     let clock = Clock {
         layout_hash: LAYOUT_HASH,
         seq: 0,
@@ -361,11 +366,6 @@ struct Ending {
 }
 
 pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
-    if r.scenario.time.integrator == Integrator::Dopri5 {
-        return Err(Failure::bad_input(
-            "error: field `time.integrator`: dopri5 is not available in distributed runs yet\n  fix: use rk4 or euler with `run`, or dopri5 with `reference`",
-        ));
-    }
     if !r.scenario.fault.is_empty() {
         return Err(Failure::bad_input(format!(
             "error: field `fault`: this build cannot inject faults yet ({} given)\n  fix: remove the [[fault]] entries and --fault flags",
@@ -388,7 +388,11 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     // A stale summary from an earlier run in the same place must not be taken for this one.
     let summary_path = out.join("summary.json");
     let _ = std::fs::remove_file(&summary_path);
-    write_json(&out.join("meta.json"), &Meta::new(&run_id, "run", r))?;
+    let meta = Meta {
+        iceoryx2_prefix: Some(ipc::prefix_for(&run_id)),
+        ..Meta::new(&run_id, "run", r)
+    };
+    write_json(&out.join("meta.json"), &meta)?;
 
     let started = Instant::now();
     let (mut domain, inbox) = create_domain(r, &run_id)?;
@@ -424,7 +428,10 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     let monitor_bin = sibling_binary("lbcs-monitor");
     let agent_bin = sibling_binary("lbcs-agent");
     if opts.no_spawn {
-        eprintln!("run {run_id}: waiting for its processes; start each of them (any order):");
+        eprintln!(
+            "run {run_id} (iceoryx2 prefix {}): waiting for its processes; start each of them (any order):",
+            ipc::prefix_for(&run_id)
+        );
         eprintln!("  {} {}", monitor_bin.display(), monitor_args.join(" "));
         for k in 0..swarms {
             eprintln!("  {} {}", agent_bin.display(), agent_args(k).join(" "));
@@ -511,8 +518,9 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     })
 }
 
-fn progress_bar(r: &Resolved) -> ProgressBar {
-    let bar = ProgressBar::new(r.fixed_steps());
+/// Progress in simulated time (per mille of t_end), which every integrator has.
+fn progress_bar() -> ProgressBar {
+    let bar = ProgressBar::new(1000);
     bar.set_style(
         ProgressStyle::with_template(
             "{spinner} {msg} [{bar:30}] {percent}% ({elapsed}, eta {eta})",
@@ -601,7 +609,7 @@ fn supervise(
     d.clock.phase = Phase::Running as u32;
     d.clock.horizon = (window - 1).min(final_round);
     d.publish_clock()?;
-    let bar = progress_bar(r);
+    let bar = progress_bar();
     let t_end = r.scenario.time.t_end;
     let stall = Duration::from_millis(sup.stall_timeout_ms);
     let mut last_next = 0u64;
@@ -641,7 +649,7 @@ fn supervise(
             if p.next_round != last_next {
                 last_next = p.next_round;
                 last_change = Instant::now();
-                bar.set_position(p.step);
+                bar.set_position((p.t / t_end * 1000.0) as u64);
                 let rate = p.next_round as f64 / run_started.elapsed().as_secs_f64().max(1e-9);
                 bar.set_message(format!(
                     "t {:.1}/{t_end}  {:.0} rounds/s  L {:.4e}",
