@@ -10,10 +10,10 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, TrialEnd};
-use lbcs::ipc::{self, StateQos, Svc, Wake};
+use lbcs::ipc::{self, StateQos, Svc};
 use lbcs::join::{self, LIVENESS_PERIOD};
 use lbcs::model::{SwarmEval, SwarmPositions};
-use lbcs::scenario::Integrator;
+use lbcs::scenario::{FaultAction, Integrator};
 use lbcs::wire::{Individual, LAYOUT_HASH, Phase, StateHeader};
 
 #[derive(Parser, Debug)]
@@ -32,6 +32,14 @@ struct Cli {
     /// How long to wait for the run's world to answer, in milliseconds.
     #[arg(long, default_value_t = 10_000)]
     join_timeout_ms: u64,
+    /// Rejoin a run in progress: rebuild the state of a lost predecessor from what the world
+    /// hands over in shared memory (the world passes this when it restarts an agent).
+    #[arg(long)]
+    resume: bool,
+    /// A fault this agent carries out itself, `ACTION@STEP[:MS]` (delay, drop, nan, panic);
+    /// the world passes it from the run's fault plan.
+    #[arg(long = "fault", hide = true, value_parser = parse_fault)]
+    faults: Vec<OwnFault>,
     /// Pretend to speak another wire layout (hex); only for testing the refusal.
     #[arg(long, hide = true, value_parser = parse_hex)]
     layout_hash: Option<u64>,
@@ -45,6 +53,25 @@ fn parse_hex(s: &str) -> Result<u64, String> {
     u64::from_str_radix(s.trim_start_matches("0x"), 16).map_err(|e| e.to_string())
 }
 
+/// A fault of the run's plan that this agent carries out on the published state of a step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct OwnFault {
+    action: FaultAction,
+    step: u64,
+    duration_ms: u64,
+}
+
+fn parse_fault(s: &str) -> Result<OwnFault, String> {
+    let (action, rest) = s.split_once('@').ok_or("expected ACTION@STEP[:MS]")?;
+    let (step, ms) = rest.split_once(':').unwrap_or((rest, "0"));
+    let action = FaultAction::parse(action).ok_or_else(|| format!("unknown action `{action}`"))?;
+    Ok(OwnFault {
+        action,
+        step: step.parse().map_err(|e| format!("step `{step}`: {e}"))?,
+        duration_ms: ms.parse().map_err(|e| format!("duration `{ms}`: {e}"))?,
+    })
+}
+
 fn main() {
     let cli = Cli::parse();
     lbcs::cli::init_logging(cli.verbose, cli.quiet);
@@ -52,6 +79,7 @@ fn main() {
 }
 
 fn run(cli: &Cli) -> CommandResult {
+    lbcs::cli::private_files();
     ipc::validate_run_id(&cli.run)?;
     let cfg = ipc::config_for(&cli.run)?;
     let node = ipc::node(&cfg, &format!("lbcs-agent:{}", cli.swarm))?;
@@ -73,10 +101,7 @@ fn run(cli: &Cli) -> CommandResult {
         ))
     })?;
     let swarms = r.model.swarm_count();
-    let qos = StateQos {
-        swarms,
-        window: r.scenario.lockstep.window as usize,
-    };
+    let qos = StateQos::of(&r);
     let name = r.scenario.swarm[k].name.clone();
     let n = r.start[k].len();
 
@@ -118,6 +143,19 @@ fn run(cli: &Cli) -> CommandResult {
     let own_events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
     let inbox = ipc::Inbox::new(&own_events)?;
     let guard = inbox.attach()?;
+    let recovery = if cli.resume {
+        let svc = ipc::recovery_service(&node, k, qos)?;
+        let sub = svc
+            .subscriber_builder()
+            .buffer_size(qos.history())
+            .create()
+            .map_err(|e| {
+                Failure::runtime(format!("cannot read the recovery of swarm {k}: {e:?}"))
+            })?;
+        Some((svc, sub))
+    } else {
+        None
+    };
     world.notify_world();
     tracing::info!("agent `{name}` ({n} individuals) joined run {}", cli.run);
 
@@ -181,20 +219,54 @@ fn run(cli: &Cli) -> CommandResult {
         }
     };
 
-    publish(0, &integration.start_label(), &r.start[k], &vel)?;
-    wake_peers(&peers);
-    let _ = monitor.notify();
-
+    let mut faults = cli.faults.clone();
+    // Set when this agent has published its last state (the run's end, or a step size
+    // underflow that the monitor sees too); it then only waits for the world's stop.
+    let mut done = false;
     let mut round = 0u64;
+    if let Some((_svc, sub)) = &recovery {
+        // The world handed over the predecessor's latest samples before starting us.
+        let samples = loop {
+            let mut got = Vec::new();
+            while let Some(s) = sub
+                .receive()
+                .map_err(|e| Failure::runtime(format!("cannot read the recovery: {e:?}")))?
+            {
+                got.push((*s.user_header(), s.payload().to_vec()));
+            }
+            if !got.is_empty() {
+                break got;
+            }
+            // The world's and the peers' publishers deliver history when they next look.
+            world.notify_world();
+            wake_peers(&peers);
+            world.check_wake(inbox.wait(&guard, Duration::from_millis(20))?)?;
+        };
+        round = integration.restore(&samples, &mut positions[k], &mut vel)?;
+        tracing::info!("agent `{name}` resumes at round {round}");
+    } else {
+        let label = integration.start_label();
+        let mut start = r.start[k].clone();
+        let mut dropped = false;
+        if let Some(f) = take_fault(&mut faults, &label) {
+            // See the main loop: a dropped publish hangs the agent.
+            dropped = f.action == FaultAction::Drop;
+            done = dropped;
+            inject(f, &name, &mut start);
+        }
+        if !dropped {
+            publish(0, &label, &start, &vel)?;
+        }
+        wake_peers(&peers);
+        let _ = monitor.notify();
+    }
+
     // Reused every round: no allocation on the per-round path.
     let mut centres = Vec::with_capacity(swarms);
     let mut round_times = RoundTimes::new(final_round);
     let mut have: Vec<Option<f64>> = vec![None; peers.len()];
     let mut errors = vec![0.0; swarms];
     let mut horizon_notified = u64::MAX;
-    // Set when this agent has published its last state (the run's end, or a step size
-    // underflow that the monitor sees too); it then only waits for the world's stop.
-    let mut done = false;
     loop {
         // Wait for permission (the horizon) and for every peer's state labelled `round`.
         loop {
@@ -220,9 +292,8 @@ fn run(cli: &Cli) -> CommandResult {
                 horizon_notified = round;
             }
             let wake = inbox.wait(&guard, LIVENESS_PERIOD)?;
-            if wake == Wake::Timeout {
-                let _ = publisher.update_connections();
-            }
+            // A restarted peer or monitor gets this agent's history once it connects.
+            let _ = publisher.update_connections();
             world.check_wake(wake)?;
         }
 
@@ -258,6 +329,15 @@ fn run(cli: &Cli) -> CommandResult {
             let _ = monitor.notify();
             continue;
         };
+        if let Some(f) = take_fault(&mut faults, &label) {
+            if f.action == FaultAction::Drop {
+                // The publish is lost and this agent hangs as if it never completed: the world
+                // must notice the stall and have the state recomputed from shared memory.
+                done = true;
+                continue;
+            }
+            inject(f, &name, &mut next);
+        }
         publish(round, &label, &next, &vel)?;
         round_times.lap();
         std::mem::swap(&mut positions[k], &mut next);
@@ -353,6 +433,60 @@ impl Integration {
             prev_s: f64::NAN,
             error: 0.0,
         }
+    }
+
+    /// Rebuilds the state of a lost predecessor from its latest published samples (as the
+    /// world handed them over): the step in progress from its start sample and the stage
+    /// velocities published since. Sets this swarm's positions to the latest sample's and
+    /// returns its label, the round to compute next.
+    fn restore(
+        &mut self,
+        samples: &[(StateHeader, Vec<Individual>)],
+        own: &mut SwarmPositions,
+        vel: &mut SwarmPositions,
+    ) -> Result<u64, Failure> {
+        let Integration::Fixed {
+            method, stepper, ..
+        } = self
+        else {
+            return Err(Failure::runtime(
+                "error: a dopri5 agent cannot resume a run in progress yet",
+            ));
+        };
+        let by_label: std::collections::BTreeMap<u64, &[Individual]> = samples
+            .iter()
+            .map(|(h, p)| (h.round, p.as_slice()))
+            .collect();
+        let (&last, _) = by_label
+            .last_key_value()
+            .ok_or_else(|| Failure::runtime("error: nothing to resume from"))?;
+        let per = integrate::rounds_per_step(*method);
+        let start = last - last % per;
+        let sample = |label: u64| {
+            by_label.get(&label).copied().ok_or_else(|| {
+                Failure::runtime(format!(
+                    "error: cannot resume at round {last}: state {label} is no longer in shared memory"
+                ))
+            })
+        };
+        let positions = |p: &[Individual]| SwarmPositions {
+            xs: p.iter().map(|i| i.x).collect(),
+            ys: p.iter().map(|i| i.y).collect(),
+        };
+        let velocities = |p: &[Individual]| SwarmPositions {
+            xs: p.iter().map(|i| i.vx).collect(),
+            ys: p.iter().map(|i| i.vy).collect(),
+        };
+        let x0 = positions(sample(start)?);
+        // The sample labelled s + 1 carries the velocity computed at stage s.
+        let ks: Vec<SwarmPositions> = (start + 1..=last)
+            .map(|l| sample(l).map(velocities))
+            .collect::<Result<_, _>>()?;
+        stepper.restore(&x0, &ks.iter().collect::<Vec<_>>());
+        let latest = sample(last)?;
+        *own = positions(latest);
+        *vel = velocities(latest);
+        Ok(last)
     }
 
     fn evaluates(&self, round: u64) -> bool {
@@ -455,6 +589,36 @@ impl Adaptive {
             prev_s,
             error,
         }
+    }
+}
+
+/// The fault due with the state `label`, if any: faults act on the published state of the
+/// step they name (its stage-0 sample), once.
+fn take_fault(faults: &mut Vec<OwnFault>, label: &Label) -> Option<OwnFault> {
+    if label.stage != 0 {
+        return None;
+    }
+    let i = faults.iter().position(|f| f.step <= label.step)?;
+    Some(faults.remove(i))
+}
+
+/// Carries out an agent's own fault on the state it is about to publish (`drop` is the
+/// caller's: it does not publish).
+fn inject(f: OwnFault, name: &str, state: &mut SwarmPositions) {
+    tracing::warn!(
+        "agent `{name}`: fault `{}` at step {}",
+        f.action.name(),
+        f.step
+    );
+    match f.action {
+        FaultAction::Nan => {
+            if let Some(x) = state.xs.first_mut() {
+                *x = f64::NAN;
+            }
+        }
+        FaultAction::Delay => std::thread::sleep(Duration::from_millis(f.duration_ms)),
+        FaultAction::Panic => panic!("fault injection: panic at step {}", f.step),
+        _ => {}
     }
 }
 

@@ -41,3 +41,13 @@ pub fn print_stdout(text: &str) {
     let mut out = std::io::stdout().lock();
     let _ = out.write_all(text.as_bytes()).and_then(|()| out.flush());
 }
+
+/// Makes everything this process creates from now on (run directories, logs, and whatever
+/// iceoryx2 does not restrict itself) readable and writable by its owner only, so another
+/// user of the machine can neither read nor join a run. Children inherit it.
+pub fn private_files() {
+    // SAFETY: umask only changes this process's file-creation mask.
+    unsafe {
+        libc::umask(0o077);
+    }
+}

@@ -72,6 +72,10 @@ pub mod names {
         format!("lbcs/swarm/{k}/state")
     }
 
+    pub fn recovery(k: usize) -> String {
+        format!("lbcs/swarm/{k}/recovery")
+    }
+
     pub fn agent_events(k: usize) -> String {
         format!("lbcs/events/agent/{k}")
     }
@@ -82,18 +86,35 @@ pub mod names {
 /// cleaned up.
 pub const EXTRA_SUBSCRIBERS: usize = 8;
 
-/// Sizes of a run's state services, derived from K and the window.
+/// Sizes of a run's state services, derived from K, the window and the stage count.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StateQos {
     pub swarms: usize,
     pub window: usize,
+    pub rounds_per_step: usize,
 }
 
 impl StateQos {
+    pub fn of(r: &crate::scenario::Resolved) -> Self {
+        StateQos {
+            swarms: r.model.swarm_count(),
+            window: r.scenario.lockstep.window as usize,
+            rounds_per_step: crate::integrate::rounds_per_step(r.scenario.time.integrator) as usize,
+        }
+    }
+
     /// Unlogged samples a monitor may hold: the window bounds it; two more for the label in
     /// flight and the one being read.
     pub fn buffer(&self) -> usize {
         self.window + 2
+    }
+
+    /// Samples a process that (re)joins finds in shared memory: a restarted monitor resumes
+    /// up to a window behind the agents and re-logs its last step; a restarted agent rebuilds
+    /// its step from the step's start. The world keeps this many of every swarm to hand them
+    /// to a restarted agent.
+    pub fn history(&self) -> usize {
+        self.window + self.rounds_per_step + 2
     }
 
     pub fn max_subscribers(&self) -> usize {
@@ -113,6 +134,19 @@ fn open_err(name: &str, e: impl std::fmt::Debug) -> Failure {
 /// `lbcs/swarm/<k>/state`: `[Individual]` with a [`StateHeader`]; one publisher (the agent).
 pub fn state_service(node: &Node<Svc>, k: usize, qos: StateQos) -> Result<StateService, Failure> {
     let name = names::state(k);
+    state_builder(node, &name, qos)?
+        .open_or_create()
+        .map_err(|e| open_err(&name, e))
+}
+
+/// `lbcs/swarm/<k>/recovery`: the world hands a restarted agent k the latest samples of its
+/// predecessor here (history only; same payload and header as the state).
+pub fn recovery_service(
+    node: &Node<Svc>,
+    k: usize,
+    qos: StateQos,
+) -> Result<StateService, Failure> {
+    let name = names::recovery(k);
     state_builder(node, &name, qos)?
         .open_or_create()
         .map_err(|e| open_err(&name, e))
@@ -145,8 +179,8 @@ fn state_builder(
         .max_publishers(1)
         .max_subscribers(qos.max_subscribers())
         .max_nodes(qos.max_subscribers() + 4)
-        .history_size(1)
-        .subscriber_max_buffer_size(qos.buffer())
+        .history_size(qos.history())
+        .subscriber_max_buffer_size(qos.history())
         .subscriber_max_borrowed_samples(2)
         .enable_safe_overflow(true))
 }

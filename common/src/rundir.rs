@@ -15,6 +15,7 @@ use crate::scenario::{OnViolation, Resolved};
 pub const LYAPUNOV_HEADER: [&str; 7] = ["step", "t", "L", "min_q", "min_w", "min_o", "max_speed"];
 pub const SWARMS_HEADER: [&str; 7] = ["step", "t", "swarm", "cx", "cy", "target_distance", "T"];
 pub const TRAJECTORY_HEADER: [&str; 8] = ["step", "t", "swarm", "id", "x", "y", "vx", "vy"];
+pub const CLEARANCE_HEADER: [&str; 5] = ["step", "t", "within_swarm", "between_swarms", "obstacle"];
 
 /// How a run ended, as `summary.json` reports it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -56,12 +57,12 @@ pub struct Summary {
     pub steps: u64,
     /// Simulated time of the last step logged.
     pub t_end: f64,
-    #[serde(rename = "L_initial")]
+    #[serde(rename = "L_initial", with = "nan_as_null")]
     pub l_initial: f64,
-    #[serde(rename = "L_final")]
+    #[serde(rename = "L_final", with = "nan_as_null")]
     pub l_final: f64,
     /// Largest (L_s − L_{s−1}) / |L_{s−1}| over the run; ≤ 0 means L never increased.
-    #[serde(rename = "max_relative_L_increase")]
+    #[serde(rename = "max_relative_L_increase", with = "nan_as_null")]
     pub max_relative_l_increase: f64,
     /// Collision-set minima over every logged step (null when the set is empty).
     pub min_q: Option<f64>,
@@ -85,6 +86,24 @@ pub struct Summary {
     pub rejected_steps: u64,
     pub restarts: u64,
     pub faults: u64,
+}
+
+/// JSON has no NaN or infinity: such a value is written as `null` and read back as NaN, so
+/// the summary of a run that went non-finite still reads back.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
 }
 
 /// [`Summary::clearance`].
@@ -176,6 +195,7 @@ pub struct RunLog {
     lyapunov: csv::Writer<BufWriter<File>>,
     swarms: csv::Writer<BufWriter<File>>,
     trajectory: csv::Writer<BufWriter<File>>,
+    clearance: csv::Writer<BufWriter<File>>,
     events: BufWriter<File>,
     last: Option<LastStep>,
     stats: Stats,
@@ -221,6 +241,10 @@ pub fn num(v: f64) -> String {
     }
 }
 
+type CsvLog = csv::Writer<BufWriter<File>>;
+/// Opens one CSV log of a run directory (created with its header, or reopened to append).
+type OpenLog<'a> = dyn Fn(&Path, &[&str]) -> Result<CsvLog, Failure> + 'a;
+
 fn csv_writer(path: &Path, header: &[&str]) -> Result<csv::Writer<BufWriter<File>>, Failure> {
     let file = File::create(path).map_err(|e| io_failure("create", path, e))?;
     let mut w = csv::WriterBuilder::new()
@@ -239,6 +263,10 @@ impl RunLog {
     /// Creates the directory (if needed) and the log files, and writes `scenario.toml`.
     /// `meta.json` is written by the caller (see [`write_json`]) because only it knows its run.
     pub fn create(dir: &Path, resolved: &Resolved) -> Result<Self, Failure> {
+        Self::create_in(dir, resolved, &csv_writer)
+    }
+
+    fn create_in(dir: &Path, resolved: &Resolved, open: &OpenLog) -> Result<Self, Failure> {
         std::fs::create_dir_all(dir).map_err(|e| io_failure("create directory", dir, e))?;
         let scenario_path = dir.join("scenario.toml");
         std::fs::write(&scenario_path, resolved.to_toml())
@@ -259,9 +287,10 @@ impl RunLog {
             trajectory_every: resolved.scenario.monitor.trajectory_every,
             tolerance: resolved.scenario.monitor.lyapunov_tolerance,
             on_violation: resolved.scenario.monitor.on_violation,
-            lyapunov: csv_writer(&dir.join("lyapunov.csv"), &LYAPUNOV_HEADER)?,
-            swarms: csv_writer(&dir.join("swarms.csv"), &SWARMS_HEADER)?,
-            trajectory: csv_writer(&dir.join("trajectory.csv"), &TRAJECTORY_HEADER)?,
+            lyapunov: open(&dir.join("lyapunov.csv"), &LYAPUNOV_HEADER)?,
+            swarms: open(&dir.join("swarms.csv"), &SWARMS_HEADER)?,
+            trajectory: open(&dir.join("trajectory.csv"), &TRAJECTORY_HEADER)?,
+            clearance: open(&dir.join("clearance.csv"), &CLEARANCE_HEADER)?,
             events: BufWriter::new(events),
             last: None,
             stats: Stats {
@@ -281,6 +310,149 @@ impl RunLog {
                 clearance: Clearances::default(),
             },
         })
+    }
+
+    /// Reopens the logs of a run whose monitor was lost, for its successor: keeps every step
+    /// before the last one that all logs hold completely, cuts everything after it (a
+    /// partial line of a killed writer included), and rebuilds what the summary needs from
+    /// the kept rows. Returns the log and the first step to log again (0: start afresh).
+    pub fn resume(dir: &Path, resolved: &Resolved) -> Result<(Self, u64), Failure> {
+        let k = resolved.model.swarm_count();
+        let lyap = LogFile::read(&dir.join("lyapunov.csv"))?;
+        let swarms = LogFile::read(&dir.join("swarms.csv"))?;
+        let clear = LogFile::read(&dir.join("clearance.csv"))?;
+        let traj = LogFile::read(&dir.join("trajectory.csv"))?;
+        // The last step that every per-step log has whole; it is logged again, so that the
+        // successor holds its positions (and writes its trajectory rows) itself.
+        let complete = [
+            lyap.last_complete_step(1),
+            swarms.last_complete_step(k),
+            clear.last_complete_step(1),
+        ]
+        .into_iter()
+        .min()
+        .flatten();
+        let Some(redo) = complete else {
+            return Ok((Self::create(dir, resolved)?, 0));
+        };
+        let keep = |step: u64| step < redo;
+        let events_path = dir.join("events.jsonl");
+        let events_text = std::fs::read_to_string(&events_path).unwrap_or_default();
+        let mut log = Self::create_appending(dir, resolved, |name| match name {
+            "lyapunov.csv" => lyap.cut(keep),
+            "swarms.csv" => swarms.cut(keep),
+            "clearance.csv" => clear.cut(keep),
+            _ => traj.cut(keep),
+        })?;
+        let mut kept_events = String::new();
+        for line in events_text
+            .split_inclusive('\n')
+            .filter(|l| l.ends_with('\n'))
+        {
+            let Ok(ev) = serde_json::from_str::<Value>(line) else {
+                continue;
+            };
+            if ev["step"].as_u64().is_some_and(keep) {
+                kept_events.push_str(line);
+                if ev["kind"] == "violation" {
+                    log.stats.violations += 1;
+                    if log.stats.first_violation.is_none() {
+                        let msg = ev["message"].as_str().unwrap_or("violation");
+                        log.stats.first_violation =
+                            Some(format!("step {} (t = {}): {msg}", ev["step"], ev["t"]));
+                    }
+                }
+            }
+        }
+        std::fs::write(&events_path, kept_events)
+            .map_err(|e| io_failure("write", &events_path, e))?;
+        let events = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&events_path)
+            .map_err(|e| io_failure("open", &events_path, e))?;
+        log.events = BufWriter::new(events);
+
+        // What check_step and log_step would have gathered over the kept steps.
+        let f = |row: &[&str], i: usize| {
+            row.get(i)
+                .map_or(f64::NAN, |v| v.parse().unwrap_or(f64::NAN))
+        };
+        for (_, fields) in lyap.rows().filter(|r| r.0 < redo) {
+            let (l, q, w, o) = (f(&fields, 2), f(&fields, 3), f(&fields, 4), f(&fields, 5));
+            let st = &mut log.stats;
+            if st.steps_logged == 0 {
+                st.l_initial = l;
+            } else if st.l_prev.is_finite() && l.is_finite() {
+                st.max_rel_increase = st.max_rel_increase.max((l - st.l_prev) / st.l_prev.abs());
+            }
+            st.steps_logged += 1;
+            st.l_prev = l;
+            st.l_final = l;
+            st.min_q = st.min_q.min(q);
+            st.min_w = st.min_w.min(w);
+            st.min_o = st.min_o.min(o);
+        }
+        for (_, fields) in swarms.rows().filter(|r| r.0 < redo) {
+            let Some(sw) = log
+                .names
+                .iter()
+                .position(|name| fields.get(2) == Some(&name.as_str()))
+            else {
+                continue;
+            };
+            let t = f(&fields, 1);
+            let centroid = nalgebra::Vector2::new(f(&fields, 3), f(&fields, 4));
+            let arrived = log.model.arrived(sw, centroid);
+            log.stats.distances[sw] = f(&fields, 5);
+            log.stats.arrived[sw] = arrived;
+            if arrived && log.stats.arrival_t[sw].is_none() {
+                log.stats.arrival_t[sw] = Some(t);
+            }
+        }
+        for (step, fields) in clear.rows().filter(|r| r.0 < redo) {
+            let t = f(&fields, 1);
+            let c = &mut log.stats.clearance;
+            Closest::update(&mut c.within_swarm, f(&fields, 2), step, t);
+            Closest::update(&mut c.between_swarms, f(&fields, 3), step, t);
+            Closest::update(&mut c.obstacle, f(&fields, 4), step, t);
+        }
+        Ok((log, redo))
+    }
+
+    /// Like [`RunLog::create`], but the CSV logs keep the first `keep(name)` bytes of their
+    /// current content (header included) and are appended to.
+    fn create_appending(
+        dir: &Path,
+        resolved: &Resolved,
+        keep: impl Fn(&str) -> u64,
+    ) -> Result<Self, Failure> {
+        let mut log = Self::create_in(dir, resolved, &|path: &Path, header: &[&str]| {
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            let file = std::fs::OpenOptions::new()
+                .write(true)
+                .open(path)
+                .map_err(|e| io_failure("open", path, e))?;
+            file.set_len(keep(name))
+                .map_err(|e| io_failure("truncate", path, e))?;
+            drop(file);
+            let file = std::fs::OpenOptions::new()
+                .append(true)
+                .open(path)
+                .map_err(|e| io_failure("open", path, e))?;
+            // The header is in the kept bytes already.
+            let _ = header;
+            Ok(csv::WriterBuilder::new()
+                .has_headers(false)
+                .from_writer(BufWriter::with_capacity(1 << 16, file)))
+        })?;
+        log.events = BufWriter::new(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(dir.join("events.jsonl"))
+                .map_err(|e| io_failure("open", &dir.join("events.jsonl"), e))?,
+        );
+        Ok(log)
     }
 
     pub fn dir(&self) -> &Path {
@@ -335,6 +507,15 @@ impl RunLog {
                 self.stats.arrival_t[k] = Some(t);
             }
         }
+        self.clearance
+            .write_record([
+                step_s.as_str(),
+                t_s.as_str(),
+                &num(eval.gap_q),
+                &num(eval.gap_w),
+                &num(eval.gap_o),
+            ])
+            .map_err(|e| csv_err("clearance.csv", e))?;
         let c = &mut self.stats.clearance;
         Closest::update(&mut c.within_swarm, eval.gap_q, step, t);
         Closest::update(&mut c.between_swarms, eval.gap_w, step, t);
@@ -503,6 +684,7 @@ impl RunLog {
         self.lyapunov.flush().map_err(err)?;
         self.swarms.flush().map_err(err)?;
         self.trajectory.flush().map_err(err)?;
+        self.clearance.flush().map_err(err)?;
         self.events.flush().map_err(err)
     }
 
@@ -708,6 +890,79 @@ pub fn default_run_dir(name: &str) -> PathBuf {
         .map(|i| PathBuf::from(format!("{}-{i}", base.display())))
         .find(|p| !p.exists())
         .unwrap_or(base)
+}
+
+/// A CSV log as a killed writer left it: whole lines only, each with its step.
+struct LogFile {
+    text: String,
+    /// Byte offset after each whole line (the header's first), with the line's step.
+    lines: Vec<(u64, usize)>,
+    header_end: usize,
+}
+
+impl LogFile {
+    fn read(path: &Path) -> Result<Self, Failure> {
+        let text = match std::fs::read_to_string(path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(io_failure("read", path, e)),
+        };
+        let header_end = text.find('\n').map_or(0, |i| i + 1);
+        let mut lines = Vec::new();
+        let mut at = header_end;
+        for line in text[header_end..].split_inclusive('\n') {
+            if !line.ends_with('\n') {
+                break;
+            }
+            at += line.len();
+            match line.split(',').next().and_then(|s| s.parse().ok()) {
+                Some(step) => lines.push((step, at)),
+                None => break,
+            }
+        }
+        Ok(LogFile {
+            text,
+            lines,
+            header_end,
+        })
+    }
+
+    /// The last step with `rows` whole lines.
+    fn last_complete_step(&self, rows: usize) -> Option<u64> {
+        let mut best = None;
+        let mut i = 0;
+        while i < self.lines.len() {
+            let step = self.lines[i].0;
+            let j = self.lines[i..].iter().take_while(|l| l.0 == step).count();
+            if j >= rows {
+                best = Some(step);
+            }
+            i += j;
+        }
+        best
+    }
+
+    /// Bytes to keep: the header and every line whose step `keep` accepts, up to the first
+    /// it does not.
+    fn cut(&self, keep: impl Fn(u64) -> bool) -> u64 {
+        let mut end = self.header_end;
+        for &(step, at) in &self.lines {
+            if !keep(step) {
+                break;
+            }
+            end = at;
+        }
+        end as u64
+    }
+
+    fn rows(&self) -> impl Iterator<Item = (u64, Vec<&str>)> {
+        let mut start = self.header_end;
+        self.lines.iter().map(move |&(step, at)| {
+            let line = self.text[start..at].trim_end_matches('\n');
+            start = at;
+            (step, line.split(',').collect())
+        })
+    }
 }
 
 #[cfg(test)]

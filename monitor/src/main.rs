@@ -42,6 +42,10 @@ struct Cli {
     /// How long to wait for the run's world to answer, in milliseconds.
     #[arg(long, default_value_t = 10_000)]
     join_timeout_ms: u64,
+    /// Rejoin a run in progress after a lost monitor: keep its logs up to their last whole
+    /// step and go on from shared memory (the world passes this when it restarts a monitor).
+    #[arg(long)]
+    resume: bool,
     #[arg(short, long, action = clap::ArgAction::Count)]
     verbose: u8,
     #[arg(short, long, action = clap::ArgAction::Count)]
@@ -99,7 +103,7 @@ fn main() {
             join_timeout: Duration::from_millis(*join_timeout_ms),
             once: *once,
         }),
-        (None, Some(run_id), Some(out)) => run(run_id, out, cli.join_timeout_ms),
+        (None, Some(run_id), Some(out)) => run(run_id, out, cli.join_timeout_ms, cli.resume),
         _ => Err(Failure::bad_input(
             "error: give --run and --out, or the `plot` subcommand",
         )),
@@ -107,7 +111,8 @@ fn main() {
     lbcs::cli::exit_with(result);
 }
 
-fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResult {
+fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64, resume: bool) -> CommandResult {
+    lbcs::cli::private_files();
     ipc::validate_run_id(run_id)?;
     let cfg = ipc::config_for(run_id)?;
     let node = ipc::node(&cfg, ipc::MONITOR_NODE)?;
@@ -119,17 +124,15 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
         None,
     )?;
     let swarms = r.model.swarm_count();
-    let qos = StateQos {
-        swarms,
-        window: r.scenario.lockstep.window as usize,
-    };
+    let qos = StateQos::of(&r);
     let mut services = Vec::new();
     let mut subs: Vec<ipc::StateSubscriber> = Vec::new();
     for k in 0..swarms {
         let svc = ipc::state_service(&node, k, qos)?;
         subs.push(
             svc.subscriber_builder()
-                .buffer_size(qos.buffer())
+                // A resuming monitor reads up to a window and a step back from history.
+                .buffer_size(qos.history())
                 .create()
                 .map_err(|e| Failure::runtime(format!("cannot subscribe to swarm {k}: {e:?}")))?,
         );
@@ -145,14 +148,23 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
     let inbox = ipc::Inbox::new(&own_events)?;
     let guard = inbox.attach()?;
 
-    let mut log = RunLog::create(out, &r)?;
     let method = r.scenario.time.integrator;
+    if resume && method == Integrator::Dopri5 {
+        return Err(Failure::runtime(
+            "error: a dopri5 monitor cannot resume a run in progress yet",
+        ));
+    }
+    let (mut log, first_step) = if resume {
+        RunLog::resume(out, &r)?
+    } else {
+        (RunLog::create(out, &r)?, 0)
+    };
     let dt = r.scenario.time.dt;
     let per = integrate::rounds_per_step(method);
     let mut progress = Progress {
         layout_hash: LAYOUT_HASH,
-        next_round: 0,
-        step: 0,
+        next_round: first_step * integrate::rounds_per_step(method),
+        step: first_step.saturating_sub(1),
         t: 0.0,
         lyapunov: f64::NAN,
         gap: f64::NAN,

@@ -82,10 +82,7 @@ fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
         }
     })?;
     let swarms = r.model.swarm_count();
-    let qos = StateQos {
-        swarms,
-        window: r.scenario.lockstep.window as usize,
-    };
+    let qos = StateQos::of(&r);
     let mut services = Vec::new();
     let mut states = Vec::new();
     for k in 0..swarms {

@@ -1,6 +1,7 @@
 //! lbcs-world: the command users run. It validates scenarios, evaluates the model, integrates
 //! the reference in one process, and (with `run`) spawns and supervises a distributed run.
 
+mod faults;
 mod reference;
 mod report;
 mod run;

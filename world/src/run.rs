@@ -19,7 +19,10 @@ use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate;
 use lbcs::ipc::{self, StateQos, Svc, Wake};
 use lbcs::rundir::{Meta, Summary, Verdict, write_json};
-use lbcs::scenario::{Integrator, Resolved};
+use lbcs::scenario::{FaultTarget, Integrator, Resolved, RestartPolicy};
+use serde_json::json;
+
+use crate::faults;
 use lbcs::wire::{
     Clock, Individual, LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase,
     Progress, StateHeader, StopReason,
@@ -39,8 +42,8 @@ pub struct RunOptions {
     pub no_spawn: bool,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Role {
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Role {
     Monitor,
     Agent(usize),
 }
@@ -75,7 +78,7 @@ fn signal_name(sig: i32) -> &'static str {
 
 /// The children of this world, in one process group.
 #[derive(Debug, Default)]
-struct Children {
+pub struct Children {
     procs: Vec<ChildProc>,
     pgid: Option<i32>,
 }
@@ -138,6 +141,15 @@ impl Children {
         first
     }
 
+    /// Pid of the running incarnation of `role`.
+    pub fn pid_of(&self, role: Role) -> Option<u32> {
+        self.procs
+            .iter()
+            .rev()
+            .find(|p| p.role == role && p.status.is_none())
+            .map(|p| p.child.id())
+    }
+
     fn all_exited(&mut self) -> bool {
         self.poll();
         self.procs.iter().all(|p| p.status.is_some())
@@ -192,6 +204,12 @@ struct Domain {
     progress_sub: iceoryx2::port::subscriber::Subscriber<Svc, Progress, ()>,
     state_subs: Vec<iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>>,
     states: Vec<ipc::StateService>,
+    /// The latest samples of every swarm, taken from `state_subs` only when an agent is lost
+    /// or stalls, for its successor (see [`Domain::hand_over`]).
+    recent: Vec<std::collections::VecDeque<(StateHeader, Vec<Individual>)>>,
+    history: usize,
+    recovery_pubs: Vec<iceoryx2::port::publisher::Publisher<Svc, [Individual], StateHeader>>,
+    _recovery: Vec<ipc::StateService>,
     progress_service: ipc::ProgressService,
     wake: Vec<Notifier<Svc>>,
     _services: Vec<ipc::EventService>,
@@ -223,13 +241,44 @@ impl Domain {
         Ok(())
     }
 
-    /// Latest round each agent has published (drains the world's one-sample buffers).
-    fn agent_rounds(&self, rounds: &mut [Option<u64>]) {
-        for (sub, slot) in self.state_subs.iter().zip(rounds.iter_mut()) {
-            while let Ok(Some(s)) = sub.receive() {
-                *slot = Some(s.user_header().round);
+    /// Moves what the world's subscription to swarm k holds (its latest `history` samples,
+    /// queued in shared memory) into `recent`. Samples of a dead agent stay readable here:
+    /// the world mapped them while the agent lived.
+    fn stash_recent(&mut self, k: usize) {
+        while let Ok(Some(s)) = self.state_subs[k].receive() {
+            let ring = &mut self.recent[k];
+            if ring.len() == self.history {
+                ring.pop_front();
             }
+            ring.push_back((*s.user_header(), s.payload().to_vec()));
         }
+    }
+
+    /// Latest round each agent has published.
+    fn agent_rounds(&mut self) -> Vec<Option<u64>> {
+        (0..self.recent.len())
+            .map(|k| {
+                self.stash_recent(k);
+                self.recent[k].back().map(|(h, _)| h.round)
+            })
+            .collect()
+    }
+
+    /// Publishes swarm k's latest samples on `lbcs/swarm/<k>/recovery`, whose history a
+    /// restarted agent reads to rebuild its step exactly.
+    fn hand_over(&mut self, k: usize) -> Result<(), Failure> {
+        self.stash_recent(k);
+        for (header, payload) in &self.recent[k] {
+            let sample = self.recovery_pubs[k]
+                .loan_slice_uninit(payload.len())
+                .map_err(|e| Failure::runtime(format!("cannot loan a recovery sample: {e:?}")))?;
+            let mut sample = sample.write_from_slice(payload);
+            *sample.user_header_mut() = *header;
+            sample
+                .send()
+                .map_err(|e| Failure::runtime(format!("cannot hand over swarm {k}: {e:?}")))?;
+        }
+        Ok(())
     }
 
     /// Every agent and the monitor create their subscriptions before their publisher, so a
@@ -259,10 +308,7 @@ fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Fai
     }
     let node = ipc::node(&cfg, ipc::WORLD_NODE)?;
     let swarms = r.model.swarm_count();
-    let qos = StateQos {
-        swarms,
-        window: r.scenario.lockstep.window as usize,
-    };
+    let qos = StateQos::of(r);
     let text = r.to_toml();
     let scenario_service = ipc::create_scenario_service(&node)?;
     let scenario_pub = scenario_service
@@ -288,15 +334,27 @@ fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Fai
         .map_err(|e| Failure::runtime(format!("cannot follow the monitor: {e:?}")))?;
     let mut states = Vec::new();
     let mut state_subs = Vec::new();
+    let mut recovery = Vec::new();
+    let mut recovery_pubs = Vec::new();
     for k in 0..swarms {
         let s = ipc::state_service(&node, k, qos)?;
         state_subs.push(
             s.subscriber_builder()
-                .buffer_size(1)
+                .buffer_size(qos.history())
                 .create()
                 .map_err(|e| Failure::runtime(format!("cannot follow swarm {k}: {e:?}")))?,
         );
         states.push(s);
+        let rs = ipc::recovery_service(&node, k, qos)?;
+        recovery_pubs.push(
+            rs.publisher_builder()
+                .initial_max_slice_len(r.start[k].len())
+                .create()
+                .map_err(|e| {
+                    Failure::runtime(format!("cannot create recovery for swarm {k}: {e:?}"))
+                })?,
+        );
+        recovery.push(rs);
     }
     let world_events = ipc::event_service(&node, ipc::names::WORLD_EVENTS)?;
     let inbox = ipc::Inbox::new(&world_events)?;
@@ -339,6 +397,10 @@ fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Fai
         progress_sub,
         state_subs,
         states,
+        recent: vec![Default::default(); swarms],
+        history: qos.history(),
+        recovery_pubs,
+        _recovery: recovery,
         progress_service,
         wake,
         _services: services,
@@ -348,6 +410,106 @@ fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Fai
     };
     domain.publish_clock()?;
     Ok((domain, inbox))
+}
+
+/// How to start (and restart) each of the run's processes.
+struct Launcher {
+    monitor_bin: PathBuf,
+    agent_bin: PathBuf,
+    monitor_args: Vec<String>,
+    agent_args: Vec<Vec<String>>,
+    names: Vec<String>,
+    /// Faults an agent carries out itself (`--fault` of lbcs-agent), by swarm. Only the first
+    /// incarnation gets them: a restarted agent must redo its predecessor's work unharmed.
+    agent_faults: Vec<Vec<String>>,
+}
+
+impl Launcher {
+    fn new(r: &Resolved, run_id: &str, out: &Path) -> Self {
+        let swarms = r.model.swarm_count();
+        let mut agent_faults = vec![Vec::new(); swarms];
+        for f in &r.scenario.fault {
+            if let (Some(FaultTarget::Agent(k)), true) =
+                (r.fault_target(f), faults::in_agent(f.action))
+            {
+                agent_faults[k].push(faults::agent_flag(f));
+            }
+        }
+        Launcher {
+            monitor_bin: sibling_binary("lbcs-monitor"),
+            agent_bin: sibling_binary("lbcs-agent"),
+            monitor_args: vec![
+                "--run".to_string(),
+                run_id.to_string(),
+                "--out".into(),
+                out.display().to_string(),
+            ],
+            agent_args: (0..swarms)
+                .map(|k| {
+                    vec![
+                        "--run".to_string(),
+                        run_id.to_string(),
+                        "--swarm".into(),
+                        r.scenario.swarm[k].name.clone(),
+                    ]
+                })
+                .collect(),
+            names: r.scenario.swarm.iter().map(|s| s.name.clone()).collect(),
+            agent_faults,
+        }
+    }
+
+    fn label(&self, role: Role) -> String {
+        match role {
+            Role::Monitor => "the monitor".into(),
+            Role::Agent(k) => format!("agent `{}`", self.names[k]),
+        }
+    }
+
+    fn program_and_args(&self, role: Role) -> (&Path, &[String]) {
+        match role {
+            Role::Monitor => (&self.monitor_bin, &self.monitor_args),
+            Role::Agent(k) => (&self.agent_bin, &self.agent_args[k]),
+        }
+    }
+
+    /// What a user types to start `role` by hand (`--no-spawn`).
+    fn command_line(&self, role: Role) -> String {
+        let (program, args) = self.program_and_args(role);
+        format!("{} {}", program.display(), args.join(" "))
+    }
+
+    /// Starts `role`; `resume` makes it rejoin a run in progress from shared memory.
+    fn start(&self, children: &mut Children, role: Role, resume: bool) -> Result<(), Failure> {
+        let (program, args) = self.program_and_args(role);
+        let mut args = args.to_vec();
+        // Spawned children report only warnings and errors: the world speaks for the run.
+        args.push("-q".into());
+        if resume {
+            args.push("--resume".into());
+        } else if let Role::Agent(k) = role {
+            for f in &self.agent_faults[k] {
+                args.extend(["--fault".to_string(), f.clone()]);
+            }
+        }
+        children.spawn(role, self.label(role), program, &args)
+    }
+}
+
+fn append_events(path: &Path, events: &[serde_json::Value]) -> Result<(), Failure> {
+    use std::io::Write;
+    if events.is_empty() {
+        return Ok(());
+    }
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| lbcs::error::io_failure("open", path, e))?;
+    for ev in events {
+        writeln!(f, "{ev}").map_err(|e| lbcs::error::io_failure("write", path, e))?;
+    }
+    Ok(())
 }
 
 fn sibling_binary(name: &str) -> PathBuf {
@@ -366,12 +528,8 @@ struct Ending {
 }
 
 pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
-    if !r.scenario.fault.is_empty() {
-        return Err(Failure::bad_input(format!(
-            "error: field `fault`: this build cannot inject faults yet ({} given)\n  fix: remove the [[fault]] entries and --fault flags",
-            r.scenario.fault.len()
-        )));
-    }
+    faults::check(r)?;
+    lbcs::cli::private_files();
     let run_id = match &opts.run_id {
         Some(id) => id.clone(),
         None => format!(
@@ -409,44 +567,22 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     })
     .inspect_err(|f| tracing::warn!("{}", f.message))
     .ok();
-    let out_arg = out.display().to_string();
-    let monitor_args = vec!["--run".to_string(), run_id.clone(), "--out".into(), out_arg];
-    let agent_args = |k: usize| {
-        vec![
-            "--run".to_string(),
-            run_id.clone(),
-            "--swarm".into(),
-            r.scenario.swarm[k].name.clone(),
-        ]
-    };
-    // Spawned children report only warnings and errors: the world speaks for the run.
-    let quiet = |mut args: Vec<String>| {
-        args.push("-q".into());
-        args
-    };
+    let launcher = Launcher::new(r, &run_id, out);
     let mut children = Children::default();
-    let monitor_bin = sibling_binary("lbcs-monitor");
-    let agent_bin = sibling_binary("lbcs-agent");
     if opts.no_spawn {
         eprintln!(
             "run {run_id} (iceoryx2 prefix {}): waiting for its processes; start each of them (any order):",
             ipc::prefix_for(&run_id)
         );
-        eprintln!("  {} {}", monitor_bin.display(), monitor_args.join(" "));
+        eprintln!("  {}", launcher.command_line(Role::Monitor));
         for k in 0..swarms {
-            eprintln!("  {} {}", agent_bin.display(), agent_args(k).join(" "));
+            eprintln!("  {}", launcher.command_line(Role::Agent(k)));
         }
     } else {
         let spawned = (|| {
-            children.spawn(
-                Role::Monitor,
-                "monitor".into(),
-                &monitor_bin,
-                &quiet(monitor_args.clone()),
-            )?;
+            launcher.start(&mut children, Role::Monitor, false)?;
             for k in 0..swarms {
-                let label = format!("agent `{}`", r.scenario.swarm[k].name);
-                children.spawn(Role::Agent(k), label, &agent_bin, &quiet(agent_args(k)))?;
+                launcher.start(&mut children, Role::Agent(k), false)?;
             }
             Ok::<(), Failure>(())
         })();
@@ -463,13 +599,21 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
         out.display()
     );
 
-    let ending =
-        supervise(r, opts, &mut domain, &inbox, &mut children, started).unwrap_or_else(|f| {
-            Ending {
-                reason: StopReason::Faulted,
-                message: f.message,
-            }
-        });
+    let mut events = Vec::new();
+    let ending = supervise(
+        r,
+        opts,
+        &mut domain,
+        &inbox,
+        &mut children,
+        &launcher,
+        &mut events,
+        started,
+    )
+    .unwrap_or_else(|f| Ending {
+        reason: StopReason::Faulted,
+        message: f.message,
+    });
     domain.clock.phase = Phase::Stop as u32;
     domain.clock.stop_reason = ending.reason as u32;
     domain.publish_clock()?;
@@ -485,6 +629,9 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     drop(inbox);
     drop(domain);
     ipc::cleanup_dead_nodes(&cfg);
+    // The monitor owns events.jsonl while the run goes; the world's own events (faults,
+    // losses, restarts) go after it, once every child has exited.
+    append_events(&out.join("events.jsonl"), &events)?;
 
     let summary = match std::fs::read_to_string(&summary_path)
         .ok()
@@ -531,12 +678,15 @@ fn progress_bar() -> ProgressBar {
     bar
 }
 
+#[allow(clippy::too_many_arguments)]
 fn supervise(
     r: &Resolved,
     opts: &RunOptions,
     d: &mut Domain,
     inbox: &ipc::Inbox,
     children: &mut Children,
+    launcher: &Launcher,
+    events: &mut Vec<serde_json::Value>,
     started: Instant,
 ) -> Result<Ending, Failure> {
     let sup = &r.scenario.supervision;
@@ -549,24 +699,21 @@ fn supervise(
         reason: StopReason::Interrupted,
         message: "interrupted: stopping the run".into(),
     };
-    let lost = |role: Role,
-                label: &str,
-                pid: u32,
-                status: ExitStatus,
-                progress: &Option<Progress>| {
-        let step = progress.map_or(0, |p| p.step);
-        let which = match role {
-            Role::Monitor => "the monitor".to_string(),
-            Role::Agent(_) => label.to_string(),
+    let lost =
+        |role: Role, label: &str, pid: u32, status: ExitStatus, progress: &Option<Progress>| {
+            let step = progress.map_or(0, |p| p.step);
+            let which = match role {
+                Role::Monitor => "the monitor".to_string(),
+                Role::Agent(_) => label.to_string(),
+            };
+            Ending {
+                reason: StopReason::Faulted,
+                message: format!(
+                    "error: {which} (pid {pid}) {} near step {step}",
+                    describe_status(status)
+                ),
+            }
         };
-        Ending {
-            reason: StopReason::Faulted,
-            message: format!(
-                "error: {which} (pid {pid}) {} near step {step}; restart is not available in this build, so the run stops",
-                describe_status(status)
-            ),
-        }
-    };
 
     // Joining: everyone connects; then the world says go.
     let startup = Duration::from_millis(sup.startup_timeout_ms);
@@ -614,23 +761,39 @@ fn supervise(
     let stall = Duration::from_millis(sup.stall_timeout_ms);
     let mut last_next = 0u64;
     let mut last_change = Instant::now();
-    let mut agent_rounds = vec![None; swarms];
     let run_started = Instant::now();
+    let mut plan = faults::Plan::new(r);
+    let mut restarts_of: std::collections::HashMap<Role, u32> = Default::default();
+    // Processes the world killed itself (stalled ones): their loss is expected.
+    let mut killed_by_world: Vec<u32> = Vec::new();
     let ending = loop {
-        let wake = inbox.wait(&guard, IDLE_PERIOD)?;
+        let wake = inbox.wait(&guard, plan.next_wait(IDLE_PERIOD))?;
         if wake == Wake::Terminate {
             break interrupted();
         }
         // A watcher that joins mid-run gets the scenario and clock history from this.
         let _ = d.scenario_pub.update_connections();
         let _ = d.clock_pub.update_connections();
+        for p in &d.recovery_pubs {
+            let _ = p.update_connections();
+        }
+        // Connect to every (new) agent's data segment while it lives: its queued samples then
+        // stay readable after it exits, also when it exits cleanly and removes the segment.
+        for sub in &d.state_subs {
+            let _ = sub.update_connections();
+        }
         d.latest_progress(&mut progress)?;
+        let step = progress.map_or(0, |p| p.step);
+        if plan.due(step, children, events, &mut d.clock.faults) {
+            d.publish_clock()?;
+        }
+        plan.resume_stopped(events);
         if let Some(p) = progress {
             if p.flags & PROGRESS_ABORT != 0 {
                 break Ending {
                     reason: StopReason::Aborted,
                     message: format!(
-                        "violation at step {}: on_violation = \"abort\" stops the run",
+                        "the monitor stopped the run at step {} (see the summary)",
                         p.step
                     ),
                 };
@@ -658,11 +821,71 @@ fn supervise(
             }
         }
         if let Some((role, label, pid, status)) = children.poll() {
-            break lost(role, &label, pid, status, &progress);
+            let expected = killed_by_world.contains(&pid);
+            events.push(json!({
+                "kind": "process_lost", "process": label, "pid": pid, "step": step,
+                "status": describe_status(status), "killed_by_world": expected,
+            }));
+            let done = restarts_of.get(&role).copied().unwrap_or(0);
+            let can_restart = sup.restart == RestartPolicy::OnFailure
+                && done < sup.max_restarts
+                && r.scenario.time.integrator != Integrator::Dopri5;
+            if !can_restart {
+                let mut e = lost(role, &label, pid, status, &progress);
+                e.message.push_str(&if sup.restart == RestartPolicy::Never {
+                    "; restart = \"never\", so the run stops".to_string()
+                } else if done >= sup.max_restarts {
+                    format!(
+                        "; it was restarted max_restarts = {} times already, so the run stops",
+                        sup.max_restarts
+                    )
+                } else {
+                    "; processes of a dopri5 run cannot be restarted yet, so the run stops"
+                        .to_string()
+                });
+                break e;
+            }
+            let detected = Instant::now();
+            if let Role::Agent(k) = role {
+                d.stash_recent(k);
+            }
+            // The dead process's ports block its successor (one publisher per service).
+            ipc::cleanup_dead_nodes(&d.cfg);
+            if let Role::Agent(k) = role {
+                d.hand_over(k)?;
+            }
+            // Back off a little more with every restart of the same process.
+            std::thread::sleep(Duration::from_millis(20 << done.min(6)));
+            // A predecessor that published nothing leaves nothing to resume from.
+            let resume = match role {
+                Role::Agent(k) => !d.recent[k].is_empty(),
+                Role::Monitor => true,
+            };
+            launcher.start(children, role, resume)?;
+            restarts_of.insert(role, done + 1);
+            d.clock.restarts += 1;
+            d.publish_clock()?;
+            let new_pid = children.pid_of(role).unwrap_or(0);
+            let resume_round = match role {
+                Role::Agent(k) => d.recent[k].back().map(|(h, _)| h.round),
+                Role::Monitor => None,
+            };
+            events.push(json!({
+                "kind": "restart", "process": label, "old_pid": pid, "pid": new_pid,
+                "step": step, "restart": done + 1, "resume_round": resume_round,
+                "restart_ms": detected.elapsed().as_secs_f64() * 1e3,
+            }));
+            tracing::warn!(
+                "{label} (pid {pid}) {}; restarted as pid {new_pid}",
+                describe_status(status)
+            );
+            last_change = Instant::now();
+            continue;
         }
         if last_change.elapsed() >= stall {
-            d.agent_rounds(&mut agent_rounds);
-            let rounds: Vec<String> = agent_rounds
+            let rounds = d.agent_rounds();
+            let laggard = stalled_process(&rounds, d.clock.horizon);
+            let describe: Vec<String> = rounds
                 .iter()
                 .enumerate()
                 .map(|(k, rd)| {
@@ -676,13 +899,32 @@ fn supervise(
                     )
                 })
                 .collect();
+            let message = format!(
+                "the run stalled: the monitor logged nothing for stall_timeout_ms = {} (monitor at round {last_next}; {})",
+                sup.stall_timeout_ms,
+                describe.join(", ")
+            );
+            let pid = children.pid_of(laggard);
+            if sup.restart == RestartPolicy::OnFailure
+                && let Some(pid) = pid
+            {
+                // Kill the process that holds everyone up; its loss restarts it above.
+                events.push(json!({
+                    "kind": "stall", "process": launcher.label(laggard), "pid": pid,
+                    "step": step, "message": message,
+                }));
+                tracing::warn!("{message}: killing {} (pid {pid})", launcher.label(laggard));
+                killed_by_world.push(pid);
+                // SAFETY: kill has no memory-safety preconditions.
+                unsafe {
+                    libc::kill(pid as i32, libc::SIGKILL);
+                }
+                last_change = Instant::now();
+                continue;
+            }
             break Ending {
                 reason: StopReason::Faulted,
-                message: format!(
-                    "error: the run stalled: the monitor logged nothing for stall_timeout_ms = {} (monitor at round {last_next}; {})",
-                    sup.stall_timeout_ms,
-                    rounds.join(", ")
-                ),
+                message: format!("error: {message}"),
             };
         }
     };
@@ -693,4 +935,19 @@ fn supervise(
         ending
     );
     Ok(ending)
+}
+
+/// Who holds a stalled run up: the agent furthest behind, or the monitor when every agent
+/// waits at the horizon.
+fn stalled_process(rounds: &[Option<u64>], horizon: u64) -> Role {
+    let slowest = rounds
+        .iter()
+        .enumerate()
+        .min_by_key(|(_, r)| r.unwrap_or(0))
+        .map(|(k, r)| (k, r.unwrap_or(0)));
+    match slowest {
+        Some((_, r)) if r >= horizon => Role::Monitor,
+        Some((k, _)) => Role::Agent(k),
+        None => Role::Monitor,
+    }
 }

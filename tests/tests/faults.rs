@@ -1,0 +1,411 @@
+//! Supervision and fault injection (DESIGN §7) with the real binaries: every fault of a run's
+//! plan is carried out at its step, and a run that survives it leaves logs byte-identical to
+//! the fault-free run. Each test has its own iceoryx2 domain and leaves nothing behind.
+
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use lbcs_tests::{Isolated, isolated, output, read, summary, world};
+
+/// Logs that a recovered run must reproduce exactly.
+const LOGS: [&str; 4] = [
+    "lyapunov.csv",
+    "swarms.csv",
+    "trajectory.csv",
+    "clearance.csv",
+];
+
+/// The world's own events: what differs between a faulted and a fault-free run.
+const WORLD_EVENTS: [&str; 5] = ["fault", "fault_end", "process_lost", "restart", "stall"];
+
+/// The paper scenario to t = 100 (2000 rk4 steps); it does not arrive, so verdicts fail.
+const SHORT: [&str; 2] = ["--t-end", "100"];
+
+fn reference(iso: &Isolated) -> PathBuf {
+    let out = iso.scratch.join("reference");
+    let o = output(world(
+        &[&["reference", "--out", out.to_str().unwrap()][..], &SHORT].concat(),
+    ));
+    assert_eq!(o.status.code(), Some(1), "not arrived by t = 100");
+    out
+}
+
+struct Run {
+    out: PathBuf,
+    code: Option<i32>,
+    stderr: String,
+    wall: Duration,
+}
+
+fn run(iso: &Isolated, name: &str, extra: &[&str]) -> Run {
+    let out = iso.scratch.join(name);
+    let run_id = iso.sub_run(name);
+    let mut args = vec!["run", "--out", out.to_str().unwrap(), "--run-id", &run_id];
+    args.extend_from_slice(&SHORT);
+    args.extend_from_slice(extra);
+    let started = Instant::now();
+    let o = output(world(&args));
+    let left = iso.leftovers();
+    assert!(
+        left.is_empty(),
+        "run {name} left shared memory behind: {left:?}"
+    );
+    Run {
+        out,
+        code: o.status.code(),
+        stderr: String::from_utf8_lossy(&o.stderr).into_owned(),
+        wall: started.elapsed(),
+    }
+}
+
+fn events(dir: &Path) -> Vec<serde_json::Value> {
+    read(dir, "events.jsonl")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("an event is JSON"))
+        .collect()
+}
+
+fn kinds(dir: &Path, kind: &str) -> Vec<serde_json::Value> {
+    events(dir)
+        .into_iter()
+        .filter(|e| e["kind"] == kind)
+        .collect()
+}
+
+/// The run's logs equal the reference's byte for byte, and so do its events once the world's
+/// own (faults, losses, restarts) are set aside.
+fn assert_recovered(reference: &Path, r: &Run, what: &str) {
+    assert_eq!(
+        r.code,
+        Some(1),
+        "{what}: exit code (not arrived by t = 100)\n{}",
+        r.stderr
+    );
+    for f in LOGS {
+        assert!(
+            read(reference, f) == read(&r.out, f),
+            "{what}: {f} differs from the fault-free run"
+        );
+    }
+    let model_events = |d: &Path| -> Vec<serde_json::Value> {
+        events(d)
+            .into_iter()
+            .filter(|e| !WORLD_EVENTS.contains(&e["kind"].as_str().unwrap_or("")))
+            .collect()
+    };
+    assert_eq!(
+        model_events(reference),
+        model_events(&r.out),
+        "{what}: events"
+    );
+    let (a, b) = (summary(reference), summary(&r.out));
+    for key in [
+        "verdict",
+        "steps",
+        "L_initial",
+        "L_final",
+        "max_relative_L_increase",
+        "min_q",
+        "min_w",
+        "clearance",
+        "arrival_t",
+        "violations",
+    ] {
+        assert_eq!(a[key], b[key], "{what}: summary `{key}`");
+    }
+}
+
+#[test]
+fn an_agent_killed_at_ten_steps_is_restarted_and_the_logs_are_identical() {
+    isolated("kill10", |iso| {
+        let reference = reference(iso);
+        let mut resumed_at = Vec::new();
+        for (i, step) in [2u64, 5, 7, 50, 333, 500, 777, 1001, 1500, 1900]
+            .into_iter()
+            .enumerate()
+        {
+            let target = if i % 2 == 0 {
+                "agent:red"
+            } else {
+                "agent:blue"
+            };
+            let fault = format!("kill {target} at_step={step}");
+            let r = run(iso, &format!("kill{i}"), &["--fault", &fault]);
+            assert_recovered(&reference, &r, &fault);
+            let s = summary(&r.out);
+            assert_eq!(
+                (s["restarts"].as_u64(), s["faults"].as_u64()),
+                (Some(1), Some(1)),
+                "{fault}"
+            );
+            let restart = &kinds(&r.out, "restart")[0];
+            assert!(
+                restart["process"].as_str().unwrap().contains(&target[6..]),
+                "{restart}"
+            );
+            resumed_at.push(restart["resume_round"].clone());
+        }
+        // Where in a step each successor took over (label % 4 ≠ 0: inside an RK4 step).
+        eprintln!("successors resumed at rounds {resumed_at:?}");
+    });
+}
+
+#[test]
+fn a_lost_agent_with_restart_never_faults_the_run_with_exit_3() {
+    isolated("never", |iso| {
+        let r = run(
+            iso,
+            "never",
+            &[
+                "--fault",
+                "kill agent:blue at_step=300",
+                "--restart",
+                "never",
+            ],
+        );
+        assert_eq!(r.code, Some(3), "{}", r.stderr);
+        for part in [
+            "agent `blue`",
+            "pid",
+            "SIGKILL",
+            "near step",
+            "restart = \"never\"",
+        ] {
+            assert!(
+                r.stderr.contains(part),
+                "message names `{part}`: {}",
+                r.stderr
+            );
+        }
+        let s = summary(&r.out);
+        assert_eq!(s["verdict"], "faulted");
+        // The partial logs are whole lines, in order.
+        let lyap = read(&r.out, "lyapunov.csv");
+        assert!(lyap.ends_with('\n'));
+        let steps: Vec<u64> = lyap
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect();
+        assert!(
+            steps.windows(2).all(|w| w[1] == w[0] + 1) && steps.len() >= 300,
+            "{} steps",
+            steps.len()
+        );
+        assert_eq!(kinds(&r.out, "process_lost").len(), 1);
+        // Detected as a loss (waitpid), not by the stall deadline.
+        assert!(!r.stderr.contains("stalled"), "{}", r.stderr);
+        eprintln!("restart = never: exit 3 after {:?}", r.wall);
+    });
+}
+
+#[test]
+fn term_and_panic_of_agents_are_survived() {
+    isolated("termpanic", |iso| {
+        let reference = reference(iso);
+        for fault in [
+            "term agent:red at_step=400",
+            "panic agent:blue at_step=1200",
+        ] {
+            let name = fault.split_whitespace().next().unwrap();
+            let r = run(iso, name, &["--fault", fault]);
+            assert_recovered(&reference, &r, fault);
+            let lost = &kinds(&r.out, "process_lost")[0];
+            let status = lost["status"].as_str().unwrap();
+            assert!(status.contains("exited with code"), "{fault}: {status}");
+            assert_eq!(summary(&r.out)["restarts"], 1, "{fault}");
+        }
+    });
+}
+
+#[test]
+fn a_short_stop_pauses_the_run_and_a_long_one_is_a_stall() {
+    isolated("stop", |iso| {
+        let reference = reference(iso);
+        // stall_timeout_ms = 1500 through a scenario file.
+        let text = lbcs::scenario::PAPER_TOML.replacen(
+            "stall_timeout_ms = 2000",
+            "stall_timeout_ms = 1500",
+            1,
+        );
+        assert!(text.contains("stall_timeout_ms = 1500"));
+        let file = iso.scratch.file("stall.toml", &text);
+        let f = file.to_str().unwrap();
+        let short = run(
+            iso,
+            "short",
+            &[f, "--fault", "stop agent:blue at_step=200 duration_ms=300"],
+        );
+        assert_recovered(&reference, &short, "short stop");
+        assert_eq!(summary(&short.out)["restarts"], 0);
+        assert_eq!(kinds(&short.out, "fault_end").len(), 1, "continued");
+
+        let long = run(
+            iso,
+            "long",
+            &[f, "--fault", "stop agent:red at_step=200 duration_ms=5000"],
+        );
+        assert_recovered(&reference, &long, "long stop");
+        let stall = kinds(&long.out, "stall");
+        assert_eq!(stall.len(), 1, "{:?}", events(&long.out));
+        assert!(
+            stall[0]["process"].as_str().unwrap().contains("red"),
+            "{}",
+            stall[0]
+        );
+        assert_eq!(summary(&long.out)["restarts"], 1);
+    });
+}
+
+#[test]
+fn the_monitor_killed_twice_logs_every_step_exactly_once() {
+    isolated("monitor2", |iso| {
+        let reference = reference(iso);
+        let r = run(
+            iso,
+            "monitor",
+            &[
+                "--fault",
+                "kill monitor at_step=150",
+                "--fault",
+                "kill monitor at_step=1400",
+            ],
+        );
+        assert_recovered(&reference, &r, "monitor killed twice");
+        assert_eq!(summary(&r.out)["restarts"], 2);
+    });
+}
+
+#[test]
+fn delay_and_drop_change_nothing_and_nan_fails_the_verdict_at_its_step() {
+    isolated("cooperative", |iso| {
+        let reference = reference(iso);
+        let delay = run(
+            iso,
+            "delay",
+            &["--fault", "delay agent:red at_step=100 duration_ms=200"],
+        );
+        assert_recovered(&reference, &delay, "delay");
+        assert_eq!(summary(&delay.out)["restarts"], 0);
+        let drop = run(iso, "drop", &["--fault", "drop agent:blue at_step=700"]);
+        assert_recovered(&reference, &drop, "drop");
+        assert_eq!(
+            kinds(&drop.out, "stall").len(),
+            1,
+            "the lost publish is detected"
+        );
+
+        let nan = run(iso, "nan", &["--fault", "nan agent:red at_step=123"]);
+        assert_eq!(nan.code, Some(1), "{}", nan.stderr);
+        let v = kinds(&nan.out, "violation");
+        assert_eq!(v[0]["set"], "non_finite");
+        assert_eq!(v[0]["step"], 123);
+        let s = summary(&nan.out);
+        assert_eq!(s["verdict"], "failed");
+        assert!(s["reason"].as_str().unwrap().contains("step 123"), "{s}");
+    });
+}
+
+/// Processes whose command line mentions `needle`.
+fn processes_with(needle: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let cmdline = std::fs::read(e.path().join("cmdline")).unwrap_or_default();
+        if String::from_utf8_lossy(&cmdline).contains(needle) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+#[test]
+fn a_killed_world_takes_its_children_along_and_the_next_run_works() {
+    isolated("worldkill", |iso| {
+        let out = iso.scratch.join("run");
+        let args = [
+            "run",
+            "--out",
+            out.to_str().unwrap(),
+            "--run-id",
+            &iso.run_id,
+            "--t-end",
+            "100",
+        ];
+        let killed = output(world(
+            &[&args[..], &["--fault", "kill world at_step=500"]].concat(),
+        ));
+        assert_eq!(killed.status.code(), None, "the world died by a signal");
+        let died = Instant::now();
+        while !processes_with(&iso.run_id).is_empty() {
+            assert!(
+                died.elapsed() < Duration::from_secs(2),
+                "children outlived the world: {:?}",
+                processes_with(&iso.run_id)
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        // The same run id in the same place: the world cleans up its dead predecessor.
+        let again = output(world(&args));
+        assert_eq!(
+            again.status.code(),
+            Some(1),
+            "{}",
+            String::from_utf8_lossy(&again.stderr)
+        );
+        assert_eq!(summary(&out)["steps"], 2000);
+    });
+}
+
+#[test]
+fn everything_a_run_creates_is_private_to_its_owner() {
+    isolated("private", |iso| {
+        let out = iso.scratch.join("run");
+        let w = iso.no_spawn_world(&out, 2, &["--t-end", "10"], &[]);
+        let mut checked = 0;
+        for dir in [
+            "/dev/shm",
+            "/tmp/iceoryx2",
+            "/tmp/iceoryx2/nodes",
+            "/tmp/iceoryx2/services",
+        ] {
+            for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                // iceoryx2's 16-byte per-version management file is shared by design.
+                if name.starts_with(&iso.prefix) && !name.ends_with(".global_mgmt") {
+                    let mode = e.metadata().unwrap().permissions().mode();
+                    assert_eq!(mode & 0o077, 0, "{dir}/{name} is open to others ({mode:o})");
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked >= 10, "found only {checked} files of the run");
+        for e in std::fs::read_dir(&out).unwrap().flatten() {
+            let mode = e.metadata().unwrap().permissions().mode();
+            assert_eq!(mode & 0o077, 0, "{} ({mode:o})", e.path().display());
+        }
+        let mode = std::fs::metadata(&out).unwrap().permissions().mode();
+        assert_eq!(mode & 0o077, 0, "run directory ({mode:o})");
+        // Let the run go to its end, and check the files it wrote as well.
+        let pids: Vec<u32> = w
+            .commands
+            .iter()
+            .map(|c| iso.spawn(lbcs_tests::command(c)))
+            .collect();
+        assert_eq!(
+            iso.wait(w.pid, Duration::from_secs(60)).code(),
+            Some(1),
+            "not arrived by t = 10"
+        );
+        for p in pids {
+            assert_eq!(iso.wait(p, Duration::from_secs(10)).code(), Some(0));
+        }
+        for e in std::fs::read_dir(&out).unwrap().flatten() {
+            let mode = e.metadata().unwrap().permissions().mode();
+            assert_eq!(mode & 0o077, 0, "{} ({mode:o})", e.path().display());
+        }
+    });
+}
