@@ -123,7 +123,7 @@ impl Plan {
                 _ => None,
             };
             events.push(json!({
-                "kind": "fault", "action": f.spec.action.name(), "target": f.spec.target,
+                "wall_ms": crate::run::wall_ms(), "kind": "fault", "action": f.spec.action.name(), "target": f.spec.target,
                 "at_step": f.spec.at_step, "step": step, "pid": pid,
                 "duration_ms": f.spec.duration_ms,
                 "by": if signal.is_some() { "world" } else { "agent" },
@@ -166,7 +166,7 @@ impl Plan {
                 libc::kill(*pid as i32, libc::SIGCONT);
             }
             events
-                .push(json!({ "kind": "fault_end", "action": "stop", "process": who, "pid": pid }));
+                .push(json!({ "wall_ms": crate::run::wall_ms(), "kind": "fault_end", "action": "stop", "process": who, "pid": pid }));
             false
         });
     }

@@ -520,6 +520,12 @@ fn sibling_binary(name: &str) -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(name))
 }
 
+/// Milliseconds since this world started: the time of its events in `events.jsonl`.
+pub fn wall_ms() -> f64 {
+    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    (START.get_or_init(Instant::now).elapsed().as_secs_f64() * 1e3).round()
+}
+
 /// How the world decided to end the run.
 #[derive(Debug, Clone)]
 struct Ending {
@@ -530,6 +536,7 @@ struct Ending {
 pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     faults::check(r)?;
     lbcs::cli::private_files();
+    wall_ms();
     let run_id = match &opts.run_id {
         Some(id) => id.clone(),
         None => format!(
@@ -823,7 +830,7 @@ fn supervise(
         if let Some((role, label, pid, status)) = children.poll() {
             let expected = killed_by_world.contains(&pid);
             events.push(json!({
-                "kind": "process_lost", "process": label, "pid": pid, "step": step,
+                "wall_ms": crate::run::wall_ms(), "kind": "process_lost", "process": label, "pid": pid, "step": step,
                 "status": describe_status(status), "killed_by_world": expected,
             }));
             let done = restarts_of.get(&role).copied().unwrap_or(0);
@@ -871,7 +878,7 @@ fn supervise(
                 Role::Monitor => None,
             };
             events.push(json!({
-                "kind": "restart", "process": label, "old_pid": pid, "pid": new_pid,
+                "wall_ms": crate::run::wall_ms(), "kind": "restart", "process": label, "old_pid": pid, "pid": new_pid,
                 "step": step, "restart": done + 1, "resume_round": resume_round,
                 "restart_ms": detected.elapsed().as_secs_f64() * 1e3,
             }));
@@ -910,7 +917,7 @@ fn supervise(
             {
                 // Kill the process that holds everyone up; its loss restarts it above.
                 events.push(json!({
-                    "kind": "stall", "process": launcher.label(laggard), "pid": pid,
+                    "wall_ms": crate::run::wall_ms(), "kind": "stall", "process": launcher.label(laggard), "pid": pid,
                     "step": step, "message": message,
                 }));
                 tracing::warn!("{message}: killing {} (pid {pid})", launcher.label(laggard));
