@@ -35,6 +35,13 @@ struct Cli {
     /// Pretend to speak another wire layout (hex); only for testing the refusal.
     #[arg(long, hide = true, value_parser = parse_hex)]
     layout_hash: Option<u64>,
+    /// Benchmarks only (`lbcs-world bench`): skip the model evaluation and publish zero
+    /// velocities, so a round costs only the exchange.
+    #[arg(long, hide = true)]
+    null_controller: bool,
+    /// Benchmarks only: write every round time (ns between publications), one per line.
+    #[arg(long, hide = true)]
+    round_times: Option<std::path::PathBuf>,
     #[arg(short, long, action = clap::ArgAction::Count)]
     verbose: u8,
     #[arg(short, long, action = clap::ArgAction::Count)]
@@ -142,8 +149,15 @@ fn run(cli: &Cli) -> CommandResult {
     let mut vel = SwarmPositions::zeros(n);
     let pid = std::process::id();
 
-    let publish = |round: u64, label: &Label, pos: &SwarmPositions, vel: &SwarmPositions| {
+    let publish = |round: u64,
+                   label: &Label,
+                   pos: &SwarmPositions,
+                   vel: &SwarmPositions,
+                   eval: Option<&SwarmEval>| {
         let centre = r.model.centre(k, pos);
+        let sets = eval.map_or([f64::NAN; 6], |e| {
+            [e.min_q, e.min_w, e.min_o, e.gap_q, e.gap_w, e.gap_o]
+        });
         let header = StateHeader {
             layout_hash: LAYOUT_HASH,
             round,
@@ -159,6 +173,12 @@ fn run(cli: &Cli) -> CommandResult {
             prev_t: label.prev_t,
             prev_s: label.prev_s,
             error: label.error,
+            prev_min_q: sets[0],
+            prev_min_w: sets[1],
+            prev_min_o: sets[2],
+            prev_gap_q: sets[3],
+            prev_gap_w: sets[4],
+            prev_gap_o: sets[5],
         };
         let mut sample = publisher
             .loan_slice_uninit(n)
@@ -181,7 +201,7 @@ fn run(cli: &Cli) -> CommandResult {
         }
     };
 
-    publish(0, &integration.start_label(), &r.start[k], &vel)?;
+    publish(0, &integration.start_label(), &r.start[k], &vel, None)?;
     wake_peers(&peers);
     let _ = monitor.notify();
 
@@ -201,6 +221,9 @@ fn run(cli: &Cli) -> CommandResult {
             let clock = world.poll()?;
             if Phase::from_u32(clock.phase) == Phase::Stop {
                 round_times.report(&name);
+                if let Some(path) = &cli.round_times {
+                    round_times.write(path)?;
+                }
                 return Ok(exit::OK);
             }
             for (p, got) in peers.iter().zip(have.iter_mut()) {
@@ -226,7 +249,21 @@ fn run(cli: &Cli) -> CommandResult {
             world.check_wake(wake)?;
         }
 
-        let eval = if integration.evaluates(round) {
+        let eval = if integration.evaluates(round) && cli.null_controller {
+            // No model work: velocities stay zero; T is O(n) and keeps the header meaningful.
+            let c = r.model.centre(k, &positions[k]);
+            Some(SwarmEval {
+                centroid: c.centroid,
+                t: c.t,
+                s: 0.0,
+                min_q: f64::INFINITY,
+                min_w: f64::INFINITY,
+                min_o: f64::INFINITY,
+                gap_q: f64::INFINITY,
+                gap_w: f64::INFINITY,
+                gap_o: f64::INFINITY,
+            })
+        } else if integration.evaluates(round) {
             centres.clear();
             centres.extend(
                 positions
@@ -258,7 +295,7 @@ fn run(cli: &Cli) -> CommandResult {
             let _ = monitor.notify();
             continue;
         };
-        publish(round, &label, &next, &vel)?;
+        publish(round, &label, &next, &vel, eval.as_ref())?;
         round_times.lap();
         std::mem::swap(&mut positions[k], &mut next);
         wake_peers(&peers);
@@ -461,38 +498,42 @@ impl Adaptive {
 /// Wall time between successive publications: what a round costs, waits included.
 struct RoundTimes {
     last: std::time::Instant,
-    micros: Vec<u32>,
+    nanos: Vec<u64>,
 }
 
 impl RoundTimes {
     fn new(rounds: u64) -> Self {
         RoundTimes {
             last: std::time::Instant::now(),
-            micros: Vec::with_capacity(rounds.min(1 << 22) as usize),
+            nanos: Vec::with_capacity(rounds.min(1 << 22) as usize),
         }
     }
 
     fn lap(&mut self) {
         let now = std::time::Instant::now();
-        let us = now
-            .duration_since(self.last)
-            .as_micros()
-            .min(u128::from(u32::MAX)) as u32;
-        if self.micros.len() < self.micros.capacity() {
-            self.micros.push(us);
+        let ns = now.duration_since(self.last).as_nanos() as u64;
+        if self.nanos.len() < self.nanos.capacity() {
+            self.nanos.push(ns);
         }
         self.last = now;
     }
 
-    fn report(&mut self, name: &str) {
-        if self.micros.is_empty() {
+    /// The laps in round order, one number (ns) per line, for `lbcs-world bench`.
+    fn write(&self, path: &std::path::Path) -> Result<(), Failure> {
+        let text: String = self.nanos.iter().map(|ns| format!("{ns}\n")).collect();
+        std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
+    }
+
+    fn report(&self, name: &str) {
+        if self.nanos.is_empty() {
             return;
         }
-        self.micros.sort_unstable();
-        let q = |f: f64| self.micros[((self.micros.len() - 1) as f64 * f) as usize];
+        let mut sorted = self.nanos.clone();
+        sorted.sort_unstable();
+        let q = |f: f64| sorted[((sorted.len() - 1) as f64 * f) as usize] / 1000;
         tracing::info!(
             "agent `{name}`: {} rounds; round time median {} µs, p99 {} µs, max {} µs",
-            self.micros.len(),
+            sorted.len(),
             q(0.5),
             q(0.99),
             q(1.0)

@@ -375,6 +375,24 @@ pub fn receive_label(
     label: u64,
     into: Option<&mut SwarmPositions>,
 ) -> Result<Option<StateHeader>, Failure> {
+    receive_label_with(sub, k, label, |_, payload| {
+        if let Some(into) = into {
+            into.xs.clear();
+            into.ys.clear();
+            into.xs.extend(payload.iter().map(|i| i.x));
+            into.ys.extend(payload.iter().map(|i| i.y));
+        }
+    })
+}
+
+/// [`receive_label`] that hands the sample's header and payload to `read` (called at most
+/// once, only for the sample labelled `label`) instead of copying the positions.
+pub fn receive_label_with(
+    sub: &StateSubscriber,
+    k: usize,
+    label: u64,
+    read: impl FnOnce(&StateHeader, &[Individual]),
+) -> Result<Option<StateHeader>, Failure> {
     loop {
         let Some(sample) = sub
             .receive()
@@ -391,13 +409,7 @@ pub fn receive_label(
                 "error: swarm {k} published state {round} while state {label} was awaited: a state was lost"
             )));
         }
-        if let Some(into) = into {
-            let payload = sample.payload();
-            into.xs.clear();
-            into.ys.clear();
-            into.xs.extend(payload.iter().map(|i| i.x));
-            into.ys.extend(payload.iter().map(|i| i.y));
-        }
+        read(sample.user_header(), sample.payload());
         return Ok(Some(*sample.user_header()));
     }
 }

@@ -53,6 +53,15 @@ pub struct StateHeader {
     /// dopri5, on the sample that ends a trial step (stage 0): this swarm's contribution to
     /// the step's error norm (`integrate::swarm_trial_error`); zero otherwise.
     pub error: f64,
+    /// The rest of the previous round's `SwarmEval` (like `prev_t`, `prev_s`): this swarm's
+    /// smallest Q, W, O and edge gaps, so the monitor logs a step in O(N) instead of
+    /// re-evaluating the O(N²) model (NaN when that round evaluated nothing).
+    pub prev_min_q: f64,
+    pub prev_min_w: f64,
+    pub prev_min_o: f64,
+    pub prev_gap_q: f64,
+    pub prev_gap_w: f64,
+    pub prev_gap_o: f64,
 }
 
 /// World → everyone: `lbcs/clock`.
@@ -149,9 +158,9 @@ impl StopReason {
 
 /// The description the layout hash is computed from. Change it (and the version number in it)
 /// with any change to the payloads above or to what their fields mean.
-const LAYOUT_DESCRIPTION: &str = "lbcs-wire-v2;\
+const LAYOUT_DESCRIPTION: &str = "lbcs-wire-v3;\
     Individual{x:f64,y:f64,vx:f64,vy:f64};\
-    StateHeader{layout_hash:u64,round:u64,step:u64,swarm:u32,stage:u32,count:u32,pid:u32,t:f64,dt:f64,cx:f64,cy:f64,prev_t:f64,prev_s:f64,error:f64};\
+    StateHeader{layout_hash:u64,round:u64,step:u64,swarm:u32,stage:u32,count:u32,pid:u32,t:f64,dt:f64,cx:f64,cy:f64,prev_t:f64,prev_s:f64,error:f64,prev_min_q:f64,prev_min_w:f64,prev_min_o:f64,prev_gap_q:f64,prev_gap_w:f64,prev_gap_o:f64};\
     Clock{layout_hash:u64,seq:u64,horizon:u64,final_round:u64,started_unix_ns:u64,phase:u32,stop_reason:u32,world_pid:u32,restarts:u32,faults:u32,window:u32};\
     Progress{layout_hash:u64,next_round:u64,step:u64,t:f64,lyapunov:f64,gap:f64,violations:u64,flags:u32,pid:u32};\
     iceoryx2=0.10.0";
@@ -181,7 +190,7 @@ mod tests {
         // The description lists every field; the sizes say nothing was added or reordered
         // without updating it.
         assert_eq!(size_of::<Individual>(), 32);
-        assert_eq!(size_of::<StateHeader>(), 8 * 3 + 4 * 4 + 8 * 7);
+        assert_eq!(size_of::<StateHeader>(), 8 * 3 + 4 * 4 + 8 * 13);
         assert_eq!(size_of::<Clock>(), 8 * 5 + 4 * 6);
         assert_eq!(size_of::<Progress>(), 8 * 7 + 4 * 2);
         assert_eq!(align_of::<StateHeader>(), 8);

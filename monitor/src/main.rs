@@ -14,11 +14,12 @@ use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate::{self, AdaptiveClock, TrialEnd};
 use lbcs::ipc::{self, StateQos};
 use lbcs::join::{self, LIVENESS_PERIOD};
-use lbcs::model::SwarmPositions;
+use lbcs::model::{Evaluation, Model, SwarmEval, SwarmPositions, lyapunov_from_parts};
 use lbcs::rundir::{Outcome, RunEnd, RunLog, write_json};
 use lbcs::scenario::Integrator;
 use lbcs::wire::{
-    LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase, Progress, StopReason,
+    LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase, Progress, StateHeader,
+    StopReason,
 };
 use serde_json::json;
 
@@ -164,7 +165,17 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
     world.notify_world();
 
     let mut positions: Vec<SwarmPositions> = r.start.clone();
-    let mut have: Vec<Option<f64>> = vec![None; swarms];
+    // The velocities of the sample that carries the evaluation of the step being logged.
+    let mut velocities: Vec<SwarmPositions> = r
+        .start
+        .iter()
+        .map(|p| SwarmPositions::zeros(p.len()))
+        .collect();
+    let mut have: Vec<Option<StateHeader>> = vec![None; swarms];
+    // A step whose evaluation arrives with the next label (the headers of label r + 1 carry
+    // what the agents computed at the positions of label r): its step, t and positions.
+    let mut pending: Option<(u64, f64)> = None;
+    let mut pending_positions: Vec<SwarmPositions> = r.start.clone();
     let mut adaptive = (method == Integrator::Dopri5).then(|| {
         let time = &r.scenario.time;
         AdaptiveClock::new(time.dt, time.t_end, time.rtol, time.atol)
@@ -180,17 +191,45 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
             loop {
                 let label = progress.next_round;
                 let step_start = label.is_multiple_of(per);
+                // A dopri5 step end (label > 0) carries the evaluation at its own positions:
+                // its velocities are k7, computed there in stage 6.
+                let carries_own = adaptive.is_some() && step_start && label > 0;
+                let want_velocities = pending.is_some() || carries_own;
                 for (k, got) in have.iter_mut().enumerate() {
                     if got.is_none() {
-                        // Only step starts are logged: other stages need no copy.
-                        let into = step_start.then_some(&mut positions[k]);
-                        *got = ipc::receive_label(&subs[k], k, label, into)?.map(|h| h.error);
+                        let (pos, vel) = (&mut positions[k], &mut velocities[k]);
+                        *got = ipc::receive_label_with(&subs[k], k, label, |_, payload| {
+                            // Only step starts are logged: other stages need no copy.
+                            if step_start {
+                                pos.xs.clear();
+                                pos.ys.clear();
+                                pos.xs.extend(payload.iter().map(|i| i.x));
+                                pos.ys.extend(payload.iter().map(|i| i.y));
+                            }
+                            if want_velocities {
+                                vel.xs.clear();
+                                vel.ys.clear();
+                                vel.xs.extend(payload.iter().map(|i| i.vx));
+                                vel.ys.extend(payload.iter().map(|i| i.vy));
+                            }
+                        })?;
                     }
                 }
                 if !have.iter().all(Option::is_some) {
                     break;
                 }
-                let errors = have.iter().map(|e| e.unwrap_or(f64::NAN));
+                let headers: Vec<StateHeader> = have.iter().flatten().copied().collect();
+                have.fill(None);
+                if let Some((step, t)) = pending.take() {
+                    let eval = from_headers(&r.model, &pending_positions, &headers, &velocities);
+                    if log_step(&mut log, &mut progress, step, t, &pending_positions, &eval)? {
+                        // The violation belongs to the previous label: stop there, as when
+                        // the evaluation was the monitor's own.
+                        progress.next_round = label;
+                        break;
+                    }
+                }
+                let errors = headers.iter().map(|h| h.error);
                 // The step this label completes, if any, by the same rules as the agents.
                 let logged = if !step_start {
                     None
@@ -213,21 +252,25 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
                     let step = label / per;
                     Some((step, integrate::step_time(step, dt)))
                 };
-                have.fill(None);
+                let last_fixed = adaptive.is_none()
+                    && label >= world.clock.final_round
+                    && world.clock.final_round > 0;
                 if let Some((step, t)) = logged {
-                    let eval = r.model.evaluate(&positions);
-                    let check = log.log_step(step, t, &positions, &eval)?;
-                    progress.step = step;
-                    progress.t = t;
-                    progress.lyapunov = eval.lyapunov;
-                    progress.gap = eval.gap_q.min(eval.gap_w).min(eval.gap_o);
-                    if check.violation {
-                        progress.violations += 1;
-                    }
-                    if check.abort {
-                        progress.flags |= PROGRESS_ABORT;
+                    let aborted = if carries_own {
+                        let eval = from_headers(&r.model, &positions, &headers, &velocities);
+                        log_step(&mut log, &mut progress, step, t, &positions, &eval)?
+                    } else if last_fixed || !abort_reason.is_empty() {
+                        // No agent evaluates these positions (the run ends here): the one
+                        // full evaluation of the run in the monitor.
+                        let eval = r.model.evaluate(&positions);
+                        log_step(&mut log, &mut progress, step, t, &positions, &eval)?
+                    } else {
+                        pending = Some((step, t));
+                        std::mem::swap(&mut positions, &mut pending_positions);
+                        false
+                    };
+                    if aborted {
                         // A violation outranks whatever the step controller said next.
-                        progress.flags &= !PROGRESS_FINISHED;
                         abort_reason.clear();
                     }
                 }
@@ -235,10 +278,7 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
                     progress.flags |= PROGRESS_ABORT;
                 }
                 progress.next_round = label + 1;
-                if adaptive.is_none()
-                    && label >= world.clock.final_round
-                    && world.clock.final_round > 0
-                {
+                if last_fixed && progress.flags & PROGRESS_ABORT == 0 {
                     progress.flags |= PROGRESS_FINISHED;
                 }
                 if progress.flags & (PROGRESS_ABORT | PROGRESS_FINISHED) != 0 {
@@ -270,6 +310,12 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
         }
     }
 
+    if let Some((step, t)) = pending.take() {
+        // Stopped before the next label arrived: evaluate the last step received here.
+        let eval = r.model.evaluate(&pending_positions);
+        log_step(&mut log, &mut progress, step, t, &pending_positions, &eval)?;
+        log.flush()?;
+    }
     let clock = world.clock;
     let (outcome, reason) = match stop_reason {
         Some(StopReason::Finished) => (Outcome::Finished, String::new()),
@@ -313,4 +359,70 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
     } else {
         exit::OK
     })
+}
+
+/// Logs one step and records it in the progress the world follows; true when the step's
+/// violation aborts the run.
+fn log_step(
+    log: &mut RunLog,
+    progress: &mut Progress,
+    step: u64,
+    t: f64,
+    positions: &[SwarmPositions],
+    eval: &Evaluation,
+) -> Result<bool, Failure> {
+    let check = log.log_step(step, t, positions, eval)?;
+    progress.step = step;
+    progress.t = t;
+    progress.lyapunov = eval.lyapunov;
+    progress.gap = eval.gap_q.min(eval.gap_w).min(eval.gap_o);
+    if check.violation {
+        progress.violations += 1;
+    }
+    if check.abort {
+        progress.flags |= PROGRESS_ABORT;
+        // A violation outranks whatever the step controller said next.
+        progress.flags &= !PROGRESS_FINISHED;
+    }
+    Ok(check.abort)
+}
+
+/// The evaluation at `positions` from what the agents published about it: every swarm's
+/// T, S and collision-set minima in the headers, its velocities in the payload. O(N), and the
+/// same bits as [`lbcs::model::Model::evaluate`]: the same `SwarmEval`s, folded in the same
+/// order (L by `lyapunov_from_parts`). Gradients are not logged, so they are left empty.
+fn from_headers(
+    model: &Model,
+    positions: &[SwarmPositions],
+    headers: &[StateHeader],
+    velocities: &[SwarmPositions],
+) -> Evaluation {
+    let swarms: Vec<SwarmEval> = headers
+        .iter()
+        .enumerate()
+        .map(|(k, h)| SwarmEval {
+            centroid: model.centre(k, &positions[k]).centroid,
+            t: h.prev_t,
+            s: h.prev_s,
+            min_q: h.prev_min_q,
+            min_w: h.prev_min_w,
+            min_o: h.prev_min_o,
+            gap_q: h.prev_gap_q,
+            gap_w: h.prev_gap_w,
+            gap_o: h.prev_gap_o,
+        })
+        .collect();
+    let fold = |f: fn(&SwarmEval) -> f64| swarms.iter().map(f).fold(f64::INFINITY, f64::min);
+    Evaluation {
+        lyapunov: lyapunov_from_parts(&model.swarms, &swarms),
+        min_q: fold(|s| s.min_q),
+        min_w: fold(|s| s.min_w),
+        min_o: fold(|s| s.min_o),
+        gap_q: fold(|s| s.gap_q),
+        gap_w: fold(|s| s.gap_w),
+        gap_o: fold(|s| s.gap_o),
+        swarms,
+        gradients: Vec::new(),
+        velocities: velocities.to_vec(),
+    }
 }
