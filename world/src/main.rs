@@ -1,6 +1,7 @@
 //! lbcs-world: the command users run. It validates scenarios, evaluates the model, integrates
 //! the reference in one process, and (with `run`) spawns and supervises a distributed run.
 
+mod bench;
 mod reference;
 mod report;
 mod run;
@@ -42,6 +43,9 @@ enum Command {
         /// Run id (selects the run's iceoryx2 domain); default: <name>-<UTC timestamp>-<pid>.
         #[arg(long)]
         run_id: Option<String>,
+        /// Benchmarks only: an extra argument for every agent (`{k}` becomes its index).
+        #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
+        agent_args: Vec<String>,
     },
     /// Integrate the scenario in one process (no IPC) and write the run directory.
     Reference(RunArgs),
@@ -57,6 +61,23 @@ enum Command {
     },
     /// Print the default (paper) scenario with comments.
     Scenario,
+    /// Measure latency and throughput: the iceoryx2 floor, the lockstep round, payload size
+    /// against a Unix-socket baseline, run against reference; writes bench.json, bench.md
+    /// and latency.png.
+    Bench {
+        /// A smaller measurement that finishes in under a minute.
+        #[arg(long)]
+        quick: bool,
+        /// Directory for the results (default: runs/bench-<UTC timestamp>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Base of the run ids of the bench's iceoryx2 domains (one per measurement).
+        #[arg(long)]
+        run_id: Option<String>,
+    },
+    /// The other process of a bench measurement (started by `bench`).
+    #[command(hide = true)]
+    BenchPeer(bench::PeerArgs),
 }
 
 #[derive(Args, Debug)]
@@ -141,15 +162,23 @@ fn dispatch(command: Command) -> CommandResult {
             args,
             no_spawn,
             run_id,
+            agent_args,
         } => {
             let r = args.load()?;
             let opts = run::RunOptions {
                 out: args.out_dir(&r),
                 run_id,
                 no_spawn,
+                agent_args,
             };
             run::run(&r, &opts, args.json)
         }
+        Command::Bench { quick, out, run_id } => bench::bench(&bench::BenchOptions {
+            quick,
+            out: out.unwrap_or_else(|| lbcs::rundir::default_run_dir("bench")),
+            run_id,
+        }),
+        Command::BenchPeer(args) => bench::peer(&args),
         Command::Reference(args) => {
             let r = args.load()?;
             if !r.scenario.fault.is_empty() {

@@ -37,6 +37,8 @@ pub struct RunOptions {
     pub out: PathBuf,
     pub run_id: Option<String>,
     pub no_spawn: bool,
+    /// Extra arguments for every spawned agent (`lbcs-world bench`: the null controller).
+    pub agent_args: Vec<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -412,12 +414,18 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     let out_arg = out.display().to_string();
     let monitor_args = vec!["--run".to_string(), run_id.clone(), "--out".into(), out_arg];
     let agent_args = |k: usize| {
-        vec![
+        let mut args = vec![
             "--run".to_string(),
             run_id.clone(),
             "--swarm".into(),
             r.scenario.swarm[k].name.clone(),
-        ]
+        ];
+        args.extend(
+            opts.agent_args
+                .iter()
+                .map(|a| a.replace("{k}", &k.to_string())),
+        );
+        args
     };
     // Spawned children report only warnings and errors: the world speaks for the run.
     let quiet = |mut args: Vec<String>| {

@@ -1,0 +1,628 @@
+//! `lbcs-world bench` (DESIGN §9): the floor, the lockstep round, latency against payload
+//! size against a copy-based baseline, and the model's steps per second, measured side by side
+//! in one invocation; written as `bench.json`, `bench.md` and `latency.png`.
+//!
+//! Every measurement that uses shared memory runs in its own iceoryx2 domain
+//! (`<run id>-<name>`), and the bench checks afterwards that each domain left nothing behind.
+
+mod floor;
+mod payload;
+mod plot;
+mod runs;
+mod stats;
+
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::SystemTime;
+
+use lbcs::error::{CommandResult, Failure, exit};
+use serde::Serialize;
+use serde_json::json;
+
+use payload::Transport;
+use stats::Latency;
+
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    pub quick: bool,
+    pub out: PathBuf,
+    /// Base of the run ids of the bench's domains; default `bench-<UTC time>-<pid>`.
+    pub run_id: Option<String>,
+}
+
+/// The hidden `lbcs-world bench-peer`: the other process of a measurement.
+#[derive(clap::Args, Debug)]
+pub struct PeerArgs {
+    /// floor-event | floor-busy | lbcs | uds
+    #[arg(long)]
+    pub kind: String,
+    #[arg(long)]
+    pub run_id: String,
+    #[arg(long, default_value_t = 0)]
+    pub index: usize,
+    #[arg(long, default_value_t = 2)]
+    pub swarms: usize,
+    #[arg(long, default_value_t = 8)]
+    pub individuals: usize,
+    #[arg(long)]
+    pub rounds: usize,
+    /// Where to write the laps (ns, one per line).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Pin this process to one CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+    /// `PEER:FD`: the baseline's socket to that peer (repeatable).
+    #[arg(long = "fd", value_parser = parse_fd)]
+    pub fds: Vec<(usize, i32)>,
+}
+
+fn parse_fd(s: &str) -> Result<(usize, i32), String> {
+    let (a, b) = s.split_once(':').ok_or("expected PEER:FD")?;
+    Ok((
+        a.parse().map_err(|e| format!("{e}"))?,
+        b.parse().map_err(|e| format!("{e}"))?,
+    ))
+}
+
+impl PeerArgs {
+    fn out_file(&self) -> Result<PathBuf, Failure> {
+        self.out
+            .clone()
+            .ok_or_else(|| Failure::bad_input("error: flag `--out`: the peer needs a file"))
+    }
+}
+
+pub fn peer(a: &PeerArgs) -> CommandResult {
+    lbcs::ipc::validate_run_id(&a.run_id)?;
+    if a.swarms < 2 || a.index >= a.swarms || a.individuals == 0 {
+        return Err(Failure::bad_input(
+            "error: flags `--swarms`, `--index`, `--individuals`: need 2 ≤ swarms, index < swarms, individuals ≥ 1",
+        ));
+    }
+    match a.kind.as_str() {
+        "floor-event" => floor::peer(a, false),
+        "floor-busy" => floor::peer(a, true),
+        "lbcs" => payload::lbcs_peer(a),
+        "uds" => payload::uds_peer(a),
+        other => Err(Failure::bad_input(format!(
+            "error: flag `--kind`: `{other}` is no bench peer\n  fix: floor-event, floor-busy, lbcs or uds"
+        ))),
+    }
+}
+
+/// A bench peer process, killed if the bench gives up on it.
+#[derive(Debug)]
+pub(crate) struct Spawned {
+    child: Option<Child>,
+}
+
+impl Spawned {
+    fn peer(args: &[String]) -> Result<Self, Failure> {
+        Self::peer_with_fds(args, &[])
+    }
+
+    /// Starts `lbcs-world bench-peer ARGS` with each `(fd, target)` of `fds` at `target`.
+    fn peer_with_fds(args: &[String], fds: &[(i32, i32)]) -> Result<Self, Failure> {
+        let exe = std::env::current_exe()
+            .map_err(|e| Failure::runtime(format!("bench: cannot find lbcs-world itself: {e}")))?;
+        let mut cmd = Command::new(exe);
+        cmd.arg("bench-peer")
+            .args(args)
+            .arg("-q")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null());
+        let fds = fds.to_vec();
+        // SAFETY: only async-signal-safe calls (prctl, dup2) run between fork and exec.
+        unsafe {
+            cmd.pre_exec(move || {
+                // A peer must not outlive the bench, however the bench ends.
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                for &(fd, target) in &fds {
+                    // dup2 clears close-on-exec on the copy: the peer inherits it.
+                    if libc::dup2(fd, target) < 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                }
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .map_err(|e| Failure::runtime(format!("bench: cannot start a peer: {e}")))?;
+        Ok(Spawned { child: Some(child) })
+    }
+
+    fn check_alive(&mut self) -> Result<(), Failure> {
+        if let Some(c) = self.child.as_mut()
+            && let Ok(Some(s)) = c.try_wait()
+        {
+            self.child = None;
+            return Err(Failure::runtime(format!("bench: a peer ended early ({s})")));
+        }
+        Ok(())
+    }
+
+    fn wait_ok(&mut self) -> Result<(), Failure> {
+        if let Some(mut c) = self.child.take() {
+            let s = c
+                .wait()
+                .map_err(|e| Failure::runtime(format!("bench: waiting for a peer: {e}")))?;
+            if !s.success() {
+                return Err(Failure::runtime(format!("bench: a peer failed ({s})")));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Spawned {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+pub(crate) fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Pins the calling thread to `cpu`; returns the mask it had, to restore.
+pub(crate) fn pin_to_cpu(cpu: usize) -> Option<libc::cpu_set_t> {
+    // SAFETY: cpu_set_t is plain data; the calls get valid pointers and its exact size.
+    unsafe {
+        let mut old: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut old) != 0 {
+            return None;
+        }
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return None;
+        }
+        Some(old)
+    }
+}
+
+pub(crate) fn restore_affinity(mask: &libc::cpu_set_t) {
+    // SAFETY: `mask` is a valid cpu_set_t from sched_getaffinity.
+    unsafe {
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), mask);
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Machine {
+    pub cpu: String,
+    pub kernel: String,
+    pub cores: usize,
+    pub memory_gib: f64,
+}
+
+fn machine() -> Machine {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let cpu = cpuinfo
+        .lines()
+        .find_map(|l| l.strip_prefix("model name").and_then(|r| r.split_once(':')))
+        .map_or_else(|| "unknown".to_string(), |(_, v)| v.trim().to_string());
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease")
+        .map_or_else(|_| "unknown".to_string(), |k| k.trim().to_string());
+    let memory_gib = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|m| {
+            m.lines()
+                .find_map(|l| l.strip_prefix("MemTotal:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / (1024.0 * 1024.0));
+    Machine {
+        cpu,
+        kernel,
+        cores: cores(),
+        memory_gib,
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PayloadPoint {
+    pub individuals_per_swarm: usize,
+    pub bytes_per_state: usize,
+    pub rounds: usize,
+    pub lbcs: Latency,
+    pub uds: Latency,
+    /// Baseline median over lbcs median.
+    pub speedup: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Target {
+    pub name: String,
+    pub value: f64,
+    /// `value` must be ≤ (`at_most`) or ≥ this.
+    pub limit: f64,
+    pub at_most: bool,
+    pub met: bool,
+}
+
+impl Target {
+    fn new(name: &str, value: f64, limit: f64, at_most: bool) -> Self {
+        Target {
+            name: name.into(),
+            value,
+            limit,
+            at_most,
+            met: if at_most {
+                value <= limit
+            } else {
+                value >= limit
+            },
+        }
+    }
+}
+
+/// How much each part measures.
+struct Plan {
+    floor_trips: usize,
+    lockstep_t_end: f64,
+    payload_sizes: Vec<usize>,
+    payload_rounds: fn(usize) -> usize,
+    model: Vec<(usize, u64)>,
+    paper_runs: usize,
+}
+
+impl Plan {
+    fn new(quick: bool) -> Self {
+        if quick {
+            Plan {
+                floor_trips: 2_000,
+                lockstep_t_end: 50.0,
+                payload_sizes: vec![8, 512, 65_536],
+                payload_rounds: |n| (4_000_000 / n).clamp(100, 2_000),
+                model: vec![(16, 2_000), (256, 100), (2_048, 4), (4_096, 2), (8_192, 1)],
+                paper_runs: 1,
+            }
+        } else {
+            Plan {
+                floor_trips: 20_000,
+                lockstep_t_end: 800.0,
+                payload_sizes: vec![8, 64, 512, 4_096, 16_384, 65_536],
+                payload_rounds: |n| (100_000_000 / n).clamp(2_000, 20_000),
+                model: vec![
+                    (16, 16_000),
+                    (256, 2_000),
+                    (2_048, 100),
+                    (4_096, 30),
+                    (8_192, 8),
+                ],
+                paper_runs: 3,
+            }
+        }
+    }
+}
+
+pub fn bench(opts: &BenchOptions) -> CommandResult {
+    let base = match &opts.run_id {
+        Some(id) => id.clone(),
+        None => format!(
+            "bench-{}-{:x}",
+            lbcs::rundir::utc_timestamp(SystemTime::now(), false),
+            std::process::id()
+        ),
+    };
+    lbcs::ipc::validate_run_id(&base)?;
+    if base.len() > 80 {
+        return Err(Failure::bad_input(
+            "error: flag `--run-id`: at most 80 characters for a bench (its domains add a suffix)",
+        ));
+    }
+    let out = &opts.out;
+    std::fs::create_dir_all(out)
+        .map_err(|e| lbcs::error::io_failure("create directory", out, e))?;
+    let scratch = out.join(".scratch");
+    std::fs::create_dir_all(&scratch)
+        .map_err(|e| lbcs::error::io_failure("create directory", &scratch, e))?;
+    let result = measure_all(opts.quick, &base, out, &scratch);
+    let _ = std::fs::remove_dir_all(&scratch);
+    result
+}
+
+fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandResult {
+    let plan = Plan::new(quick);
+    let started = std::time::Instant::now();
+    let mut domains: Vec<String> = Vec::new();
+    let mut leftovers: Vec<String> = Vec::new();
+    let mut domain = |name: String| {
+        domains.push(name.clone());
+        format!("{base}-{name}")
+    };
+    let check = |id: &str, leftovers: &mut Vec<String>| {
+        leftovers.extend(
+            shm_leftovers(&lbcs::ipc::prefix_for(id))
+                .into_iter()
+                .map(|p| p.display().to_string()),
+        );
+    };
+    let say =
+        |what: &str| tracing::info!("bench: {what} ({:.1} s)", started.elapsed().as_secs_f64());
+
+    say("floor, event-driven");
+    let id = domain("floor-event".into());
+    let floor_event = floor::measure(&id, false, plan.floor_trips)?;
+    check(&id, &mut leftovers);
+    say("floor, busy-poll");
+    let id = domain("floor-busy".into());
+    let floor_busy = floor::measure(&id, true, plan.floor_trips)?;
+    check(&id, &mut leftovers);
+
+    let mut lockstep = Vec::new();
+    for k in [2, 4] {
+        say(&format!("lockstep K = {k}"));
+        let id = domain(format!("lockstep-k{k}"));
+        lockstep.push(runs::lockstep(&id, k, plan.lockstep_t_end, scratch)?);
+        check(&id, &mut leftovers);
+    }
+
+    let mut points = Vec::new();
+    for &n in &plan.payload_sizes {
+        say(&format!("payload {n} per swarm"));
+        let rounds = (plan.payload_rounds)(n);
+        let id = domain(format!("payload-{n}"));
+        let lbcs = payload::measure(Transport::Lbcs, &id, 2, n, rounds, scratch)?;
+        check(&id, &mut leftovers);
+        let uds = payload::measure(Transport::Uds, &id, 2, n, rounds, scratch)?;
+        points.push(PayloadPoint {
+            individuals_per_swarm: n,
+            bytes_per_state: n * std::mem::size_of::<lbcs::wire::Individual>()
+                + std::mem::size_of::<lbcs::wire::StateHeader>(),
+            rounds,
+            speedup: uds.median_us / lbcs.median_us,
+            lbcs,
+            uds,
+        });
+    }
+
+    let mut model = Vec::new();
+    for &(n, steps) in &plan.model {
+        say(&format!("model N = {n}"));
+        let id = domain(format!("model-{n}"));
+        model.push(runs::model_speed(&id, n, steps, scratch)?);
+        check(&id, &mut leftovers);
+    }
+
+    say("paper scenario end to end");
+    let ids: Vec<String> = (0..plan.paper_runs)
+        .map(|i| domain(format!("paper-{i}")))
+        .collect();
+    let paper = runs::paper_end_to_end(&ids, scratch)?;
+    for id in &ids {
+        check(id, &mut leftovers);
+    }
+
+    let floor = floor_event.median_us;
+    let at = |n: usize| points.iter().find(|p| p.individuals_per_swarm == n);
+    let mut targets = vec![
+        Target::new(
+            "lockstep K=2 median / floor event-driven one-way median",
+            lockstep[0].latency.median_us / floor,
+            1.5,
+            true,
+        ),
+        Target::new(
+            "lockstep K=4 median / floor event-driven one-way median",
+            lockstep[1].latency.median_us / floor,
+            3.0,
+            true,
+        ),
+    ];
+    if let Some(p) = at(65_536) {
+        targets.push(Target::new(
+            "payload 65,536/swarm: baseline / lbcs (medians)",
+            p.speedup,
+            3.0,
+            false,
+        ));
+    }
+    if let Some(p) = at(8) {
+        targets.push(Target::new(
+            "payload 8/swarm: baseline / lbcs (medians)",
+            p.speedup,
+            1.5,
+            false,
+        ));
+    }
+    if let Some(m) = model.iter().find(|m| m.individuals == 4_096) {
+        targets.push(Target::new(
+            "model N=2x2,048: run / reference steps/s",
+            m.ratio,
+            1.8,
+            false,
+        ));
+    }
+    targets.push(Target::new(
+        "paper scenario end to end, wall s (median)",
+        paper.median_s,
+        2.0,
+        true,
+    ));
+
+    let report = json!({
+        "lbcs_version": env!("CARGO_PKG_VERSION"),
+        "iceoryx2": "0.10.0",
+        "quick": quick,
+        "run_id": base,
+        "machine": machine(),
+        "unix_time": SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
+        "bench_wall_s": started.elapsed().as_secs_f64(),
+        "floor": { "event": floor_event, "busy": floor_busy, "trips": plan.floor_trips },
+        "lockstep": lockstep,
+        "payload": points,
+        "model": model,
+        "paper_end_to_end": paper,
+        "targets": targets,
+        "domains": domains,
+        "leftovers": leftovers,
+    });
+    lbcs::rundir::write_json(&out.join("bench.json"), &report)?;
+    let md = markdown(
+        &report,
+        &floor_event,
+        &floor_busy,
+        &lockstep,
+        &points,
+        &model,
+        &paper,
+        &targets,
+    );
+    let md_path = out.join("bench.md");
+    std::fs::write(&md_path, &md).map_err(|e| lbcs::error::io_failure("write", &md_path, e))?;
+    plot::latency_png(&out.join("latency.png"), &points)?;
+    lbcs::cli::print_stdout(&md);
+    lbcs::cli::print_stdout(&format!("results: {}\n", out.display()));
+    if !leftovers.is_empty() {
+        return Err(Failure::runtime(format!(
+            "bench: shared memory was left behind: {}",
+            leftovers.join(", ")
+        )));
+    }
+    Ok(exit::OK)
+}
+
+/// Files of a domain in /dev/shm and under iceoryx2's root, except iceoryx2's per-version
+/// management file, which stays by design.
+fn shm_leftovers(prefix: &str) -> Vec<PathBuf> {
+    let mut found = Vec::new();
+    for dir in [
+        "/dev/shm",
+        "/tmp/iceoryx2",
+        "/tmp/iceoryx2/nodes",
+        "/tmp/iceoryx2/services",
+    ] {
+        if let Ok(rd) = std::fs::read_dir(dir) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.starts_with(prefix) && !name.ends_with(".global_mgmt") && !e.path().is_dir()
+                {
+                    found.push(e.path());
+                }
+            }
+        }
+    }
+    found
+}
+
+fn lat_row(name: &str, l: &Latency, floor: f64) -> String {
+    format!(
+        "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× |\n",
+        l.median_us,
+        l.p99_us,
+        l.p999_us,
+        l.max_us,
+        l.median_us / floor
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+fn markdown(
+    report: &serde_json::Value,
+    floor_event: &Latency,
+    floor_busy: &Latency,
+    lockstep: &[runs::Lockstep],
+    points: &[PayloadPoint],
+    model: &[runs::ModelSpeed],
+    paper: &runs::EndToEnd,
+    targets: &[Target],
+) -> String {
+    let m = &report["machine"];
+    let mut s = format!(
+        "## lbcs-world bench{}\n\nMachine: {}, {} cores, {:.0} GiB, Linux {}; lbcs {}, iceoryx2 0.10.0.\n\n",
+        if report["quick"].as_bool() == Some(true) {
+            " --quick"
+        } else {
+            ""
+        },
+        m["cpu"].as_str().unwrap_or("?"),
+        m["cores"],
+        m["memory_gib"].as_f64().unwrap_or(0.0),
+        m["kernel"].as_str().unwrap_or("?"),
+        env!("CARGO_PKG_VERSION"),
+    );
+    let floor = floor_event.median_us;
+    s.push_str(
+        "### Latency (µs; the last column is the median against the event-driven floor)\n\n",
+    );
+    s.push_str(
+        "| measurement | median | p99 | p99.9 | max | / floor |\n|---|---:|---:|---:|---:|---:|\n",
+    );
+    s.push_str(&lat_row(
+        "floor: iceoryx2 one-way, event-driven",
+        floor_event,
+        floor,
+    ));
+    s.push_str(&lat_row(
+        "floor: iceoryx2 one-way, busy-poll",
+        floor_busy,
+        floor,
+    ));
+    for l in lockstep {
+        s.push_str(&lat_row(
+            &format!(
+                "lbcs lockstep round, K = {}, null controller, window {}",
+                l.swarms, l.window
+            ),
+            &l.latency,
+            floor,
+        ));
+    }
+    s.push_str("\n### Round latency against payload, K = 2 (µs)\n\n");
+    s.push_str("| individuals/swarm | bytes/state | lbcs median | lbcs p99 | lbcs p99.9 | lbcs max | baseline median | baseline p99 | baseline p99.9 | baseline max | baseline / lbcs |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    for p in points {
+        s.push_str(&format!(
+            "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× |\n",
+            p.individuals_per_swarm,
+            p.bytes_per_state,
+            p.lbcs.median_us,
+            p.lbcs.p99_us,
+            p.lbcs.p999_us,
+            p.lbcs.max_us,
+            p.uds.median_us,
+            p.uds.p99_us,
+            p.uds.p999_us,
+            p.uds.max_us,
+            p.speedup
+        ));
+    }
+    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | run steps/s | reference steps/s | run / reference | run wall s | reference wall s | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---|\n");
+    for m in model {
+        s.push_str(&format!(
+            "| {} | {} | {:.1} | {:.1} | {:.2}× | {:.2} | {:.2} | {} |\n",
+            m.individuals,
+            m.steps,
+            m.run_steps_per_s,
+            m.reference_steps_per_s,
+            m.ratio,
+            m.run_wall_s,
+            m.reference_wall_s,
+            if m.identical { "yes" } else { "NO" }
+        ));
+    }
+    s.push_str(&format!(
+        "\nPaper scenario end to end (`lbcs-world run`, spawn to exit): median {:.3} s over {} run(s).\n",
+        paper.median_s,
+        paper.runs_s.len()
+    ));
+    s.push_str("\n### Targets\n\n| target | value | limit | met |\n|---|---:|---:|---|\n");
+    for t in targets {
+        s.push_str(&format!(
+            "| {} | {:.3} | {} {} | {} |\n",
+            t.name,
+            t.value,
+            if t.at_most { "≤" } else { "≥" },
+            t.limit,
+            if t.met { "yes" } else { "**no**" }
+        ));
+    }
+    s
+}

@@ -1,0 +1,423 @@
+//! (c) Round latency against payload size: the lockstep exchange of K = 2 swarm processes,
+//! once over lbcs's own shared-memory services (`lbcs::ipc`: the state services, inboxes and
+//! `receive_label` the agents use, no model work) and once as a copy-based baseline of the
+//! same protocol: all-to-all Unix-domain sockets carrying each state serialised to bytes.
+//!
+//! Round r in both: publish the own state labelled r, wake the peers, wait until every peer's
+//! state r is in, copy it out. A lap is the time between two successive publications.
+
+use std::io::{Read, Write};
+use std::os::fd::{AsRawFd, FromRawFd, IntoRawFd};
+use std::os::unix::net::UnixStream;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use lbcs::error::{CommandResult, Failure, exit};
+use lbcs::ipc::{self, StateQos, Wake};
+use lbcs::model::SwarmPositions;
+use lbcs::wire::{Individual, LAYOUT_HASH, StateHeader};
+
+use super::stats::{Latency, Recorder, record_file};
+use super::{PeerArgs, Spawned};
+
+/// Window of the state services' QoS, as in a default run.
+const WINDOW: usize = 16;
+const STALL: Duration = Duration::from_secs(10);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transport {
+    Lbcs,
+    Uds,
+}
+
+impl Transport {
+    pub fn kind(self) -> &'static str {
+        match self {
+            Transport::Lbcs => "lbcs",
+            Transport::Uds => "uds",
+        }
+    }
+}
+
+/// Runs `swarms` peers exchanging `n` individuals each for `rounds` rounds; returns the laps
+/// of all peers after warm-up.
+pub fn measure(
+    transport: Transport,
+    run_id: &str,
+    swarms: usize,
+    n: usize,
+    rounds: usize,
+    scratch: &Path,
+) -> Result<Latency, Failure> {
+    let mut peers = Vec::new();
+    // The baseline's sockets: one connected pair per two peers, made here and inherited.
+    let mut pairs: Vec<Vec<(usize, UnixStream)>> = (0..swarms).map(|_| Vec::new()).collect();
+    if transport == Transport::Uds {
+        for a in 0..swarms {
+            for b in a + 1..swarms {
+                let (sa, sb) = UnixStream::pair()
+                    .map_err(|e| Failure::runtime(format!("bench: socketpair: {e}")))?;
+                pairs[a].push((b, sa));
+                pairs[b].push((a, sb));
+            }
+        }
+    }
+    let files: Vec<_> = (0..swarms)
+        .map(|k| scratch.join(format!("{}-{n}-{k}.laps", transport.kind())))
+        .collect();
+    for k in 0..swarms {
+        let mut args = vec![
+            "--kind".to_string(),
+            transport.kind().into(),
+            "--run-id".into(),
+            run_id.into(),
+            "--index".into(),
+            k.to_string(),
+            "--swarms".into(),
+            swarms.to_string(),
+            "--individuals".into(),
+            n.to_string(),
+            "--rounds".into(),
+            rounds.to_string(),
+            "--out".into(),
+            files[k].display().to_string(),
+        ];
+        let mut inherit = Vec::new();
+        for (l, s) in std::mem::take(&mut pairs[k]) {
+            // Each peer finds its socket to peer l at fd 100 + l.
+            let target = 100 + l as i32;
+            args.extend(["--fd".into(), format!("{l}:{target}")]);
+            inherit.push((s.into_raw_fd(), target));
+        }
+        let spawned = Spawned::peer_with_fds(&args, &inherit);
+        for (fd, _) in inherit {
+            // SAFETY: `fd` came from `into_raw_fd` above and is closed exactly once here.
+            drop(unsafe { std::os::fd::OwnedFd::from_raw_fd(fd) });
+        }
+        peers.push(spawned?);
+    }
+    for p in &mut peers {
+        p.wait_ok()?;
+    }
+    let mut rec = Recorder::new();
+    for f in &files {
+        record_file(&mut rec, f).map_err(Failure::runtime)?;
+        let _ = std::fs::remove_file(f);
+    }
+    rec.summary()
+        .ok_or_else(|| Failure::runtime("bench: no payload samples"))
+}
+
+/// Start positions on a grid 3 apart, one row block per swarm (only their bytes matter).
+fn grid(k: usize, n: usize) -> SwarmPositions {
+    let side = (n as f64).sqrt().ceil() as usize;
+    let mut p = SwarmPositions::zeros(n);
+    for i in 0..n {
+        p.xs[i] = 3.0 * (i % side) as f64;
+        p.ys[i] = 3.0 * (i / side + k * (side + 2)) as f64;
+    }
+    p
+}
+
+fn write_laps(path: &Path, laps: &[u64]) -> Result<(), Failure> {
+    let text: String = laps.iter().map(|ns| format!("{ns}\n")).collect();
+    std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
+}
+
+fn interrupted() -> Failure {
+    Failure {
+        code: exit::INTERRUPTED,
+        message: "interrupted".into(),
+    }
+}
+
+/// A peer over lbcs's shared memory, set up exactly like an agent.
+pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
+    let (k, swarms, n) = (a.index, a.swarms, a.individuals);
+    let cfg = ipc::config_for(&a.run_id)?;
+    let node = ipc::node(&cfg, &format!("lbcs-bench-peer-{k}"))?;
+    let qos = StateQos {
+        swarms,
+        window: WINDOW,
+    };
+    let own_events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
+    let inbox = ipc::Inbox::new(&own_events)?;
+    let guard = inbox.attach()?;
+    let mut peers = Vec::new();
+    for l in (0..swarms).filter(|&l| l != k) {
+        let svc = ipc::state_service(&node, l, qos)?;
+        let sub = svc
+            .subscriber_builder()
+            .buffer_size(qos.buffer().min(4))
+            .create()
+            .map_err(|e| Failure::runtime(format!("bench: subscribe to {l}: {e:?}")))?;
+        let events = ipc::event_service(&node, &ipc::names::agent_events(l))?;
+        let notifier = ipc::notifier(&events)?;
+        peers.push((l, svc, sub, notifier, events));
+    }
+    let own = ipc::state_service(&node, k, qos)?;
+    let publisher = own
+        .publisher_builder()
+        .initial_max_slice_len(n)
+        .allocation_strategy(AllocationStrategy::Static)
+        .create()
+        .map_err(|e| Failure::runtime(format!("bench: publisher: {e:?}")))?;
+    let wake_all = |peers: &[(usize, _, _, iceoryx2::port::notifier::Notifier<ipc::Svc>, _)]| {
+        for p in peers {
+            let _ = p.3.notify();
+        }
+    };
+    wake_all(&peers);
+    // Everyone subscribed to everyone before the first state: none is missed.
+    let deadline = Instant::now() + STALL;
+    while !(own.dynamic_config().number_of_subscribers() == swarms - 1
+        && peers
+            .iter()
+            .all(|p| p.1.dynamic_config().number_of_publishers() == 1))
+    {
+        if Instant::now() >= deadline {
+            return Err(Failure::runtime("bench: the lbcs peers did not connect"));
+        }
+        if inbox.wait(&guard, Duration::from_millis(100))? == Wake::Terminate {
+            return Err(interrupted());
+        }
+    }
+
+    let pos = grid(k, n);
+    let vel = SwarmPositions::zeros(n);
+    let mut theirs: Vec<SwarmPositions> = (0..swarms).map(|_| SwarmPositions::zeros(n)).collect();
+    let publish = |round: u64| {
+        let mut sample = publisher
+            .loan_slice_uninit(n)
+            .map_err(|e| Failure::runtime(format!("bench: loan: {e:?}")))?;
+        *sample.user_header_mut() = StateHeader {
+            layout_hash: LAYOUT_HASH,
+            round,
+            swarm: k as u32,
+            count: n as u32,
+            ..StateHeader::default()
+        };
+        sample
+            .write_from_fn(|i| Individual {
+                x: pos.xs[i],
+                y: pos.ys[i],
+                vx: vel.xs[i],
+                vy: vel.ys[i],
+            })
+            .send()
+            .map_err(|e| Failure::runtime(format!("bench: send: {e:?}")))?;
+        wake_all(&peers);
+        Ok::<(), Failure>(())
+    };
+    // Waits for every peer's state `round`; with `or_gone`, a peer whose publisher is gone
+    // counts as arrived too.
+    let mut wait_for = |round: u64, or_gone: bool| {
+        let mut have = vec![false; peers.len()];
+        let waited = Instant::now();
+        loop {
+            for (p, got) in peers.iter().zip(have.iter_mut()) {
+                if !*got {
+                    *got = ipc::receive_label(&p.2, p.0, round, Some(&mut theirs[p.0]))?.is_some()
+                        || (or_gone && p.1.dynamic_config().number_of_publishers() == 0);
+                }
+            }
+            if have.iter().all(|&h| h) {
+                return Ok(());
+            }
+            match inbox.wait(&guard, Duration::from_secs(1))? {
+                Wake::Terminate => return Err(interrupted()),
+                _ if waited.elapsed() > STALL => {
+                    return Err(Failure::runtime(format!(
+                        "bench: peer {k} waited in vain for state {round}"
+                    )));
+                }
+                _ => {}
+            }
+        }
+    };
+    let mut laps = Vec::with_capacity(a.rounds);
+    let mut last = Instant::now();
+    for round in 0..=a.rounds as u64 {
+        let now = Instant::now();
+        if round > 0 {
+            laps.push(now.duration_since(last).as_nanos() as u64);
+        }
+        last = now;
+        publish(round)?;
+        wait_for(round, false)?;
+    }
+    write_laps(&a.out_file()?, &laps)?;
+    // One more label says "I have every state I need": a peer leaves only when all others
+    // said so (or already left), so no one's last state vanishes with its publisher unread.
+    let done = a.rounds as u64 + 1;
+    publish(done)?;
+    wait_for(done, true)?;
+    Ok(exit::OK)
+}
+
+/// A peer of the copy-based baseline: the same rounds over Unix-domain sockets, each state
+/// serialised to little-endian bytes and parsed back on arrival.
+pub fn uds_peer(a: &PeerArgs) -> CommandResult {
+    let (k, n) = (a.index, a.individuals);
+    let mut socks: Vec<(usize, UnixStream)> = Vec::new();
+    for spec in &a.fds {
+        // SAFETY: the parent placed an open socket at this descriptor for this process alone.
+        let s = unsafe { UnixStream::from_raw_fd(spec.1) };
+        s.set_nonblocking(true)
+            .map_err(|e| Failure::runtime(format!("bench: nonblocking socket: {e}")))?;
+        socks.push((spec.0, s));
+    }
+    let msg_len = HEADER_BYTES + n * 32;
+    let pos = grid(k, n);
+    let vel = SwarmPositions::zeros(n);
+    let mut out = Vec::with_capacity(msg_len);
+    let mut inbufs: Vec<Vec<u8>> = socks.iter().map(|_| vec![0u8; msg_len]).collect();
+    let mut theirs: Vec<(SwarmPositions, SwarmPositions)> = socks
+        .iter()
+        .map(|_| (SwarmPositions::zeros(n), SwarmPositions::zeros(n)))
+        .collect();
+    let mut laps = Vec::with_capacity(a.rounds);
+    let mut last = Instant::now();
+    for round in 0..=a.rounds as u64 {
+        let now = Instant::now();
+        if round > 0 {
+            laps.push(now.duration_since(last).as_nanos() as u64);
+        }
+        last = now;
+        serialise(&mut out, round, k, &pos, &vel);
+        exchange(&mut socks, &out, &mut inbufs)?;
+        for (buf, (p, v)) in inbufs.iter().zip(theirs.iter_mut()) {
+            let got = deserialise(buf, p, v)?;
+            if got != round {
+                return Err(Failure::runtime(format!(
+                    "bench: peer {k} got state {got} while {round} was due"
+                )));
+            }
+        }
+    }
+    write_laps(&a.out_file()?, &laps)?;
+    Ok(exit::OK)
+}
+
+/// round, swarm, count, layout hash: what the state header says that matters here.
+const HEADER_BYTES: usize = 32;
+
+fn serialise(out: &mut Vec<u8>, round: u64, k: usize, pos: &SwarmPositions, vel: &SwarmPositions) {
+    out.clear();
+    out.extend_from_slice(&round.to_le_bytes());
+    out.extend_from_slice(&(k as u64).to_le_bytes());
+    out.extend_from_slice(&(pos.len() as u64).to_le_bytes());
+    out.extend_from_slice(&LAYOUT_HASH.to_le_bytes());
+    for i in 0..pos.len() {
+        for v in [pos.xs[i], pos.ys[i], vel.xs[i], vel.ys[i]] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+}
+
+fn deserialise(
+    buf: &[u8],
+    pos: &mut SwarmPositions,
+    vel: &mut SwarmPositions,
+) -> Result<u64, Failure> {
+    let word = |i: usize| u64::from_le_bytes(buf[i * 8..i * 8 + 8].try_into().unwrap_or([0; 8]));
+    let (round, count, hash) = (word(0), word(2) as usize, word(3));
+    if hash != LAYOUT_HASH || HEADER_BYTES + count * 32 != buf.len() {
+        return Err(Failure::runtime("bench: a malformed baseline message"));
+    }
+    let f = |i: usize| {
+        let at = HEADER_BYTES + i * 8;
+        f64::from_le_bytes(buf[at..at + 8].try_into().unwrap_or([0; 8]))
+    };
+    pos.xs.clear();
+    pos.ys.clear();
+    vel.xs.clear();
+    vel.ys.clear();
+    for i in 0..count {
+        pos.xs.push(f(4 * i));
+        pos.ys.push(f(4 * i + 1));
+        vel.xs.push(f(4 * i + 2));
+        vel.ys.push(f(4 * i + 3));
+    }
+    Ok(round)
+}
+
+/// Writes `out` to every peer and reads one whole message from each, interleaved with poll(2)
+/// so that two peers sending large states at once never block each other.
+fn exchange(
+    socks: &mut [(usize, UnixStream)],
+    out: &[u8],
+    inbufs: &mut [Vec<u8>],
+) -> Result<(), Failure> {
+    let mut sent = vec![0usize; socks.len()];
+    let mut got = vec![0usize; socks.len()];
+    let deadline = Instant::now() + STALL;
+    loop {
+        let mut progress = false;
+        for (i, (_, s)) in socks.iter_mut().enumerate() {
+            while sent[i] < out.len() {
+                match s.write(&out[sent[i]..]) {
+                    Ok(0) => return Err(Failure::runtime("bench: a baseline peer hung up")),
+                    Ok(w) => {
+                        sent[i] += w;
+                        progress = true;
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                    Err(e) => return Err(Failure::runtime(format!("bench: socket write: {e}"))),
+                }
+            }
+            let buf = &mut inbufs[i];
+            while got[i] < buf.len() {
+                match s.read(&mut buf[got[i]..]) {
+                    Ok(0) => return Err(Failure::runtime("bench: a baseline peer hung up")),
+                    Ok(r) => {
+                        got[i] += r;
+                        progress = true;
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                    Err(e) => return Err(Failure::runtime(format!("bench: socket read: {e}"))),
+                }
+            }
+        }
+        let done = sent.iter().all(|&s| s == out.len())
+            && got.iter().zip(inbufs.iter()).all(|(&g, b)| g == b.len());
+        if done {
+            return Ok(());
+        }
+        if progress {
+            continue;
+        }
+        if Instant::now() >= deadline {
+            return Err(Failure::runtime("bench: a baseline exchange stalled"));
+        }
+        // Nothing moved: sleep in the kernel until a socket can take or give bytes.
+        let mut fds: Vec<libc::pollfd> = socks
+            .iter()
+            .enumerate()
+            .map(|(i, (_, s))| libc::pollfd {
+                fd: s.as_raw_fd(),
+                events: (if sent[i] < out.len() {
+                    libc::POLLOUT
+                } else {
+                    0
+                }) | (if got[i] < inbufs[i].len() {
+                    libc::POLLIN
+                } else {
+                    0
+                }),
+                revents: 0,
+            })
+            .collect();
+        // SAFETY: `fds` is a valid array of `fds.len()` pollfd structs for the whole call.
+        let rc = unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, 1000) };
+        if rc < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                return Err(Failure::runtime(format!("bench: poll: {e}")));
+            }
+        }
+    }
+}

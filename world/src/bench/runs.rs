@@ -1,0 +1,238 @@
+//! Measurements that run the real binaries: (b) the lockstep round with the null controller,
+//! (d) steps per second of the full model, `run` against `reference`, and (e) the paper
+//! scenario end to end.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use lbcs::error::Failure;
+use lbcs::rundir::Summary;
+use serde::Serialize;
+
+use super::stats::{Latency, Recorder, record_file};
+
+const FOUR_SWARMS: &str = include_str!("../../../scenarios/four-swarms.toml");
+
+fn world() -> Result<Command, Failure> {
+    let exe = std::env::current_exe()
+        .map_err(|e| Failure::runtime(format!("bench: cannot find lbcs-world itself: {e}")))?;
+    let mut c = Command::new(exe);
+    c.stdin(Stdio::null()).stdout(Stdio::null());
+    Ok(c)
+}
+
+/// Runs a world command to its end; exit 1 (a failed verdict) is expected of null-controller
+/// runs, whose swarms never move to their targets.
+fn finish(mut cmd: Command, what: &str) -> Result<(), Failure> {
+    let status = cmd
+        .status()
+        .map_err(|e| Failure::runtime(format!("bench: cannot start {what}: {e}")))?;
+    match status.code() {
+        Some(0 | 1) => Ok(()),
+        _ => Err(Failure::runtime(format!("bench: {what} {status}"))),
+    }
+}
+
+fn read_summary(dir: &Path) -> Result<Summary, Failure> {
+    let p = dir.join("summary.json");
+    let text = std::fs::read_to_string(&p).map_err(|e| lbcs::error::io_failure("read", &p, e))?;
+    serde_json::from_str(&text)
+        .map_err(|e| Failure::runtime(format!("bench: `{}` is no summary: {e}", p.display())))
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Lockstep {
+    pub swarms: usize,
+    pub window: u64,
+    pub rounds: u64,
+    pub latency: Latency,
+}
+
+/// A distributed run of the paper scenario (K = 2) or of `four-swarms` (K = 4) with the null
+/// controller in every agent; the agents' round times, after warm-up, all in one histogram.
+pub fn lockstep(
+    run_id: &str,
+    swarms: usize,
+    t_end: f64,
+    scratch: &Path,
+) -> Result<Lockstep, Failure> {
+    let dir = scratch.join(run_id);
+    std::fs::create_dir_all(&dir).map_err(|e| lbcs::error::io_failure("create", &dir, e))?;
+    let mut cmd = world()?;
+    cmd.arg("run");
+    if swarms == 4 {
+        let file = dir.join("four-swarms.toml");
+        std::fs::write(&file, FOUR_SWARMS)
+            .map_err(|e| lbcs::error::io_failure("write", &file, e))?;
+        cmd.arg(&file);
+    } else if swarms != 2 {
+        return Err(Failure::runtime("bench: lockstep runs K = 2 or K = 4"));
+    }
+    let laps = dir.join("agent-{k}.laps");
+    cmd.args(["--run-id", run_id, "--json", "-q", "--t-end"])
+        .arg(t_end.to_string())
+        .arg("--out")
+        .arg(dir.join("run"))
+        .arg("--agent-arg=--null-controller")
+        .arg(format!("--agent-arg=--round-times={}", laps.display()));
+    finish(cmd, &format!("the K = {swarms} null-controller run"))?;
+    let summary = read_summary(&dir.join("run"))?;
+    let mut rec = Recorder::new();
+    for k in 0..swarms {
+        let f = dir.join(format!("agent-{k}.laps"));
+        record_file(&mut rec, &f).map_err(Failure::runtime)?;
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(Lockstep {
+        swarms,
+        window: 16,
+        rounds: summary.rounds,
+        latency: rec
+            .summary()
+            .ok_or_else(|| Failure::runtime("bench: the null-controller run had no rounds"))?,
+    })
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelSpeed {
+    pub individuals: usize,
+    pub steps: u64,
+    /// Steps per second of `run` while it integrates: rounds of the slowest agent, first
+    /// round (start-up skew) excluded.
+    pub run_steps_per_s: f64,
+    /// `lbcs-world run` from spawn to exit (start-up, joining, plots included).
+    pub run_wall_s: f64,
+    /// Steps per second of `reference` (its own `wall_s`: the integration and its logs).
+    pub reference_steps_per_s: f64,
+    pub reference_wall_s: f64,
+    pub ratio: f64,
+    /// The two runs ended in the same state, bit for bit (`L_final` and the step count).
+    pub identical: bool,
+}
+
+/// Two swarms of N/2 in boxes sized for a sparse start, heading for each other's side.
+fn scenario(individuals: usize, steps: u64) -> String {
+    let half = individuals / 2;
+    let side = (35.0 * half as f64).sqrt().ceil().max(15.0);
+    let gap = 10.0;
+    format!(
+        "name = \"bench-{individuals}\"\nseed = 7\n\
+         [time]\nt_end = {t_end}\ndt = 0.05\nintegrator = \"rk4\"\n\
+         [monitor]\ntrajectory_every = 20\non_violation = \"continue\"\nsnapshots = [0.0]\n\
+         [[swarm]]\nname = \"red\"\ncount = {half}\n\
+         target = {{ center = [{tx0}, {ty}], radius = 0.5 }}\n\
+         start = {{ box = [[0.0, 0.0], [{side}, {side}]], min_separation = 3.0 }}\n\
+         [[swarm]]\nname = \"blue\"\ncount = {half}\n\
+         target = {{ center = [{tx1}, {ty}], radius = 0.5 }}\n\
+         start = {{ box = [[{b0}, 0.0], [{b1}, {side}]], min_separation = 3.0 }}\n",
+        t_end = steps as f64 * 0.05,
+        tx0 = 1.5 * side + gap,
+        tx1 = 0.5 * side,
+        ty = 2.0 * side,
+        b0 = side + gap,
+        b1 = 2.0 * side + gap,
+    )
+}
+
+pub fn model_speed(
+    run_id: &str,
+    individuals: usize,
+    steps: u64,
+    scratch: &Path,
+) -> Result<ModelSpeed, Failure> {
+    let dir = scratch.join(run_id);
+    std::fs::create_dir_all(&dir).map_err(|e| lbcs::error::io_failure("create", &dir, e))?;
+    let file = dir.join("scenario.toml");
+    std::fs::write(&file, scenario(individuals, steps))
+        .map_err(|e| lbcs::error::io_failure("write", &file, e))?;
+
+    let mut reference = world()?;
+    reference
+        .args(["reference", "--json", "-q"])
+        .arg(&file)
+        .arg("--out")
+        .arg(dir.join("reference"));
+    let t0 = Instant::now();
+    finish(reference, &format!("the reference at N = {individuals}"))?;
+    let reference_wall_s = t0.elapsed().as_secs_f64();
+    let ref_summary = read_summary(&dir.join("reference"))?;
+
+    let laps = dir.join("agent-{k}.laps");
+    let mut run = world()?;
+    run.args(["run", "--json", "-q", "--run-id", run_id])
+        .arg(&file)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .arg(format!("--agent-arg=--round-times={}", laps.display()));
+    let t0 = Instant::now();
+    finish(run, &format!("the run at N = {individuals}"))?;
+    let run_wall_s = t0.elapsed().as_secs_f64();
+    let run_summary = read_summary(&dir.join("run"))?;
+    let mut slowest = 0u64;
+    let mut rounds = 0usize;
+    for k in 0..2 {
+        let f = dir.join(format!("agent-{k}.laps"));
+        let text =
+            std::fs::read_to_string(&f).map_err(|e| lbcs::error::io_failure("read", &f, e))?;
+        let laps: Vec<u64> = text.lines().filter_map(|l| l.parse().ok()).collect();
+        let busy: u64 = laps.iter().skip(1).sum();
+        if busy >= slowest {
+            slowest = busy;
+            rounds = laps.len().saturating_sub(1);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    if slowest == 0 || ref_summary.wall_s <= 0.0 {
+        return Err(Failure::runtime(format!(
+            "bench: the runs at N = {individuals} took no measurable time"
+        )));
+    }
+    let run_steps_per_s = rounds as f64 / 4.0 / (slowest as f64 * 1e-9);
+    let reference_steps_per_s = ref_summary.steps as f64 / ref_summary.wall_s;
+    Ok(ModelSpeed {
+        individuals,
+        steps,
+        run_steps_per_s,
+        run_wall_s,
+        reference_steps_per_s,
+        reference_wall_s,
+        ratio: run_steps_per_s / reference_steps_per_s,
+        identical: run_summary.steps == ref_summary.steps
+            && run_summary.l_final.to_bits() == ref_summary.l_final.to_bits(),
+    })
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EndToEnd {
+    /// Wall time of each `lbcs-world run` of the paper scenario, spawn to exit.
+    pub runs_s: Vec<f64>,
+    pub median_s: f64,
+}
+
+pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, Failure> {
+    let mut runs_s = Vec::new();
+    for id in run_ids {
+        let dir = scratch.join(id);
+        let mut cmd = world()?;
+        cmd.args(["run", "--json", "-q", "--run-id", id])
+            .arg("--out")
+            .arg(&dir);
+        let t0 = Instant::now();
+        finish(cmd, "the paper run")?;
+        runs_s.push(t0.elapsed().as_secs_f64());
+        let verdict = read_summary(&dir)?.verdict;
+        let _ = std::fs::remove_dir_all(&dir);
+        if verdict != lbcs::rundir::Verdict::Ok {
+            return Err(Failure::runtime(format!(
+                "bench: the paper run ended {verdict:?}, not ok"
+            )));
+        }
+    }
+    let mut sorted = runs_s.clone();
+    sorted.sort_by(f64::total_cmp);
+    Ok(EndToEnd {
+        median_s: sorted[sorted.len() / 2],
+        runs_s,
+    })
+}
