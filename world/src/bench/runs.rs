@@ -59,16 +59,18 @@ pub fn lockstep(
 ) -> Result<Lockstep, Failure> {
     let dir = scratch.join(run_id);
     std::fs::create_dir_all(&dir).map_err(|e| lbcs::error::io_failure("create", &dir, e))?;
+    let text = match swarms {
+        2 => lbcs::scenario::PAPER_TOML
+            .replace("on_violation = \"abort\"", "on_violation = \"continue\""),
+        4 => format!("{FOUR_SWARMS}\n[monitor]\non_violation = \"continue\"\n"),
+        _ => return Err(Failure::runtime("bench: lockstep runs K = 2 or K = 4")),
+    };
+    // Null-controller logs stay constant until the last step, which the monitor evaluates
+    // itself: L "rises" there, which must not abort the run.
+    let file = dir.join("scenario.toml");
+    std::fs::write(&file, text).map_err(|e| lbcs::error::io_failure("write", &file, e))?;
     let mut cmd = world()?;
-    cmd.arg("run");
-    if swarms == 4 {
-        let file = dir.join("four-swarms.toml");
-        std::fs::write(&file, FOUR_SWARMS)
-            .map_err(|e| lbcs::error::io_failure("write", &file, e))?;
-        cmd.arg(&file);
-    } else if swarms != 2 {
-        return Err(Failure::runtime("bench: lockstep runs K = 2 or K = 4"));
-    }
+    cmd.arg("run").arg(&file);
     let laps = dir.join("agent-{k}.laps");
     cmd.args(["--run-id", run_id, "--json", "-q", "--t-end"])
         .arg(t_end.to_string())
@@ -111,11 +113,15 @@ pub struct ModelSpeed {
     pub identical: bool,
 }
 
-/// Two swarms of N/2 in boxes sized for a sparse start, heading for each other's side.
+/// Two swarms of N/2 in boxes sized for a sparse start, heading for each other's side. The
+/// attraction grows with the box (T and the cohesion term with its size squared), so the
+/// controller gains shrink with it to keep a step's motion small: the paper's gains at the
+/// paper's box of 15, and no collisions however large N is.
 fn scenario(individuals: usize, steps: u64) -> String {
     let half = individuals / 2;
     let side = (35.0 * half as f64).sqrt().ceil().max(15.0);
     let gap = 10.0;
+    let gain = 1e-3 * (15.0 / side).powi(3);
     format!(
         "name = \"bench-{individuals}\"\nseed = 7\n\
          [time]\nt_end = {t_end}\ndt = 0.05\nintegrator = \"rk4\"\n\
@@ -123,9 +129,11 @@ fn scenario(individuals: usize, steps: u64) -> String {
          [[swarm]]\nname = \"red\"\ncount = {half}\n\
          target = {{ center = [{tx0}, {ty}], radius = 0.5 }}\n\
          start = {{ box = [[0.0, 0.0], [{side}, {side}]], min_separation = 3.0 }}\n\
+         gains = {{ mu = {gain:e}, phi = {gain:e} }}\n\
          [[swarm]]\nname = \"blue\"\ncount = {half}\n\
          target = {{ center = [{tx1}, {ty}], radius = 0.5 }}\n\
-         start = {{ box = [[{b0}, 0.0], [{b1}, {side}]], min_separation = 3.0 }}\n",
+         start = {{ box = [[{b0}, 0.0], [{b1}, {side}]], min_separation = 3.0 }}\n\
+         gains = {{ mu = {gain:e}, phi = {gain:e} }}\n",
         t_end = steps as f64 * 0.05,
         tx0 = 1.5 * side + gap,
         tx1 = 0.5 * side,

@@ -10,6 +10,7 @@ pub struct Latency {
     pub min_us: f64,
     pub median_us: f64,
     pub p99_us: f64,
+    #[serde(rename = "p99_9_us")]
     pub p999_us: f64,
     pub max_us: f64,
 }

@@ -1,0 +1,170 @@
+//! Smoke test of `lbcs-world bench --quick`: the files appear and every number is present,
+//! finite, positive and consistent with the others. Never a timing: benchmarks measure,
+//! tests check behaviour (DESIGN §9).
+
+use lbcs_tests::{isolated, world};
+use serde_json::Value;
+
+fn number(v: &Value, what: &str) -> f64 {
+    let x = v
+        .as_f64()
+        .unwrap_or_else(|| panic!("{what} is not a number: {v}"));
+    assert!(
+        x.is_finite() && x > 0.0,
+        "{what} = {x} is not finite and positive"
+    );
+    x
+}
+
+fn latency(v: &Value, what: &str) {
+    let get = |k: &str| number(&v[k], &format!("{what}.{k}"));
+    let (min, med, p99, p999, max) = (
+        get("min_us"),
+        get("median_us"),
+        get("p99_us"),
+        get("p99_9_us"),
+        get("max_us"),
+    );
+    assert!(
+        min <= med && med <= p99 && p99 <= p999 && p999 <= max,
+        "{what}: percentiles out of order: {v}"
+    );
+    assert!(get("samples") >= 10.0, "{what}: too few samples: {v}");
+}
+
+#[test]
+fn quick_bench_writes_sane_results() {
+    isolated("bench", |iso| {
+        let out = iso.scratch.join("bench");
+        let status = world(&[
+            "bench",
+            "--quick",
+            "-q",
+            "--out",
+            out.to_str().expect("utf-8 path"),
+            "--run-id",
+            &iso.run_id,
+        ])
+        .stdout(std::process::Stdio::null())
+        .status()
+        .expect("run lbcs-world bench");
+        assert!(status.success(), "lbcs-world bench --quick: {status}");
+        for f in ["bench.json", "bench.md", "latency.png"] {
+            let len = std::fs::metadata(out.join(f)).map_or(0, |m| m.len());
+            assert!(len > 0, "{f} is missing or empty");
+        }
+        let png = std::fs::read(out.join("latency.png")).expect("read latency.png");
+        assert!(png.starts_with(b"\x89PNG"), "latency.png is no PNG");
+        let j: Value = serde_json::from_str(&lbcs_tests::read(&out, "bench.json"))
+            .expect("bench.json is JSON");
+
+        // Every domain the bench used is checked for leftovers by the harness, too.
+        let domains = j["domains"].as_array().expect("domains");
+        assert!(!domains.is_empty());
+        for d in domains {
+            iso.sub_run(d.as_str().expect("domain name"));
+        }
+        assert_eq!(j["leftovers"], serde_json::json!([]), "leftovers");
+
+        let m = &j["machine"];
+        assert!(!m["cpu"].as_str().unwrap_or("").is_empty(), "cpu model");
+        assert!(!m["kernel"].as_str().unwrap_or("").is_empty(), "kernel");
+        number(&m["cores"], "cores");
+
+        latency(&j["floor"]["event"], "floor.event");
+        latency(&j["floor"]["busy"], "floor.busy");
+        let lockstep = j["lockstep"].as_array().expect("lockstep");
+        let ks: Vec<u64> = lockstep
+            .iter()
+            .map(|l| l["swarms"].as_u64().unwrap_or(0))
+            .collect();
+        assert_eq!(ks, [2, 4]);
+        for l in lockstep {
+            latency(&l["latency"], "lockstep");
+            number(&l["rounds"], "lockstep.rounds");
+        }
+
+        let payload = j["payload"].as_array().expect("payload");
+        let sizes: Vec<u64> = payload
+            .iter()
+            .map(|p| p["individuals_per_swarm"].as_u64().unwrap_or(0))
+            .collect();
+        assert_eq!(sizes.first(), Some(&8));
+        assert_eq!(sizes.last(), Some(&65_536));
+        assert!(sizes.windows(2).all(|w| w[0] < w[1]), "{sizes:?}");
+        for p in payload {
+            latency(&p["lbcs"], "payload.lbcs");
+            latency(&p["uds"], "payload.uds");
+            let ratio = p["uds"]["median_us"].as_f64().unwrap_or(0.0)
+                / p["lbcs"]["median_us"].as_f64().unwrap_or(1.0);
+            let speedup = number(&p["speedup"], "payload.speedup");
+            assert!(
+                (speedup - ratio).abs() <= 1e-9 * ratio,
+                "speedup {speedup} vs {ratio}"
+            );
+        }
+
+        let model = j["model"].as_array().expect("model");
+        let ns: Vec<u64> = model
+            .iter()
+            .map(|m| m["individuals"].as_u64().unwrap_or(0))
+            .collect();
+        assert_eq!(ns, [16, 256, 2_048, 4_096, 8_192]);
+        for m in model {
+            let run = number(&m["run_steps_per_s"], "run_steps_per_s");
+            let reference = number(&m["reference_steps_per_s"], "reference_steps_per_s");
+            let ratio = number(&m["ratio"], "ratio");
+            assert!((ratio - run / reference).abs() <= 1e-9 * ratio);
+            number(&m["run_wall_s"], "run_wall_s");
+            number(&m["reference_wall_s"], "reference_wall_s");
+            // The distributed run and the reference end in the same state, bit for bit.
+            assert_eq!(m["identical"], Value::Bool(true), "{m}");
+        }
+
+        let paper = &j["paper_end_to_end"];
+        let median = number(&paper["median_s"], "paper median");
+        let runs = paper["runs_s"].as_array().expect("runs_s");
+        assert!(!runs.is_empty());
+        let runs: Vec<f64> = runs.iter().map(|r| number(r, "paper run")).collect();
+        assert!(runs.iter().any(|&r| r == median));
+
+        let targets = j["targets"].as_array().expect("targets");
+        assert_eq!(targets.len(), 6, "{targets:?}");
+        for t in targets {
+            number(&t["value"], "target value");
+            number(&t["limit"], "target limit");
+            assert!(t["met"].is_boolean());
+        }
+        let md = lbcs_tests::read(&out, "bench.md");
+        assert!(
+            md.contains("| floor: iceoryx2 one-way, event-driven |"),
+            "{md}"
+        );
+        assert!(!md.contains("NaN"), "{md}");
+    });
+}
+
+#[test]
+fn bad_bench_input_names_the_flag() {
+    isolated("bench-bad", |iso| {
+        let out = lbcs_tests::output(world(&[
+            "bench",
+            "--quick",
+            "--run-id",
+            "no spaces allowed",
+            "--out",
+            iso.scratch.join("b").to_str().expect("utf-8 path"),
+        ]));
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--run-id"), "{err}");
+        assert_eq!(
+            err.trim()
+                .lines()
+                .filter(|l| l.starts_with("error"))
+                .count(),
+            1,
+            "{err}"
+        );
+    });
+}
