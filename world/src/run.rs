@@ -40,6 +40,8 @@ pub struct RunOptions {
     pub out: PathBuf,
     pub run_id: Option<String>,
     pub no_spawn: bool,
+    /// Extra arguments for every spawned agent (`lbcs-world bench`: the null controller).
+    pub agent_args: Vec<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -425,7 +427,9 @@ struct Launcher {
 }
 
 impl Launcher {
-    fn new(r: &Resolved, run_id: &str, out: &Path) -> Self {
+    /// `extra_agent_args` are appended to every agent's command line, `{k}` replaced by the
+    /// swarm index (the bench's hidden agent flags).
+    fn new(r: &Resolved, run_id: &str, out: &Path, extra_agent_args: &[String]) -> Self {
         let swarms = r.model.swarm_count();
         let mut agent_faults = vec![Vec::new(); swarms];
         for f in &r.scenario.fault {
@@ -446,12 +450,18 @@ impl Launcher {
             ],
             agent_args: (0..swarms)
                 .map(|k| {
-                    vec![
+                    let mut args = vec![
                         "--run".to_string(),
                         run_id.to_string(),
                         "--swarm".into(),
                         r.scenario.swarm[k].name.clone(),
-                    ]
+                    ];
+                    args.extend(
+                        extra_agent_args
+                            .iter()
+                            .map(|a| a.replace("{k}", &k.to_string())),
+                    );
+                    args
                 })
                 .collect(),
             names: r.scenario.swarm.iter().map(|s| s.name.clone()).collect(),
@@ -574,7 +584,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     })
     .inspect_err(|f| tracing::warn!("{}", f.message))
     .ok();
-    let launcher = Launcher::new(r, &run_id, out);
+    let launcher = Launcher::new(r, &run_id, out, &opts.agent_args);
     let mut children = Children::default();
     if opts.no_spawn {
         eprintln!(
