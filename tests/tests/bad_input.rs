@@ -202,6 +202,7 @@ fn cases() -> Vec<Case> {
         case("eval_count_zero", Run::Eval(edit(BASE, "count = 2", "count = 0")), &["line 11, column 9", "field `swarm[0].count`"]),
         case("eval_unknown_gains_key", Run::Eval(edit(BASE, "alpha = 50.0", "alpah = 50.0")), &["line 15, column 11", "field `swarm[0].gains.alpah`"]),
         // --- Command-line flags (on the embedded paper scenario unless a file is given) ----
+        case("flag_chaos_zero", Run::Reference(None, &["--chaos", "0"]), &["`--chaos`", "field `fault`", "out of range"]),
         case("flag_dt_negative", Run::Reference(None, &["--dt", "-1"]), &["`--dt`", "field `time.dt`", "-1"]),
         case("flag_dt_not_a_number", Run::Reference(None, &["--dt", "fast"]), &["--dt", "fast"]),
         case("flag_dt_not_dividing_t_end", Run::Reference(None, &["--dt", "0.3"]), &["`--dt`", "whole number of steps", "0.25"]),

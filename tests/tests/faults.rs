@@ -409,3 +409,74 @@ fn everything_a_run_creates_is_private_to_its_owner() {
         }
     });
 }
+
+/// `--chaos 3` in four runs at once (four seeds, hence four fault plans): each survives its
+/// faults with logs equal to its own fault-free reference, and none disturbs another.
+#[test]
+fn four_runs_at_once_with_chaos_do_not_disturb_each_other() {
+    isolated("chaos4", |iso| {
+        let mut runs = Vec::new();
+        for seed in 1..=4 {
+            let text =
+                lbcs::scenario::PAPER_TOML.replacen("seed = 1 ", &format!("seed = {seed} "), 1);
+            assert!(text.contains(&format!("seed = {seed} ")));
+            let file = iso.scratch.file(&format!("seed{seed}.toml"), &text);
+            let reference = iso.scratch.join(&format!("reference{seed}"));
+            let o = output(world(
+                &[
+                    &[
+                        "reference",
+                        file.to_str().unwrap(),
+                        "--out",
+                        reference.to_str().unwrap(),
+                    ][..],
+                    &SHORT,
+                ]
+                .concat(),
+            ));
+            assert_eq!(o.status.code(), Some(1));
+            runs.push((
+                file,
+                reference,
+                iso.scratch.join(&format!("chaos{seed}")),
+                iso.sub_run(&format!("chaos{seed}")),
+            ));
+        }
+        let threads: Vec<_> = runs
+            .iter()
+            .map(|(file, _, out, run_id)| {
+                let mut cmd = world(
+                    &[
+                        &[
+                            "run",
+                            file.to_str().unwrap(),
+                            "--out",
+                            out.to_str().unwrap(),
+                            "--run-id",
+                            run_id,
+                            "--chaos",
+                            "3",
+                        ][..],
+                        &SHORT,
+                    ]
+                    .concat(),
+                );
+                cmd.stderr(std::process::Stdio::piped());
+                let child = cmd.spawn().expect("spawn world");
+                std::thread::spawn(move || child.wait_with_output().expect("wait for world"))
+            })
+            .collect();
+        for (t, (_, reference, out, _)) in threads.into_iter().zip(&runs) {
+            let o = t.join().expect("thread");
+            let r = Run {
+                out: out.clone(),
+                code: o.status.code(),
+                stderr: String::from_utf8_lossy(&o.stderr).into_owned(),
+                wall: Duration::ZERO,
+            };
+            assert_recovered(reference, &r, &out.display().to_string());
+            assert_eq!(summary(out)["faults"], 3, "{}", out.display());
+            assert_eq!(kinds(out, "fault").len(), 3);
+        }
+    });
+}

@@ -100,6 +100,9 @@ struct RunArgs {
     /// Fault to inject, e.g. "kill agent:red at_step=500" (repeatable).
     #[arg(long = "fault")]
     faults: Vec<String>,
+    /// Draw N random faults from the scenario's seed (run only; see the README).
+    #[arg(long)]
+    chaos: Option<u32>,
     /// never | on-failure.
     #[arg(long)]
     restart: Option<String>,
@@ -120,6 +123,7 @@ impl RunArgs {
             restart: self.restart.clone(),
             window: self.window,
             faults: self.faults.clone(),
+            chaos: self.chaos,
         }
     }
 
