@@ -263,6 +263,20 @@ fn run(cli: &Cli) -> CommandResult {
             world.check_wake(inbox.wait(&guard, Duration::from_millis(20))?)?;
         };
         round = integration.restore(&samples, &mut positions[k], &mut vel)?;
+        // A kill during a send can leave the last state delivered to some subscribers only:
+        // publish it again (a subscriber that has it skips the copy as an older label).
+        if let Some((header, payload)) = samples.iter().max_by_key(|(h, _)| h.round) {
+            let sample = publisher
+                .loan_slice_uninit(payload.len())
+                .map_err(|e| Failure::runtime(format!("cannot loan a state sample: {e:?}")))?;
+            let mut sample = sample.write_from_slice(payload);
+            *sample.user_header_mut() = *header;
+            sample
+                .send()
+                .map_err(|e| Failure::runtime(format!("cannot republish state {round}: {e:?}")))?;
+        }
+        wake_peers(&peers);
+        let _ = monitor.notify();
         tracing::info!("agent `{name}` resumes at round {round}");
     } else {
         let label = integration.start_label();
