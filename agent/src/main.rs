@@ -14,7 +14,7 @@ use lbcs::ipc::{self, StateQos, Svc};
 use lbcs::join::{self, LIVENESS_PERIOD};
 use lbcs::model::{SwarmEval, SwarmPositions};
 use lbcs::scenario::{FaultAction, Integrator};
-use lbcs::wire::{Individual, LAYOUT_HASH, Phase, StateHeader};
+use lbcs::wire::{Individual, LAYOUT_HASH, Phase, StateHeader, TrialHeader};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -133,6 +133,23 @@ fn run(cli: &Cli) -> CommandResult {
     // Subscribed to every peer before publishing: the world starts the run once every state
     // service has its publisher, and an agent's publisher must imply its subscriptions (a
     // watcher's subscription may make the subscriber counts look complete early).
+    // dopri5: the trial checkpoints a successor of this agent would need.
+    let trial_service = match r.scenario.time.integrator {
+        Integrator::Dopri5 => Some(ipc::trial_service(&node, k, qos)?),
+        _ => None,
+    };
+    let trial_publisher = match &trial_service {
+        Some(svc) => Some(
+            svc.publisher_builder()
+                .initial_max_slice_len(n)
+                .allocation_strategy(AllocationStrategy::Static)
+                .create()
+                .map_err(|e| {
+                    Failure::runtime(format!("cannot publish the trials of swarm {k}: {e:?}"))
+                })?,
+        ),
+        None => None,
+    };
     let own_service = ipc::state_service(&node, k, qos)?;
     let publisher = own_service
         .publisher_builder()
@@ -159,7 +176,23 @@ fn run(cli: &Cli) -> CommandResult {
             .map_err(|e| {
                 Failure::runtime(format!("cannot read the recovery of swarm {k}: {e:?}"))
             })?;
-        Some((svc, sub))
+        let trials = match &trial_service {
+            Some(_) => {
+                let svc = ipc::trial_recovery_service(&node, k, qos)?;
+                let sub = svc
+                    .subscriber_builder()
+                    .buffer_size(ipc::TRIAL_HISTORY)
+                    .create()
+                    .map_err(|e| {
+                        Failure::runtime(format!(
+                            "cannot read the trial recovery of swarm {k}: {e:?}"
+                        ))
+                    })?;
+                Some((svc, sub))
+            }
+            None => None,
+        };
+        Some((svc, sub, trials))
     } else {
         None
     };
@@ -244,25 +277,36 @@ fn run(cli: &Cli) -> CommandResult {
     // underflow that the monitor sees too); it then only waits for the world's stop.
     let mut done = false;
     let mut round = 0u64;
-    if let Some((_svc, sub)) = &recovery {
+    if let Some((_svc, sub, trial_sub)) = &recovery {
         // The world handed over the predecessor's latest samples before starting us.
-        let samples = loop {
-            let mut got = Vec::new();
+        let mut samples = Vec::new();
+        let mut trials = Vec::new();
+        loop {
             while let Some(s) = sub
                 .receive()
                 .map_err(|e| Failure::runtime(format!("cannot read the recovery: {e:?}")))?
             {
-                got.push((*s.user_header(), s.payload().to_vec()));
+                samples.push((*s.user_header(), s.payload().to_vec()));
             }
-            if !got.is_empty() {
-                break got;
+            if let Some((_, t)) = trial_sub {
+                while let Some(s) = t.receive().map_err(|e| {
+                    Failure::runtime(format!("cannot read the trial recovery: {e:?}"))
+                })? {
+                    trials.push((*s.user_header(), s.payload().to_vec()));
+                }
+            }
+            // A dopri5 predecessor that got past its start sample left trial checkpoints too.
+            let last = samples.iter().map(|(h, _)| h.round).max();
+            let need_trials = trial_sub.is_some() && last.is_some_and(|l| l > 0);
+            if last.is_some() && (!need_trials || !trials.is_empty()) {
+                break;
             }
             // The world's and the peers' publishers deliver history when they next look.
             world.notify_world();
             wake_peers(&peers);
             world.check_wake(inbox.wait(&guard, Duration::from_millis(20))?)?;
-        };
-        round = integration.restore(&samples, &mut positions[k], &mut vel)?;
+        }
+        round = integration.restore(&samples, &trials, &mut positions[k], &mut vel)?;
         // A kill during a send can leave the last state delivered to some subscribers only:
         // publish it again (a subscriber that has it skips the copy as an older label).
         if let Some((header, payload)) = samples.iter().max_by_key(|(h, _)| h.round) {
@@ -374,6 +418,25 @@ fn run(cli: &Cli) -> CommandResult {
             &mut next,
         );
         have.fill(None);
+        if let (Some(publisher), Some(checkpoint)) =
+            (&trial_publisher, integration.trial_checkpoint(round))
+        {
+            // Before the state that starts the trial: whoever finds that state finds this.
+            let (header, x0, k1) = checkpoint;
+            let mut sample = publisher
+                .loan_slice_uninit(n)
+                .map_err(|e| Failure::runtime(format!("cannot loan a trial sample: {e:?}")))?;
+            *sample.user_header_mut() = header;
+            sample
+                .write_from_fn(|i| Individual {
+                    x: x0.xs[i],
+                    y: x0.ys[i],
+                    vx: k1.xs[i],
+                    vy: k1.ys[i],
+                })
+                .send()
+                .map_err(|e| Failure::runtime(format!("cannot publish trial {round}: {e:?}")))?;
+        }
         round += 1;
         let Some(label) = label else {
             done = true;
@@ -487,32 +550,22 @@ impl Integration {
     }
 
     /// Rebuilds the state of a lost predecessor from its latest published samples (as the
-    /// world handed them over): the step in progress from its start sample and the stage
-    /// velocities published since. Sets this swarm's positions to the latest sample's and
-    /// returns its label, the round to compute next.
+    /// world handed them over): the step in progress from its start (the start sample, or
+    /// for dopri5 the trial's checkpoint) and the stage velocities published since. Sets this
+    /// swarm's positions to the latest sample's and returns its label, the round to compute
+    /// next.
     fn restore(
         &mut self,
         samples: &[(StateHeader, Vec<Individual>)],
+        trials: &[(TrialHeader, Vec<Individual>)],
         own: &mut SwarmPositions,
         vel: &mut SwarmPositions,
     ) -> Result<u64, Failure> {
-        let Integration::Fixed {
-            method, stepper, ..
-        } = self
-        else {
-            return Err(Failure::runtime(
-                "error: a dopri5 agent cannot resume a run in progress yet",
-            ));
-        };
-        let by_label: std::collections::BTreeMap<u64, &[Individual]> = samples
-            .iter()
-            .map(|(h, p)| (h.round, p.as_slice()))
-            .collect();
+        let by_label: std::collections::BTreeMap<u64, &(StateHeader, Vec<Individual>)> =
+            samples.iter().map(|s| (s.0.round, s)).collect();
         let (&last, _) = by_label
             .last_key_value()
             .ok_or_else(|| Failure::runtime("error: nothing to resume from"))?;
-        let per = integrate::rounds_per_step(*method);
-        let start = last - last % per;
         let sample = |label: u64| {
             by_label.get(&label).copied().ok_or_else(|| {
                 Failure::runtime(format!(
@@ -528,16 +581,109 @@ impl Integration {
             xs: p.iter().map(|i| i.vx).collect(),
             ys: p.iter().map(|i| i.vy).collect(),
         };
-        let x0 = positions(sample(start)?);
-        // The sample labelled s + 1 carries the velocity computed at stage s.
-        let ks: Vec<SwarmPositions> = (start + 1..=last)
-            .map(|l| sample(l).map(velocities))
-            .collect::<Result<_, _>>()?;
-        stepper.restore(&x0, &ks.iter().collect::<Vec<_>>());
-        let latest = sample(last)?;
+        match self {
+            Integration::Fixed {
+                method, stepper, ..
+            } => {
+                let per = integrate::rounds_per_step(*method);
+                let start = last - last % per;
+                let x0 = positions(&sample(start)?.1);
+                // The sample labelled s + 1 carries the velocity computed at stage s.
+                let ks: Vec<SwarmPositions> = (start + 1..=last)
+                    .map(|l| sample(l).map(|s| velocities(&s.1)))
+                    .collect::<Result<_, _>>()?;
+                stepper.restore(&x0, &ks.iter().collect::<Vec<_>>());
+            }
+            // Only the start sample: the run's first round is next, from a fresh stepper.
+            Integration::Adaptive(_) if last == 0 => {}
+            Integration::Adaptive(a) => {
+                let per = integrate::rounds_per_step(Integrator::Dopri5);
+                // The decision round that began the trial `last` belongs to.
+                let begun = (last - 1) / per * per;
+                let (checkpoint, start) = trials
+                    .iter()
+                    .find(|(h, _)| h.round == begun)
+                    .ok_or_else(|| {
+                        Failure::runtime(format!(
+                            "error: cannot resume at round {last}: the checkpoint of trial round {begun} is no longer in shared memory"
+                        ))
+                    })?;
+                // Stage q's velocity k_(q+1) is in the sample labelled begun + q + 1; k1 is the
+                // checkpoint's.
+                let mut ks = vec![velocities(start)];
+                for l in begun + 2..=last {
+                    ks.push(velocities(&sample(l)?.1));
+                }
+                let end = match last >= begun + 6 {
+                    true => Some(positions(&sample(begun + 6)?.1)),
+                    false => None,
+                };
+                a.stepper.restore(
+                    &positions(start),
+                    &ks.iter().collect::<Vec<_>>(),
+                    end.as_ref(),
+                );
+                a.clock.restore(&integrate::ClockCheckpoint {
+                    t: checkpoint.t,
+                    h: checkpoint.h,
+                    last: checkpoint.last != 0,
+                    dt: checkpoint.dt,
+                    fac_old: checkpoint.fac_old,
+                    rejected_last: checkpoint.rejected_last != 0,
+                    step: checkpoint.step,
+                    accepted: checkpoint.accepted,
+                    rejected: checkpoint.rejected,
+                });
+                a.t0 = checkpoint.t;
+                a.h = checkpoint.h;
+                // Each sample after the trial's first carries the evaluation of a stage.
+                a.in_domain = true;
+                for l in begun + 2..=last {
+                    let h = &sample(l)?.0;
+                    a.in_domain &= h.prev_min_q > 0.0 && h.prev_min_w > 0.0 && h.prev_min_o > 0.0;
+                }
+                a.own_error = if last == begun + per {
+                    sample(last)?.0.error
+                } else {
+                    0.0
+                };
+            }
+        }
+        let latest = &sample(last)?.1;
         *own = positions(latest);
         *vel = velocities(latest);
         Ok(last)
+    }
+
+    /// dopri5, after the decision round `round` began a trial: the checkpoint to publish on
+    /// `lbcs/swarm/<k>/trial` (header, start positions, k1).
+    fn trial_checkpoint(
+        &self,
+        round: u64,
+    ) -> Option<(TrialHeader, &SwarmPositions, &SwarmPositions)> {
+        let Integration::Adaptive(a) = self else {
+            return None;
+        };
+        if !round.is_multiple_of(integrate::rounds_per_step(Integrator::Dopri5)) {
+            return None;
+        }
+        let c = a.clock.checkpoint()?;
+        let header = TrialHeader {
+            layout_hash: LAYOUT_HASH,
+            round,
+            step: c.step,
+            accepted: c.accepted,
+            rejected: c.rejected,
+            swarm: a.k as u32,
+            last: u32::from(c.last),
+            rejected_last: u32::from(c.rejected_last),
+            count: a.stepper.step_start().len() as u32,
+            t: c.t,
+            h: c.h,
+            dt: c.dt,
+            fac_old: c.fac_old,
+        };
+        Some((header, a.stepper.step_start(), a.stepper.k1()))
     }
 
     fn evaluates(&self, round: u64) -> bool {

@@ -290,6 +290,24 @@ impl Dopri5Stepper {
         self.k.swap(0, 6);
     }
 
+    /// Rebuilds the state a stepper had after `stages` evaluations of a trial: its start
+    /// positions `x0`, the stage velocities `k` (k1 first, as published since the trial began)
+    /// and, once stage 5 has run, the candidate end point.
+    pub fn restore(
+        &mut self,
+        x0: &SwarmPositions,
+        k: &[&SwarmPositions],
+        end: Option<&SwarmPositions>,
+    ) {
+        self.x0.clone_from(x0);
+        for (mine, v) in self.k.iter_mut().zip(k) {
+            mine.clone_from(v);
+        }
+        if let Some(end) = end {
+            self.x_new.clone_from(end);
+        }
+    }
+
     /// Velocity at the start of the current step (k1), valid after the first stage 0 and after
     /// every accept.
     pub fn k1(&self) -> &SwarmPositions {
@@ -424,6 +442,21 @@ pub enum TrialEnd {
     Rejected,
 }
 
+/// An [`AdaptiveClock`] in the middle of a trial step, field by field.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClockCheckpoint {
+    /// Start of the trial, its size, whether it ends the run, the proposed size.
+    pub t: f64,
+    pub h: f64,
+    pub last: bool,
+    pub dt: f64,
+    pub fac_old: f64,
+    pub rejected_last: bool,
+    pub step: u64,
+    pub accepted: u64,
+    pub rejected: u64,
+}
+
 /// Time and step size of a dopri5 run: where the next trial step starts, how long it is, and
 /// what the controller decides at its end. The reference, every agent and the monitor each
 /// run their own copy on the same error norms, so they agree on every decision without
@@ -483,16 +516,76 @@ impl AdaptiveClock {
         Ok(h)
     }
 
+    /// The clock's whole state while a trial is in progress (after [`AdaptiveClock::begin_trial`]),
+    /// for a process that must take over its decisions.
+    pub fn checkpoint(&self) -> Option<ClockCheckpoint> {
+        let (h, last) = self.trial?;
+        Some(ClockCheckpoint {
+            t: self.t,
+            dt: self.dt,
+            h,
+            last,
+            fac_old: self.control.fac_old,
+            rejected_last: self.control.rejected_last,
+            step: self.step,
+            accepted: self.accepted,
+            rejected: self.rejected,
+        })
+    }
+
+    /// Puts the clock where [`AdaptiveClock::checkpoint`] found it.
+    pub fn restore(&mut self, c: &ClockCheckpoint) {
+        self.t = c.t;
+        self.dt = c.dt;
+        self.trial = Some((c.h, c.last));
+        self.control.fac_old = c.fac_old;
+        self.control.rejected_last = c.rejected_last;
+        self.step = c.step;
+        self.accepted = c.accepted;
+        self.rejected = c.rejected;
+    }
+
     /// Size of the current trial step.
     pub fn trial_dt(&self) -> Option<f64> {
         self.trial.map(|(h, _)| h)
     }
 
+    /// Trials ended so far: the index of the current one.
+    pub fn trials(&self) -> u64 {
+        self.accepted + self.rejected
+    }
+
+    /// Ends the current trial like [`AdaptiveClock::end_trial`] and returns it as a row of
+    /// `trials.csv`, with the outcome.
+    pub fn end_trial_logged(
+        &mut self,
+        swarm_errors: impl IntoIterator<Item = f64>,
+    ) -> (TrialEnd, crate::rundir::TrialRow) {
+        let (trial, t) = (self.trials(), self.t);
+        let dt = self.trial_dt().expect("a trial step in progress");
+        let error = error_norm(swarm_errors);
+        let end = self.end_trial_norm(error);
+        let row = crate::rundir::TrialRow {
+            trial,
+            t,
+            dt,
+            error,
+            accepted: matches!(end, TrialEnd::Accepted { .. }),
+            step: self.step,
+        };
+        (end, row)
+    }
+
     /// Ends the current trial with the contributions of every swarm (see
     /// [`swarm_trial_error`]).
     pub fn end_trial(&mut self, swarm_errors: impl IntoIterator<Item = f64>) -> TrialEnd {
+        self.end_trial_norm(error_norm(swarm_errors))
+    }
+
+    /// [`AdaptiveClock::end_trial`] with the swarms' contributions already combined by
+    /// [`error_norm`] (as `trials.csv` records them).
+    pub fn end_trial_norm(&mut self, err: f64) -> TrialEnd {
         let (h, last) = self.trial.take().expect("a trial step in progress");
-        let err = error_norm(swarm_errors);
         let decision = self.control.decide(err, h, true);
         self.dt = decision.next_dt;
         if decision.accept {

@@ -11,10 +11,13 @@ use iceoryx2::waitset::WaitSetRunResult;
 
 use crate::error::Failure;
 use crate::model::SwarmPositions;
-use crate::wire::{Clock, Individual, Progress, StateHeader, fnv1a};
+use crate::wire::{Clock, Individual, Progress, StateHeader, TrialHeader, fnv1a};
 
 pub type Svc = ipc::Service;
 pub type StateService = publish_subscribe::PortFactory<Svc, [Individual], StateHeader>;
+pub type TrialService = publish_subscribe::PortFactory<Svc, [Individual], TrialHeader>;
+pub type TrialPublisher = iceoryx2::port::publisher::Publisher<Svc, [Individual], TrialHeader>;
+pub type TrialSubscriber = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], TrialHeader>;
 pub type ClockService = publish_subscribe::PortFactory<Svc, Clock, ()>;
 pub type ProgressService = publish_subscribe::PortFactory<Svc, Progress, ()>;
 pub type ScenarioService = publish_subscribe::PortFactory<Svc, [u8], ()>;
@@ -74,6 +77,14 @@ pub mod names {
 
     pub fn recovery(k: usize) -> String {
         format!("lbcs/swarm/{k}/recovery")
+    }
+
+    pub fn trial(k: usize) -> String {
+        format!("lbcs/swarm/{k}/trial")
+    }
+
+    pub fn trial_recovery(k: usize) -> String {
+        format!("lbcs/swarm/{k}/trial-recovery")
     }
 
     pub fn agent_events(k: usize) -> String {
@@ -150,6 +161,43 @@ pub fn recovery_service(
     state_builder(node, &name, qos)?
         .open_or_create()
         .map_err(|e| open_err(&name, e))
+}
+
+/// Trial checkpoints a dopri5 agent keeps in shared memory: the current trial's and the one
+/// before, since a kill between the checkpoint and the state of a decision round leaves the
+/// agent's last state in the previous trial.
+pub const TRIAL_HISTORY: usize = 2;
+
+/// `lbcs/swarm/<k>/trial` (dopri5 only): `[Individual]` with a [`TrialHeader`], one sample per
+/// trial step, kept for a restarted agent (see [`TrialHeader`]).
+pub fn trial_service(node: &Node<Svc>, k: usize, qos: StateQos) -> Result<TrialService, Failure> {
+    trial_builder(node, &names::trial(k), qos)
+}
+
+/// `lbcs/swarm/<k>/trial-recovery`: the world hands a restarted dopri5 agent its
+/// predecessor's latest trial checkpoints here, as it does the states on
+/// [`recovery_service`].
+pub fn trial_recovery_service(
+    node: &Node<Svc>,
+    k: usize,
+    qos: StateQos,
+) -> Result<TrialService, Failure> {
+    trial_builder(node, &names::trial_recovery(k), qos)
+}
+
+fn trial_builder(node: &Node<Svc>, name: &str, qos: StateQos) -> Result<TrialService, Failure> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<[Individual]>()
+        .user_header::<TrialHeader>()
+        .max_publishers(1)
+        .max_subscribers(qos.max_subscribers())
+        .max_nodes(qos.max_subscribers() + 4)
+        .history_size(TRIAL_HISTORY)
+        .subscriber_max_buffer_size(TRIAL_HISTORY)
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| open_err(name, e))
 }
 
 /// Opens an existing state service (for watchers, which must never create one).

@@ -10,12 +10,36 @@ use serde_json::{Value, json};
 
 use crate::error::{Failure, io_failure};
 use crate::model::{Evaluation, Model, SwarmPositions};
-use crate::scenario::{OnViolation, Resolved};
+use crate::scenario::{Integrator, OnViolation, Resolved};
 
 pub const LYAPUNOV_HEADER: [&str; 7] = ["step", "t", "L", "min_q", "min_w", "min_o", "max_speed"];
 pub const SWARMS_HEADER: [&str; 7] = ["step", "t", "swarm", "cx", "cy", "target_distance", "T"];
 pub const TRAJECTORY_HEADER: [&str; 8] = ["step", "t", "swarm", "id", "x", "y", "vx", "vy"];
 pub const CLEARANCE_HEADER: [&str; 5] = ["step", "t", "within_swarm", "between_swarms", "obstacle"];
+/// dopri5 runs only: one row per trial step, accepted or rejected.
+pub const TRIALS_HEADER: [&str; 6] = ["trial", "t", "dt", "error", "accepted", "step"];
+
+/// One trial step of a dopri5 run: its index, start time and size, the error norm the
+/// controller judged, the verdict, and the accepted steps after it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrialRow {
+    pub trial: u64,
+    pub t: f64,
+    pub dt: f64,
+    pub error: f64,
+    pub accepted: bool,
+    pub step: u64,
+}
+
+/// Where a restarted monitor goes on (see [`RunLog::resume`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ResumePoint {
+    /// Steps below this one are logged; the monitor logs from here on.
+    pub first_step: u64,
+    /// dopri5: the trials logged so far, to replay the step controller; the monitor goes on
+    /// with the trial after them.
+    pub trials: Vec<TrialRow>,
+}
 
 /// How a run ended, as `summary.json` reports it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -196,6 +220,7 @@ pub struct RunLog {
     swarms: csv::Writer<BufWriter<File>>,
     trajectory: csv::Writer<BufWriter<File>>,
     clearance: csv::Writer<BufWriter<File>>,
+    trials: Option<csv::Writer<BufWriter<File>>>,
     events: BufWriter<File>,
     last: Option<LastStep>,
     stats: Stats,
@@ -291,6 +316,10 @@ impl RunLog {
             swarms: open(&dir.join("swarms.csv"), &SWARMS_HEADER)?,
             trajectory: open(&dir.join("trajectory.csv"), &TRAJECTORY_HEADER)?,
             clearance: open(&dir.join("clearance.csv"), &CLEARANCE_HEADER)?,
+            trials: match resolved.scenario.time.integrator {
+                Integrator::Dopri5 => Some(open(&dir.join("trials.csv"), &TRIALS_HEADER)?),
+                _ => None,
+            },
             events: BufWriter::new(events),
             last: None,
             stats: Stats {
@@ -315,8 +344,10 @@ impl RunLog {
     /// Reopens the logs of a run whose monitor was lost, for its successor: keeps every step
     /// before the last one that all logs hold completely, cuts everything after it (a
     /// partial line of a killed writer included), and rebuilds what the summary needs from
-    /// the kept rows. Returns the log and the first step to log again (0: start afresh).
-    pub fn resume(dir: &Path, resolved: &Resolved) -> Result<(Self, u64), Failure> {
+    /// the kept rows. Returns the log and where to go on ([`ResumePoint::first_step`] 0:
+    /// start afresh). A dopri5 log goes back to the last trial whose steps are all logged;
+    /// the trials before it replay the step controller.
+    pub fn resume(dir: &Path, resolved: &Resolved) -> Result<(Self, ResumePoint), Failure> {
         let k = resolved.model.swarm_count();
         let lyap = LogFile::read(&dir.join("lyapunov.csv"))?;
         let swarms = LogFile::read(&dir.join("swarms.csv"))?;
@@ -332,16 +363,41 @@ impl RunLog {
         .into_iter()
         .min()
         .flatten();
-        let Some(redo) = complete else {
-            return Ok((Self::create(dir, resolved)?, 0));
+        let trials_path = dir.join("trials.csv");
+        let trials = match resolved.scenario.time.integrator {
+            Integrator::Dopri5 => Some(LogFile::read(&trials_path)?),
+            _ => None,
+        };
+        let (redo, kept_trials) = match &trials {
+            None => (complete, Vec::new()),
+            Some(log) => {
+                let rows = trial_rows(log, &trials_path)?;
+                // The last trial whose steps are all in the step logs is judged again: an
+                // accepted one logs its step again, a rejected one logs nothing.
+                match complete.and_then(|s| rows.iter().rposition(|row| row.step <= s)) {
+                    Some(i) => {
+                        let row = rows[i];
+                        let first = if row.accepted { row.step } else { row.step + 1 };
+                        (Some(first), rows[..i].to_vec())
+                    }
+                    None => (None, Vec::new()),
+                }
+            }
+        };
+        let Some(redo) = redo else {
+            return Ok((Self::create(dir, resolved)?, ResumePoint::default()));
         };
         let keep = |step: u64| step < redo;
+        let kept_trial_count = kept_trials.len() as u64;
         let events_path = dir.join("events.jsonl");
         let events_text = std::fs::read_to_string(&events_path).unwrap_or_default();
         let mut log = Self::create_appending(dir, resolved, |name| match name {
             "lyapunov.csv" => lyap.cut(keep),
             "swarms.csv" => swarms.cut(keep),
             "clearance.csv" => clear.cut(keep),
+            "trials.csv" => trials
+                .as_ref()
+                .map_or(0, |t| t.cut(|trial| trial < kept_trial_count)),
             _ => traj.cut(keep),
         })?;
         let mut kept_events = String::new();
@@ -416,7 +472,13 @@ impl RunLog {
             Closest::update(&mut c.between_swarms, f(&fields, 3), step, t);
             Closest::update(&mut c.obstacle, f(&fields, 4), step, t);
         }
-        Ok((log, redo))
+        Ok((
+            log,
+            ResumePoint {
+                first_step: redo,
+                trials: kept_trials,
+            },
+        ))
     }
 
     /// Like [`RunLog::create`], but the CSV logs keep the first `keep(name)` bytes of their
@@ -673,6 +735,22 @@ impl RunLog {
     }
 
     /// Appends one line to `events.jsonl`.
+    /// Logs one trial step of a dopri5 run (`trials.csv`); a no-op for other integrators.
+    pub fn log_trial(&mut self, row: &TrialRow) -> Result<(), Failure> {
+        let Some(w) = &mut self.trials else {
+            return Ok(());
+        };
+        w.write_record([
+            row.trial.to_string(),
+            num(row.t),
+            num(row.dt),
+            num(row.error),
+            u8::from(row.accepted).to_string(),
+            row.step.to_string(),
+        ])
+        .map_err(|e| csv_err("trials.csv", e))
+    }
+
     pub fn event(&mut self, ev: &Value) -> Result<(), Failure> {
         writeln!(self.events, "{ev}")
             .map_err(|e| io_failure("write", &self.dir.join("events.jsonl"), e))
@@ -681,6 +759,11 @@ impl RunLog {
     /// Flushes every file (also on the way out of an interrupted run).
     pub fn flush(&mut self) -> Result<(), Failure> {
         let err = |e: std::io::Error| io_failure("flush logs in", &self.dir, e);
+        // trials.csv first: a restarted monitor resumes from the trials, and one that finds
+        // fewer trials than steps goes back further than it needs to, never too little.
+        if let Some(trials) = &mut self.trials {
+            trials.flush().map_err(err)?;
+        }
         self.lyapunov.flush().map_err(err)?;
         self.swarms.flush().map_err(err)?;
         self.trajectory.flush().map_err(err)?;
@@ -890,6 +973,38 @@ pub fn default_run_dir(name: &str) -> PathBuf {
         .map(|i| PathBuf::from(format!("{}-{i}", base.display())))
         .find(|p| !p.exists())
         .unwrap_or(base)
+}
+
+/// The whole rows of `trials.csv`, which must number the trials 0, 1, 2, …
+fn trial_rows(log: &LogFile, path: &Path) -> Result<Vec<TrialRow>, Failure> {
+    let bad = |i: usize| {
+        Failure::runtime(format!(
+            "error: cannot resume from `{}`: row {} is not a trial row",
+            path.display(),
+            i + 1
+        ))
+    };
+    log.rows()
+        .enumerate()
+        .map(|(i, (trial, fields))| {
+            let f = |j: usize| fields.get(j).and_then(|v| v.parse::<f64>().ok());
+            let row = TrialRow {
+                trial,
+                t: f(1).ok_or_else(|| bad(i))?,
+                dt: f(2).ok_or_else(|| bad(i))?,
+                error: f(3).ok_or_else(|| bad(i))?,
+                accepted: fields.get(4) == Some(&"1"),
+                step: fields
+                    .get(5)
+                    .and_then(|v| v.parse().ok())
+                    .ok_or_else(|| bad(i))?,
+            };
+            if trial != i as u64 {
+                return Err(bad(i));
+            }
+            Ok(row)
+        })
+        .collect()
 }
 
 /// A CSV log as a killed writer left it: whole lines only, each with its step.

@@ -323,7 +323,14 @@ impl FaultAction {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FaultSpec {
-    pub at_step: u64,
+    /// Once the monitor has logged this step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_step: Option<u64>,
+    /// Or (kill, term and stop only) once the monitor has logged every state labelled below
+    /// this round: with `window = 1` the target is then within a round of it, so a fault can
+    /// hit a chosen stage of a step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_round: Option<u64>,
     pub target: String,
     pub action: FaultAction,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -583,7 +590,7 @@ fn apply_overrides(
                 "--fault",
                 vec![Seg::Key("fault"), Seg::Index(s.fault.len())],
                 format!("fault #{} `{text}`: {what}", i + 1),
-                "write it as \"ACTION TARGET at_step=N [duration_ms=MS]\", e.g. \"kill agent:red at_step=500\"",
+                "write it as \"ACTION TARGET at_step=N|at_round=R [duration_ms=MS]\", e.g. \"kill agent:red at_step=500\"",
             )
         })?;
         from_flag.push((
@@ -643,7 +650,8 @@ pub fn chaos_faults(s: &Scenario, n: u32) -> Vec<FaultSpec> {
                 format!("agent:{}", s.swarm[k as usize].name)
             };
             FaultSpec {
-                at_step: 1 + pick((steps * 9 / 10).max(1)),
+                at_step: Some(1 + pick((steps * 9 / 10).max(1))),
+                at_round: None,
                 target,
                 action,
                 duration_ms,
@@ -652,7 +660,7 @@ pub fn chaos_faults(s: &Scenario, n: u32) -> Vec<FaultSpec> {
         .collect()
 }
 
-/// Parses `--fault "kill agent:red at_step=500 [duration_ms=300]"`.
+/// Parses `--fault "kill agent:red at_step=500 [duration_ms=300]"` (or `at_round=R`).
 pub fn parse_fault_flag(text: &str) -> Result<FaultSpec, String> {
     let mut words = text.split_whitespace();
     let action_word = words.next().ok_or("it is empty")?;
@@ -663,6 +671,7 @@ pub fn parse_fault_flag(text: &str) -> Result<FaultSpec, String> {
     })?;
     let target = words.next().ok_or("the target is missing")?.to_string();
     let mut at_step = None;
+    let mut at_round = None;
     let mut duration_ms = None;
     for w in words {
         let (k, v) = w
@@ -673,16 +682,18 @@ pub fn parse_fault_flag(text: &str) -> Result<FaultSpec, String> {
             .map_err(|_| format!("`{k}` must be a whole number, got `{v}`"))?;
         match k {
             "at_step" => at_step = Some(n),
+            "at_round" => at_round = Some(n),
             "duration_ms" => duration_ms = Some(n),
             _ => {
                 return Err(format!(
-                    "unknown key `{k}` (expected at_step or duration_ms)"
+                    "unknown key `{k}` (expected at_step, at_round or duration_ms)"
                 ));
             }
         }
     }
     Ok(FaultSpec {
-        at_step: at_step.ok_or("at_step=N is missing")?,
+        at_step,
+        at_round,
         target,
         action,
         duration_ms,
@@ -1077,16 +1088,58 @@ fn validate(s: &Scenario) -> Result<(), Problem> {
                 ),
             ));
         }
-        if let Some(steps) = steps
-            && f.at_step > steps
+        match (f.at_step, f.at_round) {
+            (None, None) => {
+                return Err(problem(
+                    vec![Key("fault"), Index(i)],
+                    "the fault says neither when (at_step) nor at which round (at_round)",
+                    "add at_step = N (or at_round = R for kill, term and stop)",
+                ));
+            }
+            (Some(_), Some(_)) => {
+                return Err(problem(
+                    at("at_round"),
+                    "the fault has both at_step and at_round",
+                    "keep one of them",
+                ));
+            }
+            (None, Some(_))
+                if !matches!(
+                    f.action,
+                    FaultAction::Kill | FaultAction::Term | FaultAction::Stop
+                ) =>
+            {
+                return Err(problem(
+                    at("at_round"),
+                    format!(
+                        "at_round works with kill, term and stop (the world's signals), not with `{}`, which the agent carries out when it publishes a step",
+                        f.action.name()
+                    ),
+                    "use at_step = N",
+                ));
+            }
+            _ => {}
+        }
+        if let (Some(steps), Some(step)) = (steps, f.at_step)
+            && step > steps
         {
             return Err(problem(
                 at("at_step"),
                 format!(
-                    "at_step = {} is beyond the run, which has {steps} steps (t_end = {} / dt = {})",
-                    f.at_step, t.t_end, t.dt
+                    "at_step = {step} is beyond the run, which has {steps} steps (t_end = {} / dt = {})",
+                    t.t_end, t.dt
                 ),
                 format!("use a step between 0 and {steps}"),
+            ));
+        }
+        let rounds = steps.map(|n| n * crate::integrate::rounds_per_step(t.integrator));
+        if let (Some(rounds), Some(round)) = (rounds, f.at_round)
+            && round > rounds
+        {
+            return Err(problem(
+                at("at_round"),
+                format!("at_round = {round} is beyond the run, which has {rounds} rounds"),
+                format!("use a round between 0 and {rounds}"),
             ));
         }
         match (f.action.needs_duration(), f.duration_ms) {

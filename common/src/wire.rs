@@ -64,6 +64,35 @@ pub struct StateHeader {
     pub prev_gap_o: f64,
 }
 
+/// Header of a dopri5 agent's trial checkpoint `lbcs/swarm/<k>/trial`: the adaptive clock
+/// as it stands after the decision round `round` began a trial step. The payload holds the
+/// trial's start positions (x, y) and its k1 (vx, vy), which a rejected step may need long
+/// after they left the state history. A restarted agent rebuilds its trial from this and the
+/// trial's state samples.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("lbcs::TrialHeader")]
+pub struct TrialHeader {
+    pub layout_hash: u64,
+    /// The decision round that began this trial (a multiple of 7).
+    pub round: u64,
+    /// Accepted steps, accepted and rejected trials so far.
+    pub step: u64,
+    pub accepted: u64,
+    pub rejected: u64,
+    pub swarm: u32,
+    /// 1 when this trial ends the run (its size was cut to reach t_end).
+    pub last: u32,
+    /// 1 when the previous trial was rejected (the controller's memory).
+    pub rejected_last: u32,
+    pub count: u32,
+    /// Start time of the trial, its size, the proposed size, and the controller's error memory.
+    pub t: f64,
+    pub h: f64,
+    pub dt: f64,
+    pub fac_old: f64,
+}
+
 /// World → everyone: `lbcs/clock`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -158,9 +187,10 @@ impl StopReason {
 
 /// The description the layout hash is computed from. Change it (and the version number in it)
 /// with any change to the payloads above or to what their fields mean.
-const LAYOUT_DESCRIPTION: &str = "lbcs-wire-v3;\
+const LAYOUT_DESCRIPTION: &str = "lbcs-wire-v4;\
     Individual{x:f64,y:f64,vx:f64,vy:f64};\
     StateHeader{layout_hash:u64,round:u64,step:u64,swarm:u32,stage:u32,count:u32,pid:u32,t:f64,dt:f64,cx:f64,cy:f64,prev_t:f64,prev_s:f64,error:f64,prev_min_q:f64,prev_min_w:f64,prev_min_o:f64,prev_gap_q:f64,prev_gap_w:f64,prev_gap_o:f64};\
+    TrialHeader{layout_hash:u64,round:u64,step:u64,accepted:u64,rejected:u64,swarm:u32,last:u32,rejected_last:u32,count:u32,t:f64,h:f64,dt:f64,fac_old:f64};\
     Clock{layout_hash:u64,seq:u64,horizon:u64,final_round:u64,started_unix_ns:u64,phase:u32,stop_reason:u32,world_pid:u32,restarts:u32,faults:u32,window:u32};\
     Progress{layout_hash:u64,next_round:u64,step:u64,t:f64,lyapunov:f64,gap:f64,violations:u64,flags:u32,pid:u32};\
     iceoryx2=0.10.0";
@@ -191,6 +221,7 @@ mod tests {
         // without updating it.
         assert_eq!(size_of::<Individual>(), 32);
         assert_eq!(size_of::<StateHeader>(), 8 * 3 + 4 * 4 + 8 * 13);
+        assert_eq!(size_of::<TrialHeader>(), 8 * 5 + 4 * 4 + 8 * 4);
         assert_eq!(size_of::<Clock>(), 8 * 5 + 4 * 6);
         assert_eq!(size_of::<Progress>(), 8 * 7 + 4 * 2);
         assert_eq!(align_of::<StateHeader>(), 8);

@@ -399,3 +399,49 @@ fn dopri5_from_a_stiff_start_rejects_steps_and_stays_in_the_domain() {
         );
     }
 }
+
+#[test]
+fn an_adaptive_clock_restored_from_a_checkpoint_decides_as_the_original() {
+    // A pseudo-random error sequence with rejections, acceptances and a domain exit.
+    let errors = [
+        3.0,
+        0.5,
+        f64::INFINITY,
+        0.9,
+        0.01,
+        2.5,
+        1.5,
+        0.2,
+        f64::NAN,
+        0.7,
+        0.3,
+    ];
+    let mut original = integrate::AdaptiveClock::new(0.5, 10.0, 1e-6, 1e-6);
+    for cut in 0..errors.len() {
+        let mut clock = original.clone();
+        // Run the original up to the cut, then hand its checkpoint to a fresh clock.
+        for &e in &errors[..cut] {
+            clock.begin_trial().unwrap();
+            clock.end_trial_norm(e);
+        }
+        clock.begin_trial().unwrap();
+        let checkpoint = clock.checkpoint().expect("a trial in progress");
+        let mut successor = integrate::AdaptiveClock::new(9.0, 10.0, 1e-6, 1e-6);
+        successor.restore(&checkpoint);
+        for &e in &errors[cut..] {
+            let (a, b) = (clock.end_trial_norm(e), successor.end_trial_norm(e));
+            assert_eq!(a, b, "cut {cut}");
+            assert_eq!(clock.checkpoint(), successor.checkpoint());
+            match (clock.begin_trial(), successor.begin_trial()) {
+                (Ok(h), Ok(g)) => assert_eq!(h.to_bits(), g.to_bits(), "cut {cut}"),
+                (a, b) => assert_eq!(a, b),
+            }
+        }
+        assert_eq!(
+            (clock.accepted, clock.rejected),
+            (successor.accepted, successor.rejected)
+        );
+    }
+    original.begin_trial().unwrap();
+    assert!(original.checkpoint().is_some());
+}

@@ -107,11 +107,13 @@ class Clock(ctypes.Structure):
 # checks that they agree). The world publishes its hash in every Clock; a different one means
 # these mirrors are out of date, and the script refuses to read.
 LAYOUT_DESCRIPTION = (
-    "lbcs-wire-v3;"
+    "lbcs-wire-v4;"
     "Individual{x:f64,y:f64,vx:f64,vy:f64};"
     "StateHeader{layout_hash:u64,round:u64,step:u64,swarm:u32,stage:u32,count:u32,pid:u32,"
     "t:f64,dt:f64,cx:f64,cy:f64,prev_t:f64,prev_s:f64,error:f64,prev_min_q:f64,"
     "prev_min_w:f64,prev_min_o:f64,prev_gap_q:f64,prev_gap_w:f64,prev_gap_o:f64};"
+    "TrialHeader{layout_hash:u64,round:u64,step:u64,accepted:u64,rejected:u64,swarm:u32,"
+    "last:u32,rejected_last:u32,count:u32,t:f64,h:f64,dt:f64,fac_old:f64};"
     "Clock{layout_hash:u64,seq:u64,horizon:u64,final_round:u64,started_unix_ns:u64,"
     "phase:u32,stop_reason:u32,world_pid:u32,restarts:u32,faults:u32,window:u32};"
     "Progress{layout_hash:u64,next_round:u64,step:u64,t:f64,lyapunov:f64,gap:f64,"

@@ -15,7 +15,7 @@ use lbcs::integrate::{self, AdaptiveClock, TrialEnd};
 use lbcs::ipc::{self, StateQos};
 use lbcs::join::{self, LIVENESS_PERIOD};
 use lbcs::model::{Evaluation, Model, SwarmEval, SwarmPositions, lyapunov_from_parts};
-use lbcs::rundir::{Outcome, RunEnd, RunLog, write_json};
+use lbcs::rundir::{Outcome, ResumePoint, RunEnd, RunLog, write_json};
 use lbcs::scenario::Integrator;
 use lbcs::wire::{
     LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase, Progress, StateHeader,
@@ -150,21 +150,34 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64, resume: bool) 
     let guard = inbox.attach()?;
 
     let method = r.scenario.time.integrator;
-    if resume && method == Integrator::Dopri5 {
-        return Err(Failure::runtime(
-            "error: a dopri5 monitor cannot resume a run in progress yet",
-        ));
-    }
-    let (mut log, first_step) = if resume {
+    let (mut log, resume_at) = if resume {
         RunLog::resume(out, &r)?
     } else {
-        (RunLog::create(out, &r)?, 0)
+        (RunLog::create(out, &r)?, ResumePoint::default())
     };
+    let first_step = resume_at.first_step;
     let dt = r.scenario.time.dt;
     let per = integrate::rounds_per_step(method);
+    let mut adaptive = (method == Integrator::Dopri5).then(|| {
+        let time = &r.scenario.time;
+        AdaptiveClock::new(time.dt, time.t_end, time.rtol, time.atol)
+    });
+    let first_round = match adaptive.as_mut() {
+        // The step controller replays the logged trials and begins the next one, whose end
+        // is the label to read again.
+        Some(clock) if first_step > 0 => {
+            for row in &resume_at.trials {
+                clock.begin_trial().map_err(Failure::runtime)?;
+                clock.end_trial_norm(row.error);
+            }
+            clock.begin_trial().map_err(Failure::runtime)?;
+            (clock.trials() + 1) * per
+        }
+        _ => first_step * per,
+    };
     let mut progress = Progress {
         layout_hash: LAYOUT_HASH,
-        next_round: first_step * integrate::rounds_per_step(method),
+        next_round: first_round,
         step: first_step.saturating_sub(1),
         t: 0.0,
         lyapunov: f64::NAN,
@@ -188,10 +201,6 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64, resume: bool) 
     // what the agents computed at the positions of label r): its step, t and positions.
     let mut pending: Option<(u64, f64)> = None;
     let mut pending_positions: Vec<SwarmPositions> = r.start.clone();
-    let mut adaptive = (method == Integrator::Dopri5).then(|| {
-        let time = &r.scenario.time;
-        AdaptiveClock::new(time.dt, time.t_end, time.rtol, time.atol)
-    });
     // Why the run must stop when it is not a violation (a dopri5 step size underflow).
     let mut abort_reason = String::new();
     let mut stop_reason = None;
@@ -249,7 +258,9 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64, resume: bool) 
                     let end = if label == 0 {
                         Some((0, 0.0))
                     } else {
-                        match clock.end_trial(errors) {
+                        let (end, row) = clock.end_trial_logged(errors);
+                        log.log_trial(&row)?;
+                        match end {
                             TrialEnd::Accepted { step, t } => Some((step, t)),
                             TrialEnd::Rejected => None,
                         }

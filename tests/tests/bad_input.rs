@@ -216,6 +216,9 @@ fn cases() -> Vec<Case> {
         case("flag_fault_unknown_target", Run::Reference(None, &["--fault", "kill agent:green at_step=5"]), &["`--fault`", "field `fault[0].target`", "agent:green", "agent:blue"]),
         case("flag_fault_step_beyond_run", Run::Reference(None, &["--fault", "kill agent:red at_step=99999999"]), &["`--fault`", "field `fault[0].at_step`", "99999999", "16000 steps"]),
         case("flag_fault_without_step", Run::Reference(None, &["--fault", "kill agent:red"]), &["`--fault`", "at_step"]),
+        case("flag_fault_both_step_and_round", Run::Reference(None, &["--fault", "kill agent:red at_step=5 at_round=9"]), &["`--fault`", "field `fault[0].at_round`", "both"]),
+        case("flag_fault_round_for_agent_action", Run::Reference(None, &["--fault", "delay agent:red at_round=9 duration_ms=5"]), &["`--fault`", "field `fault[0].at_round`", "`delay`", "at_step"]),
+        case("flag_fault_round_beyond_run", Run::Reference(None, &["--fault", "kill agent:red at_round=64001"]), &["`--fault`", "field `fault[0].at_round`", "64001", "64000 rounds"]),
         case("flag_fault_stop_without_duration", Run::Reference(None, &["--fault", "stop agent:red at_step=5"]), &["`--fault`", "field `fault[0].duration_ms`", "`stop`"]),
         case("flag_fault_beyond_file_run", Run::Reference(Some(BASE.to_string()), &["--fault", "kill agent:blue at_step=21"]), &["`--fault`", "field `fault[0].at_step`", "20 steps"]),
     ]

@@ -9,12 +9,15 @@ use lbcs_tests::{
     Isolated, NoSpawnWorld, command, isolated, output, read, scenario_file, summary, world,
 };
 
-const DATA_FILES: [&str; 5] = [
+const DATA_FILES: [&str; 7] = [
     "scenario.toml",
     "lyapunov.csv",
     "swarms.csv",
     "trajectory.csv",
+    "clearance.csv",
     "events.jsonl",
+    // dopri5 runs only.
+    "trials.csv",
 ];
 
 fn reference(
@@ -87,6 +90,10 @@ fn assert_identical(a: &Path, b: &Path) {
             .join("\n")
     };
     for f in DATA_FILES {
+        if f == "trials.csv" && !a.join(f).exists() {
+            assert!(!b.join(f).exists(), "{f} only in {}", b.display());
+            continue;
+        }
         let (ta, tb) = if f == "scenario.toml" {
             (without_window(read(a, f)), without_window(read(b, f)))
         } else {

@@ -23,11 +23,16 @@ const WORLD_EVENTS: [&str; 5] = ["fault", "fault_end", "process_lost", "restart"
 const SHORT: [&str; 2] = ["--t-end", "100"];
 
 fn reference(iso: &Isolated) -> PathBuf {
-    let out = iso.scratch.join("reference");
+    reference_of(iso, "reference", &SHORT, 1)
+}
+
+/// `lbcs-world reference` of the scenario `args` select, which must exit with `code`.
+fn reference_of(iso: &Isolated, name: &str, args: &[&str], code: i32) -> PathBuf {
+    let out = iso.scratch.join(name);
     let o = output(world(
-        &[&["reference", "--out", out.to_str().unwrap()][..], &SHORT].concat(),
+        &[&["reference", "--out", out.to_str().unwrap()][..], args].concat(),
     ));
-    assert_eq!(o.status.code(), Some(1), "not arrived by t = 100");
+    assert_eq!(o.status.code(), Some(code), "reference {args:?}");
     out
 }
 
@@ -39,10 +44,15 @@ struct Run {
 }
 
 fn run(iso: &Isolated, name: &str, extra: &[&str]) -> Run {
+    run_of(iso, name, &SHORT, extra)
+}
+
+/// `lbcs-world run` of the scenario `scenario` selects, with `extra` (faults).
+fn run_of(iso: &Isolated, name: &str, scenario: &[&str], extra: &[&str]) -> Run {
     let out = iso.scratch.join(name);
     let run_id = iso.sub_run(name);
     let mut args = vec!["run", "--out", out.to_str().unwrap(), "--run-id", &run_id];
-    args.extend_from_slice(&SHORT);
+    args.extend_from_slice(scenario);
     args.extend_from_slice(extra);
     let started = Instant::now();
     let o = output(world(&args));
@@ -76,13 +86,13 @@ fn kinds(dir: &Path, kind: &str) -> Vec<serde_json::Value> {
 /// The run's logs equal the reference's byte for byte, and so do its events once the world's
 /// own (faults, losses, restarts) are set aside.
 fn assert_recovered(reference: &Path, r: &Run, what: &str) {
-    assert_eq!(
-        r.code,
-        Some(1),
-        "{what}: exit code (not arrived by t = 100)\n{}",
-        r.stderr
-    );
-    for f in LOGS {
+    assert_recovered_as(reference, r, what, 1, &LOGS);
+}
+
+/// [`assert_recovered`] for a run that exits with `code` and must reproduce `logs`.
+fn assert_recovered_as(reference: &Path, r: &Run, what: &str, code: i32, logs: &[&str]) {
+    assert_eq!(r.code, Some(code), "{what}: exit code\n{}", r.stderr);
+    for &f in logs {
         assert!(
             read(reference, f) == read(&r.out, f),
             "{what}: {f} differs from the fault-free run"
@@ -478,5 +488,101 @@ fn four_runs_at_once_with_chaos_do_not_disturb_each_other() {
             assert_eq!(summary(out)["faults"], 3, "{}", out.display());
             assert_eq!(kinds(out, "fault").len(), 3);
         }
+    });
+}
+
+/// The logs of a dopri5 run: the per-step logs and every trial, rejected ones included.
+const ADAPTIVE_LOGS: [&str; 5] = [
+    "lyapunov.csv",
+    "swarms.csv",
+    "trajectory.csv",
+    "clearance.csv",
+    "trials.csv",
+];
+
+/// trials.csv as (accepted, step) per trial.
+fn trials(dir: &Path) -> Vec<(bool, u64)> {
+    read(dir, "trials.csv")
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[4] == "1", f[5].parse().unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn a_dopri5_agent_killed_in_each_stage_of_a_rejected_trial_resumes_identically() {
+    isolated("dopri5kill", |iso| {
+        let scenario = lbcs_tests::scenario_file("three-swarms-obstacle.toml");
+        let args = [scenario.to_str().unwrap(), "--integrator", "dopri5"];
+        let reference = reference_of(iso, "reference", &args, 0);
+        // The first trial after the start that the controller rejects, and the decision round
+        // that began it: its stages publish the states labelled begun + 1 ..= begun + 7.
+        let rejected = trials(&reference)
+            .iter()
+            .position(|&(accepted, step)| !accepted && step > 0)
+            .expect("the obstacle scenario rejects a step on the way")
+            as u64;
+        let begun = rejected * 7;
+        // With window 1 a kill at_round = R finds its agent's last state at R − 1 or R.
+        for (i, round) in (begun + 2..=begun + 7).enumerate() {
+            let target = format!("agent:{}", i % 3);
+            let fault = format!("kill {target} at_round={round}");
+            let r = run_of(
+                iso,
+                &format!("kill{i}"),
+                &args,
+                &["--window", "1", "--fault", &fault],
+            );
+            assert_recovered_as(&reference, &r, &fault, 0, &ADAPTIVE_LOGS);
+            let restart = &kinds(&r.out, "restart")[0];
+            let resumed = restart["resume_round"].as_u64().expect("a resume round");
+            assert!(
+                (begun + 1..=begun + 7).contains(&resumed),
+                "{fault}: resumed at {resumed}, outside rejected trial {rejected} (rounds {}..={})",
+                begun + 1,
+                begun + 7
+            );
+            let s = summary(&r.out);
+            assert_eq!(
+                s["rejected_steps"],
+                summary(&reference)["rejected_steps"],
+                "{fault}"
+            );
+        }
+    });
+}
+
+#[test]
+fn a_dopri5_run_survives_kills_of_agents_and_monitor_during_its_rejections() {
+    isolated("dopri5stiff", |iso| {
+        let scenario = lbcs_tests::scenario_file("stiff-start.toml");
+        let args = [scenario.to_str().unwrap()];
+        let reference = reference_of(iso, "reference", &args, 0);
+        let streak = trials(&reference)
+            .iter()
+            .take_while(|&&(accepted, _)| !accepted)
+            .count();
+        assert!(
+            streak >= 14,
+            "the stiff start rejects {streak} trials first"
+        );
+        // Every kill lands in the opening streak of rejections (rounds 1 ..= 7·streak).
+        let faults = [
+            "kill agent:red at_round=20",
+            "kill monitor at_round=33",
+            "kill agent:blue at_round=47",
+            "kill monitor at_round=61",
+            "kill agent:red at_round=90",
+        ];
+        let mut extra = vec!["--window", "4"];
+        for f in &faults {
+            extra.extend(["--fault", f]);
+        }
+        let r = run_of(iso, "kills", &args, &extra);
+        assert_recovered_as(&reference, &r, "five kills", 0, &ADAPTIVE_LOGS);
+        assert_eq!(summary(&r.out)["restarts"], 5);
     });
 }

@@ -23,8 +23,9 @@ pub fn in_agent(action: FaultAction) -> bool {
 /// The agent's `--fault` value: `ACTION@STEP` or `ACTION@STEP:MS`.
 pub fn agent_flag(f: &FaultSpec) -> String {
     match f.duration_ms {
-        Some(ms) => format!("{}@{}:{ms}", f.action.name(), f.at_step),
-        None => format!("{}@{}", f.action.name(), f.at_step),
+        // Agent faults always have at_step (checked with the scenario).
+        Some(ms) => format!("{}@{}:{ms}", f.action.name(), f.at_step.unwrap_or(0)),
+        None => format!("{}@{}", f.action.name(), f.at_step.unwrap_or(0)),
     }
 }
 
@@ -72,7 +73,7 @@ impl Plan {
                 })
             })
             .collect();
-        faults.sort_by_key(|f| f.spec.at_step);
+        faults.sort_by_key(|f| (f.spec.at_step, f.spec.at_round));
         Plan {
             faults,
             stopped: Vec::new(),
@@ -88,21 +89,23 @@ impl Plan {
             .fold(idle, Duration::min)
     }
 
-    /// Carries out every fault due at `step` (the monitor's last logged step). Returns true
-    /// when one was carried out.
+    /// Carries out every fault due at `step` (the monitor's last logged step) and
+    /// `next_round` (every state labelled below it is logged). Returns true when one was
+    /// carried out.
     pub fn due(
         &mut self,
         step: u64,
+        next_round: u64,
         children: &Children,
         events: &mut Vec<Value>,
         count: &mut u32,
     ) -> bool {
         let mut any = false;
-        for f in self
-            .faults
-            .iter_mut()
-            .filter(|f| !f.done && f.spec.at_step <= step)
-        {
+        for f in self.faults.iter_mut().filter(|f| {
+            !f.done
+                && (f.spec.at_step.is_some_and(|s| s <= step)
+                    || f.spec.at_round.is_some_and(|r| r <= next_round))
+        }) {
             f.done = true;
             let (pid, who) = match f.target {
                 FaultTarget::World => (std::process::id(), "the world".to_string()),
@@ -124,7 +127,8 @@ impl Plan {
             };
             events.push(json!({
                 "wall_ms": crate::run::wall_ms(), "kind": "fault", "action": f.spec.action.name(), "target": f.spec.target,
-                "at_step": f.spec.at_step, "step": step, "pid": pid,
+                "at_step": f.spec.at_step, "at_round": f.spec.at_round, "step": step,
+                "round": next_round, "pid": pid,
                 "duration_ms": f.spec.duration_ms,
                 "by": if signal.is_some() { "world" } else { "agent" },
             }));

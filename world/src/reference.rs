@@ -194,7 +194,9 @@ fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, 
         let errors = steppers.iter().zip(&in_domain).map(|(st, &ok)| {
             integrate::swarm_trial_error(st.scaled_error(h, time.rtol, time.atol), ok)
         });
-        if let TrialEnd::Accepted { step, t } = clock.end_trial(errors) {
+        let (end, row) = clock.end_trial_logged(errors);
+        log.log_trial(&row)?;
+        if let TrialEnd::Accepted { step, t } = end {
             for st in &mut steppers {
                 st.accept();
             }

@@ -25,7 +25,7 @@ use serde_json::json;
 use crate::faults;
 use lbcs::wire::{
     Clock, Individual, LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase,
-    Progress, StateHeader, StopReason,
+    Progress, StateHeader, StopReason, TrialHeader,
 };
 
 /// Time the children get to exit by themselves after the stop command.
@@ -212,12 +212,76 @@ struct Domain {
     history: usize,
     recovery_pubs: Vec<iceoryx2::port::publisher::Publisher<Svc, [Individual], StateHeader>>,
     _recovery: Vec<ipc::StateService>,
+    /// dopri5: every swarm's trial checkpoints, handed over like the states.
+    trials: Vec<TrialLink>,
     progress_service: ipc::ProgressService,
     wake: Vec<Notifier<Svc>>,
     _services: Vec<ipc::EventService>,
     _clock_service: ipc::ClockService,
     _scenario_service: ipc::ScenarioService,
     clock: Clock,
+}
+
+/// The world's side of a dopri5 agent's trial checkpoints: it follows them (its buffer holds
+/// the latest [`ipc::TRIAL_HISTORY`]) and republishes them for a successor.
+struct TrialLink {
+    sub: ipc::TrialSubscriber,
+    recent: std::collections::VecDeque<(TrialHeader, Vec<Individual>)>,
+    recovery_pub: ipc::TrialPublisher,
+    _services: [ipc::TrialService; 2],
+}
+
+impl TrialLink {
+    fn new(node: &Node<Svc>, k: usize, qos: StateQos, n: usize) -> Result<Self, Failure> {
+        let svc = ipc::trial_service(node, k, qos)?;
+        let sub = svc
+            .subscriber_builder()
+            .buffer_size(ipc::TRIAL_HISTORY)
+            .create()
+            .map_err(|e| {
+                Failure::runtime(format!("cannot follow the trials of swarm {k}: {e:?}"))
+            })?;
+        let recovery = ipc::trial_recovery_service(node, k, qos)?;
+        let recovery_pub = recovery
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .create()
+            .map_err(|e| {
+                Failure::runtime(format!("cannot create trial recovery for swarm {k}: {e:?}"))
+            })?;
+        Ok(TrialLink {
+            sub,
+            recent: Default::default(),
+            recovery_pub,
+            _services: [svc, recovery],
+        })
+    }
+
+    fn stash(&mut self) {
+        while let Ok(Some(s)) = self.sub.receive() {
+            if self.recent.len() == ipc::TRIAL_HISTORY {
+                self.recent.pop_front();
+            }
+            self.recent
+                .push_back((*s.user_header(), s.payload().to_vec()));
+        }
+    }
+
+    fn hand_over(&mut self, k: usize) -> Result<(), Failure> {
+        self.stash();
+        for (header, payload) in &self.recent {
+            let sample = self
+                .recovery_pub
+                .loan_slice_uninit(payload.len())
+                .map_err(|e| Failure::runtime(format!("cannot loan a recovery sample: {e:?}")))?;
+            let mut sample = sample.write_from_slice(payload);
+            *sample.user_header_mut() = *header;
+            sample.send().map_err(|e| {
+                Failure::runtime(format!("cannot hand over the trials of swarm {k}: {e:?}"))
+            })?;
+        }
+        Ok(())
+    }
 }
 
 impl Domain {
@@ -247,6 +311,9 @@ impl Domain {
     /// queued in shared memory) into `recent`. Samples of a dead agent stay readable here:
     /// the world mapped them while the agent lived.
     fn stash_recent(&mut self, k: usize) {
+        if let Some(trials) = self.trials.get_mut(k) {
+            trials.stash();
+        }
         while let Ok(Some(s)) = self.state_subs[k].receive() {
             let ring = &mut self.recent[k];
             if ring.len() == self.history {
@@ -270,6 +337,9 @@ impl Domain {
     /// restarted agent reads to rebuild its step exactly.
     fn hand_over(&mut self, k: usize) -> Result<(), Failure> {
         self.stash_recent(k);
+        if let Some(trials) = self.trials.get_mut(k) {
+            trials.hand_over(k)?;
+        }
         for (header, payload) in &self.recent[k] {
             let sample = self.recovery_pubs[k]
                 .loan_slice_uninit(payload.len())
@@ -370,6 +440,13 @@ fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Fai
         services.push(svc);
     }
     let method = r.scenario.time.integrator;
+    let trials = if method == Integrator::Dopri5 {
+        (0..swarms)
+            .map(|k| TrialLink::new(&node, k, qos, r.start[k].len()))
+            .collect::<Result<_, _>>()?
+    } else {
+        Vec::new()
+    };
     // An adaptive run's length is known only when its last step is accepted; the monitor
     // says so then.
     let final_round = match method {
@@ -403,6 +480,7 @@ fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Fai
         history: qos.history(),
         recovery_pubs,
         _recovery: recovery,
+        trials,
         progress_service,
         wake,
         _services: services,
@@ -799,9 +877,14 @@ fn supervise(
         for sub in &d.state_subs {
             let _ = sub.update_connections();
         }
+        for t in &d.trials {
+            let _ = t.sub.update_connections();
+            let _ = t.recovery_pub.update_connections();
+        }
         d.latest_progress(&mut progress)?;
         let step = progress.map_or(0, |p| p.step);
-        if plan.due(step, children, events, &mut d.clock.faults) {
+        let next_round = progress.map_or(0, |p| p.next_round);
+        if plan.due(step, next_round, children, events, &mut d.clock.faults) {
             d.publish_clock()?;
         }
         plan.resume_stopped(events);
@@ -844,21 +927,16 @@ fn supervise(
                 "status": describe_status(status), "killed_by_world": expected,
             }));
             let done = restarts_of.get(&role).copied().unwrap_or(0);
-            let can_restart = sup.restart == RestartPolicy::OnFailure
-                && done < sup.max_restarts
-                && r.scenario.time.integrator != Integrator::Dopri5;
+            let can_restart = sup.restart == RestartPolicy::OnFailure && done < sup.max_restarts;
             if !can_restart {
                 let mut e = lost(role, &label, pid, status, &progress);
                 e.message.push_str(&if sup.restart == RestartPolicy::Never {
                     "; restart = \"never\", so the run stops".to_string()
-                } else if done >= sup.max_restarts {
+                } else {
                     format!(
                         "; it was restarted max_restarts = {} times already, so the run stops",
                         sup.max_restarts
                     )
-                } else {
-                    "; processes of a dopri5 run cannot be restarted yet, so the run stops"
-                        .to_string()
                 });
                 break e;
             }
