@@ -39,6 +39,10 @@ struct Cli {
     /// velocities, so a round costs only the exchange.
     #[arg(long, hide = true)]
     null_controller: bool,
+    /// Pin this process to one CPU: the (swarm index mod CPU count)-th it may run on. Left to
+    /// itself the scheduler puts agents that wake each other on one core.
+    #[arg(long, hide = true)]
+    pin: bool,
     /// Benchmarks only: write every round time (ns between publications), one per line.
     #[arg(long, hide = true)]
     round_times: Option<std::path::PathBuf>,
@@ -86,6 +90,9 @@ fn run(cli: &Cli) -> CommandResult {
     };
     let name = r.scenario.swarm[k].name.clone();
     let n = r.start[k].len();
+    if cli.pin {
+        pin_to_own_cpu(k);
+    }
 
     let mut peers = Vec::new();
     for l in (0..swarms).filter(|&l| l != k) {
@@ -305,6 +312,33 @@ fn run(cli: &Cli) -> CommandResult {
         {
             let _ = monitor.notify();
         }
+    }
+}
+
+/// Pins the process to the (k mod n)-th of the n CPUs it may run on; a failure only costs
+/// speed, so it is logged, not fatal.
+fn pin_to_own_cpu(k: usize) {
+    // SAFETY: cpu_set_t is plain data; the calls get valid pointers and its exact size.
+    let ok = unsafe {
+        let size = std::mem::size_of::<libc::cpu_set_t>();
+        let mut allowed: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, size, &mut allowed) == 0 {
+            let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &allowed))
+                .collect();
+            let mut one: libc::cpu_set_t = std::mem::zeroed();
+            if let Some(&cpu) = cpus.get(k % cpus.len().max(1)) {
+                libc::CPU_SET(cpu, &mut one);
+                libc::sched_setaffinity(0, size, &one) == 0
+            } else {
+                false
+            }
+        } else {
+            false
+        }
+    };
+    if !ok {
+        tracing::warn!("agent {k}: cannot pin to a CPU; running unpinned");
     }
 }
 

@@ -1,13 +1,15 @@
-//! lbcs-monitor: follows a distributed run from shared memory. It recomputes L, the
-//! collision-set minima and the velocities from the published positions (it does not trust
-//! the agents' numbers), writes the run directory's logs, reports violations, and tells the
-//! world how far it has logged so the agents never run more than a window ahead of it.
+//! lbcs-monitor: follows a distributed run from shared memory. It logs every step from what
+//! the agents publish about it — T, S and the collision-set minima of each swarm in the state
+//! headers, the velocities in the payload — in O(N) per step, the same bits as evaluating the
+//! model (it evaluates the O(N²) model itself only for a step no agent evaluates: the last),
+//! writes the run directory's logs, reports violations, and tells the world how far it has
+//! logged so the agents never run more than a window ahead of it.
 
 mod plot;
 mod watch;
 
 use std::path::PathBuf;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use clap::Parser;
 use lbcs::error::{CommandResult, Failure, exit};
@@ -22,6 +24,9 @@ use lbcs::wire::{
     StopReason,
 };
 use serde_json::json;
+
+/// How often the logs reach their files while a run goes on.
+const FLUSH_PERIOD: Duration = Duration::from_millis(100);
 
 #[derive(Parser, Debug)]
 #[command(
@@ -184,6 +189,8 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
     let mut abort_reason = String::new();
     let mut stop_reason = None;
     let mut terminated = false;
+    let mut last_flush = Instant::now();
+    let mut notified = progress;
     loop {
         // Log every round that all swarms have published, in order.
         let before = progress;
@@ -287,9 +294,25 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64) -> CommandResu
             }
         }
         if progress != before {
-            log.flush()?;
+            // Flushing costs a write per log file; per wake-up (every few rounds) it would
+            // be most of the monitor's time. The logs are complete at the end either way.
+            if last_flush.elapsed() >= FLUSH_PERIOD {
+                log.flush()?;
+                last_flush = Instant::now();
+            }
             let _ = progress_pub.send_copy(progress);
-            world.notify_world();
+            // The world moves the horizon from this progress, but waking it for every few
+            // rounds logged would put it (and its wake-ups) on the agents' critical path. It
+            // needs a wake when half a window more is logged, when the monitor has caught
+            // up with the horizon (agents wait there), or when a flag changed.
+            let half_window = u64::from(world.clock.window / 2).max(1);
+            if progress.flags != notified.flags
+                || progress.next_round >= notified.next_round + half_window
+                || progress.next_round > world.clock.horizon
+            {
+                world.notify_world();
+                notified = progress;
+            }
         }
         let clock = world.poll()?;
         if Phase::from_u32(clock.phase) == Phase::Stop {

@@ -126,7 +126,7 @@ fn quick_bench_writes_sane_results() {
         let runs = paper["runs_s"].as_array().expect("runs_s");
         assert!(!runs.is_empty());
         let runs: Vec<f64> = runs.iter().map(|r| number(r, "paper run")).collect();
-        assert!(runs.iter().any(|&r| r == median));
+        assert!(runs.contains(&median));
 
         let targets = j["targets"].as_array().expect("targets");
         assert_eq!(targets.len(), 6, "{targets:?}");

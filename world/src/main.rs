@@ -43,6 +43,10 @@ enum Command {
         /// Run id (selects the run's iceoryx2 domain); default: <name>-<UTC timestamp>-<pid>.
         #[arg(long)]
         run_id: Option<String>,
+        /// Pin agent k to the (k mod n)-th of the n CPUs the world may use: agents that wake
+        /// each other then run side by side instead of taking turns on one core.
+        #[arg(long)]
+        pin: bool,
         /// Benchmarks only: an extra argument for every agent (`{k}` becomes its index).
         #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
         agent_args: Vec<String>,
@@ -162,9 +166,13 @@ fn dispatch(command: Command) -> CommandResult {
             args,
             no_spawn,
             run_id,
-            agent_args,
+            pin,
+            mut agent_args,
         } => {
             let r = args.load()?;
+            if pin {
+                agent_args.push("--pin".into());
+            }
             let opts = run::RunOptions {
                 out: args.out_dir(&r),
                 run_id,

@@ -31,6 +31,7 @@ const STOP_GRACE: Duration = Duration::from_secs(2);
 const TERM_GRACE: Duration = Duration::from_secs(1);
 /// The world's own wake-up period when nothing happens: child reaping and the progress bar.
 const IDLE_PERIOD: Duration = Duration::from_millis(100);
+const BAR_PERIOD: Duration = Duration::from_millis(100);
 
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -210,6 +211,24 @@ impl Domain {
             .map_err(|e| Failure::runtime(format!("cannot publish the clock: {e:?}")))?;
         for n in &self.wake {
             let _ = n.notify();
+        }
+        Ok(())
+    }
+
+    /// Publishes a moved horizon. Agents read the clock before every round, so only one that
+    /// has reached the old horizon (published its label) may sleep on it and needs a wake-up;
+    /// the monitor never does. Waking everyone here would put the world on the critical path.
+    fn publish_horizon(&mut self, old: u64, rounds: &mut [Option<u64>]) -> Result<(), Failure> {
+        self.clock.seq += 1;
+        self.clock_pub
+            .send_copy(self.clock)
+            .map_err(|e| Failure::runtime(format!("cannot publish the clock: {e:?}")))?;
+        // Read after publishing: an agent below the old horizon now will see the new clock.
+        self.agent_rounds(rounds);
+        for (round, n) in rounds.iter().zip(&self.wake) {
+            if round.is_some_and(|r| r >= old) {
+                let _ = n.notify();
+            }
         }
         Ok(())
     }
@@ -624,6 +643,8 @@ fn supervise(
     let mut last_change = Instant::now();
     let mut agent_rounds = vec![None; swarms];
     let run_started = Instant::now();
+    let mut bar_drawn = Instant::now();
+    let mut reaped = Instant::now();
     let ending = loop {
         let wake = inbox.wait(&guard, IDLE_PERIOD)?;
         if wake == Wake::Terminate {
@@ -651,12 +672,17 @@ fn supervise(
             }
             let horizon = (p.next_round + window - 1).min(final_round);
             if horizon > d.clock.horizon {
+                let old = d.clock.horizon;
                 d.clock.horizon = horizon;
-                d.publish_clock()?;
+                d.publish_horizon(old, &mut agent_rounds)?;
             }
             if p.next_round != last_next {
                 last_next = p.next_round;
                 last_change = Instant::now();
+            }
+            // The bar is for eyes: redrawn a few times a second, not at every progress.
+            if bar_drawn.elapsed() >= BAR_PERIOD {
+                bar_drawn = Instant::now();
                 bar.set_position((p.t / t_end * 1000.0) as u64);
                 let rate = p.next_round as f64 / run_started.elapsed().as_secs_f64().max(1e-9);
                 bar.set_message(format!(
@@ -665,7 +691,13 @@ fn supervise(
                 ));
             }
         }
-        if let Some((role, label, pid, status)) = children.poll() {
+        // Children are reaped at the idle period's pace, not at every progress.
+        if (wake == Wake::Timeout || reaped.elapsed() >= IDLE_PERIOD)
+            && let Some((role, label, pid, status)) = {
+                reaped = Instant::now();
+                children.poll()
+            }
+        {
             break lost(role, &label, pid, status, &progress);
         }
         if last_change.elapsed() >= stall {

@@ -38,8 +38,9 @@ fn port_err(what: &str, e: impl std::fmt::Debug) -> Failure {
     Failure::runtime(format!("bench: cannot create {what}: {e:?}"))
 }
 
-/// One floor measurement in the domain of `run_id`: `busy` selects busy polling.
-pub fn measure(run_id: &str, busy: bool, trips: usize) -> Result<Latency, Failure> {
+/// One floor measurement in the domain of `run_id`: `busy` selects busy polling; busy or
+/// `pin`, the two processes run on CPUs 0 and 1.
+pub fn measure(run_id: &str, busy: bool, pin: bool, trips: usize) -> Result<Latency, Failure> {
     let cfg = ipc::config_for(run_id)?;
     let node = ipc::node(&cfg, MAIN_NODE)?;
     let ping_svc = channel(&node, PING)?;
@@ -71,7 +72,8 @@ pub fn measure(run_id: &str, busy: bool, trips: usize) -> Result<Latency, Failur
     ];
     // Two spinning processes on two cores: one core each, so neither preempts the other.
     let cores = super::cores();
-    if busy && cores >= 2 {
+    let pin = (busy || pin) && cores >= 2;
+    if pin {
         args.extend(["--cpu".into(), "1".into()]);
     }
     let mut peer = Spawned::peer(&args)?;
@@ -88,11 +90,7 @@ pub fn measure(run_id: &str, busy: bool, trips: usize) -> Result<Latency, Failur
             return Err(interrupted());
         }
     }
-    let saved = if busy && cores >= 2 {
-        pin_to_cpu(0)
-    } else {
-        None
-    };
+    let saved = if pin { pin_to_cpu(0) } else { None };
     let mut rec = Recorder::new();
     let result = (|| {
         for i in 0..total as u64 {

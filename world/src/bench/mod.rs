@@ -350,20 +350,45 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
 
     say("floor, event-driven");
     let id = domain("floor-event".into());
-    let floor_event = floor::measure(&id, false, plan.floor_trips)?;
+    let floor_free = floor::measure(&id, false, false, plan.floor_trips)?;
+    check(&id, &mut leftovers);
+    say("floor, event-driven, pinned");
+    let id = domain("floor-event-pinned".into());
+    let floor_pinned = floor::measure(&id, false, true, plan.floor_trips)?;
     check(&id, &mut leftovers);
     say("floor, busy-poll");
     let id = domain("floor-busy".into());
-    let floor_busy = floor::measure(&id, true, plan.floor_trips)?;
+    let floor_busy = floor::measure(&id, true, true, plan.floor_trips)?;
     check(&id, &mut leftovers);
+    // The floor is the faster of the two event-driven placements: the stricter reference.
+    let floor_event = if floor_pinned.median_us < floor_free.median_us {
+        floor_pinned
+    } else {
+        floor_free
+    };
 
     let mut lockstep = Vec::new();
     for k in [2, 4] {
-        say(&format!("lockstep K = {k}"));
-        let id = domain(format!("lockstep-k{k}"));
-        lockstep.push(runs::lockstep(&id, k, plan.lockstep_t_end, scratch)?);
-        check(&id, &mut leftovers);
+        for pinned in [false, true] {
+            let tag = if pinned { "-pinned" } else { "" };
+            say(&format!("lockstep K = {k}{tag}"));
+            let id = domain(format!("lockstep-k{k}{tag}"));
+            lockstep.push(runs::lockstep(
+                &id,
+                k,
+                pinned,
+                plan.lockstep_t_end,
+                scratch,
+            )?);
+            check(&id, &mut leftovers);
+        }
     }
+    let pinned = |k: usize| {
+        lockstep
+            .iter()
+            .find(|l| l.swarms == k && l.pinned)
+            .map_or(f64::NAN, |l| l.latency.median_us)
+    };
 
     let mut points = Vec::new();
     for &n in &plan.payload_sizes {
@@ -405,14 +430,14 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
     let at = |n: usize| points.iter().find(|p| p.individuals_per_swarm == n);
     let mut targets = vec![
         Target::new(
-            "lockstep K=2 median / floor event-driven one-way median",
-            lockstep[0].latency.median_us / floor,
+            "lockstep K=2 (run --pin) median / floor event-driven one-way median",
+            pinned(2) / floor,
             1.5,
             true,
         ),
         Target::new(
-            "lockstep K=4 median / floor event-driven one-way median",
-            lockstep[1].latency.median_us / floor,
+            "lockstep K=4 (run --pin) median / floor event-driven one-way median",
+            pinned(4) / floor,
             3.0,
             true,
         ),
@@ -456,7 +481,13 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         "machine": machine(),
         "unix_time": SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
         "bench_wall_s": started.elapsed().as_secs_f64(),
-        "floor": { "event": floor_event, "busy": floor_busy, "trips": plan.floor_trips },
+        "floor": {
+            "event": floor_event,
+            "event_unpinned": floor_free,
+            "event_pinned": floor_pinned,
+            "busy": floor_busy,
+            "trips": plan.floor_trips,
+        },
         "lockstep": lockstep,
         "payload": points,
         "model": model,
@@ -466,15 +497,19 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         "leftovers": leftovers,
     });
     lbcs::rundir::write_json(&out.join("bench.json"), &report)?;
+    let floors = [
+        (
+            "floor: iceoryx2 one-way, event-driven, unpinned",
+            &floor_free,
+        ),
+        (
+            "floor: iceoryx2 one-way, event-driven, pinned to CPUs 0 and 1",
+            &floor_pinned,
+        ),
+        ("floor: iceoryx2 one-way, busy-poll, pinned", &floor_busy),
+    ];
     let md = markdown(
-        &report,
-        &floor_event,
-        &floor_busy,
-        &lockstep,
-        &points,
-        &model,
-        &paper,
-        &targets,
+        &report, floor, &floors, &lockstep, &points, &model, &paper, &targets,
     );
     let md_path = out.join("bench.md");
     std::fs::write(&md_path, &md).map_err(|e| lbcs::error::io_failure("write", &md_path, e))?;
@@ -527,8 +562,8 @@ fn lat_row(name: &str, l: &Latency, floor: f64) -> String {
 #[allow(clippy::too_many_arguments)]
 fn markdown(
     report: &serde_json::Value,
-    floor_event: &Latency,
-    floor_busy: &Latency,
+    floor: f64,
+    floors: &[(&str, &Latency)],
     lockstep: &[runs::Lockstep],
     points: &[PayloadPoint],
     model: &[runs::ModelSpeed],
@@ -549,27 +584,20 @@ fn markdown(
         m["kernel"].as_str().unwrap_or("?"),
         env!("CARGO_PKG_VERSION"),
     );
-    let floor = floor_event.median_us;
-    s.push_str(
-        "### Latency (µs; the last column is the median against the event-driven floor)\n\n",
-    );
+    s.push_str(&format!(
+        "### Latency (µs; the last column is the median against the floor, the faster event-driven one: {floor:.2} µs)\n\n"
+    ));
     s.push_str(
         "| measurement | median | p99 | p99.9 | max | / floor |\n|---|---:|---:|---:|---:|---:|\n",
     );
-    s.push_str(&lat_row(
-        "floor: iceoryx2 one-way, event-driven",
-        floor_event,
-        floor,
-    ));
-    s.push_str(&lat_row(
-        "floor: iceoryx2 one-way, busy-poll",
-        floor_busy,
-        floor,
-    ));
+    for (name, l) in floors {
+        s.push_str(&lat_row(name, l, floor));
+    }
     for l in lockstep {
+        let placement = if l.pinned { "`run --pin`" } else { "unpinned" };
         s.push_str(&lat_row(
             &format!(
-                "lbcs lockstep round, K = {}, null controller, window {}",
+                "lbcs lockstep round, K = {}, null controller, window {}, {placement}",
                 l.swarms, l.window
             ),
             &l.latency,

@@ -82,6 +82,9 @@ pub fn measure(
             rounds.to_string(),
             "--out".into(),
             files[k].display().to_string(),
+            // One CPU per peer for both transports, as `run --pin` places agents.
+            "--cpu".into(),
+            (k % super::cores()).to_string(),
         ];
         let mut inherit = Vec::new();
         for (l, s) in std::mem::take(&mut pairs[k]) {
@@ -134,6 +137,9 @@ fn interrupted() -> Failure {
 
 /// A peer over lbcs's shared memory, set up exactly like an agent.
 pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
+    if let Some(cpu) = a.cpu {
+        super::pin_to_cpu(cpu);
+    }
     let (k, swarms, n) = (a.index, a.swarms, a.individuals);
     let cfg = ipc::config_for(&a.run_id)?;
     let node = ipc::node(&cfg, &format!("lbcs-bench-peer-{k}"))?;
@@ -259,6 +265,9 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
 /// A peer of the copy-based baseline: the same rounds over Unix-domain sockets, each state
 /// serialised to little-endian bytes and parsed back on arrival.
 pub fn uds_peer(a: &PeerArgs) -> CommandResult {
+    if let Some(cpu) = a.cpu {
+        super::pin_to_cpu(cpu);
+    }
     let (k, n) = (a.index, a.individuals);
     let mut socks: Vec<(usize, UnixStream)> = Vec::new();
     for spec in &a.fds {

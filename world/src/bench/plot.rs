@@ -11,6 +11,9 @@ use super::PayloadPoint;
 
 const FONT: &str = "sans-serif";
 
+/// Name, colour, solid (median) or dashed (p99), and the value it plots.
+type Series = (&'static str, RGBColor, bool, fn(&PayloadPoint) -> f64);
+
 pub fn latency_png(path: &Path, points: &[PayloadPoint]) -> Result<(), Failure> {
     // The font ships inside the binary: the plot never depends on the machine's fonts.
     let _ = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
@@ -59,7 +62,7 @@ pub fn latency_png(path: &Path, points: &[PayloadPoint]) -> Result<(), Failure> 
         .map_err(|e| fail(&e))?;
     let blue = RGBColor(31, 119, 180);
     let orange = RGBColor(255, 127, 14);
-    let series: [(&str, RGBColor, bool, fn(&PayloadPoint) -> f64); 4] = [
+    let series: [Series; 4] = [
         ("lbcs (shared memory) median", blue, true, |p| {
             p.lbcs.median_us
         }),

@@ -44,6 +44,8 @@ fn read_summary(dir: &Path) -> Result<Summary, Failure> {
 #[derive(Debug, Clone, Serialize)]
 pub struct Lockstep {
     pub swarms: usize,
+    /// Agents pinned one per CPU (`lbcs-world run --pin`).
+    pub pinned: bool,
     pub window: u64,
     pub rounds: u64,
     pub latency: Latency,
@@ -54,6 +56,7 @@ pub struct Lockstep {
 pub fn lockstep(
     run_id: &str,
     swarms: usize,
+    pinned: bool,
     t_end: f64,
     scratch: &Path,
 ) -> Result<Lockstep, Failure> {
@@ -78,6 +81,9 @@ pub fn lockstep(
         .arg(dir.join("run"))
         .arg("--agent-arg=--null-controller")
         .arg(format!("--agent-arg=--round-times={}", laps.display()));
+    if pinned {
+        cmd.arg("--pin");
+    }
     finish(cmd, &format!("the K = {swarms} null-controller run"))?;
     let summary = read_summary(&dir.join("run"))?;
     let mut rec = Recorder::new();
@@ -88,6 +94,7 @@ pub fn lockstep(
     let _ = std::fs::remove_dir_all(&dir);
     Ok(Lockstep {
         swarms,
+        pinned,
         window: 16,
         rounds: summary.rounds,
         latency: rec
