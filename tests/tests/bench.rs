@@ -73,12 +73,26 @@ fn quick_bench_writes_sane_results() {
 
         latency(&j["floor"]["event"], "floor.event");
         latency(&j["floor"]["busy"], "floor.busy");
+        latency(&j["floor"]["event_pinned"], "floor.event_pinned");
+        latency(&j["floor"]["event_unpinned"], "floor.event_unpinned");
+        // The floor is the faster event-driven placement.
+        let med = |k: &str| j["floor"][k]["median_us"].as_f64().unwrap_or(f64::NAN);
+        assert_eq!(
+            med("event"),
+            med("event_pinned").min(med("event_unpinned")),
+            "floor"
+        );
         let lockstep = j["lockstep"].as_array().expect("lockstep");
         let ks: Vec<u64> = lockstep
             .iter()
             .map(|l| l["swarms"].as_u64().unwrap_or(0))
             .collect();
-        assert_eq!(ks, [2, 4]);
+        assert_eq!(ks, [2, 2, 4, 4]);
+        let pinned: Vec<bool> = lockstep
+            .iter()
+            .map(|l| l["pinned"].as_bool().expect("pinned"))
+            .collect();
+        assert_eq!(pinned, [false, true, false, true]);
         for l in lockstep {
             latency(&l["latency"], "lockstep");
             number(&l["rounds"], "lockstep.rounds");
@@ -137,7 +151,7 @@ fn quick_bench_writes_sane_results() {
         }
         let md = lbcs_tests::read(&out, "bench.md");
         assert!(
-            md.contains("| floor: iceoryx2 one-way, event-driven |"),
+            md.contains("| floor: iceoryx2 one-way, event-driven, unpinned |"),
             "{md}"
         );
         assert!(!md.contains("NaN"), "{md}");
