@@ -129,6 +129,9 @@ fn quick_bench_writes_sane_results() {
             let reference = number(&m["reference_steps_per_s"], "reference_steps_per_s");
             let ratio = number(&m["ratio"], "ratio");
             assert!((ratio - run / reference).abs() <= 1e-9 * ratio);
+            let pinned = number(&m["run_pinned_steps_per_s"], "run_pinned_steps_per_s");
+            let ratio_pinned = number(&m["ratio_pinned"], "ratio_pinned");
+            assert!((ratio_pinned - pinned / reference).abs() <= 1e-9 * ratio_pinned);
             number(&m["run_wall_s"], "run_wall_s");
             number(&m["reference_wall_s"], "reference_wall_s");
             // The distributed run and the reference end in the same state, bit for bit.

@@ -460,8 +460,8 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
     }
     if let Some(m) = model.iter().find(|m| m.individuals == 4_096) {
         targets.push(Target::new(
-            "model N=2x2,048: run / reference steps/s",
-            m.ratio,
+            "model N=2x2,048: run --pin / reference steps/s",
+            m.ratio_pinned,
             1.8,
             false,
         ));
@@ -622,15 +622,17 @@ fn markdown(
             p.speedup
         ));
     }
-    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | run steps/s | reference steps/s | run / reference | run wall s | reference wall s | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---|\n");
+    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s | run steps/s | run / reference | `run --pin` steps/s | `run --pin` / reference | run wall s | reference wall s | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
     for m in model {
         s.push_str(&format!(
-            "| {} | {} | {:.1} | {:.1} | {:.2}× | {:.2} | {:.2} | {} |\n",
+            "| {} | {} | {:.1} | {:.1} | {:.2}× | {:.1} | {:.2}× | {:.2} | {:.2} | {} |\n",
             m.individuals,
             m.steps,
-            m.run_steps_per_s,
             m.reference_steps_per_s,
+            m.run_steps_per_s,
             m.ratio,
+            m.run_pinned_steps_per_s,
+            m.ratio_pinned,
             m.run_wall_s,
             m.reference_wall_s,
             if m.identical { "yes" } else { "NO" }

@@ -110,13 +110,16 @@ pub struct ModelSpeed {
     /// Steps per second of `run` while it integrates: rounds of the slowest agent, first
     /// round (start-up skew) excluded.
     pub run_steps_per_s: f64,
+    /// The same with `run --pin`.
+    pub run_pinned_steps_per_s: f64,
     /// `lbcs-world run` from spawn to exit (start-up, joining, plots included).
     pub run_wall_s: f64,
     /// Steps per second of `reference` (its own `wall_s`: the integration and its logs).
     pub reference_steps_per_s: f64,
     pub reference_wall_s: f64,
     pub ratio: f64,
-    /// The two runs ended in the same state, bit for bit (`L_final` and the step count).
+    pub ratio_pinned: f64,
+    /// The runs ended in the same state, bit for bit (`L_final` and the step count).
     pub identical: bool,
 }
 
@@ -173,17 +176,55 @@ pub fn model_speed(
     let reference_wall_s = t0.elapsed().as_secs_f64();
     let ref_summary = read_summary(&dir.join("reference"))?;
 
+    let (run_steps_per_s, run_wall_s, run_summary) = timed_run(run_id, &file, &dir, false)?;
+    let (pinned_steps_per_s, _, pinned_summary) = timed_run(run_id, &file, &dir, true)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    if ref_summary.wall_s <= 0.0 {
+        return Err(Failure::runtime(format!(
+            "bench: the reference at N = {individuals} took no measurable time"
+        )));
+    }
+    let reference_steps_per_s = ref_summary.steps as f64 / ref_summary.wall_s;
+    let same = |s: &Summary| {
+        s.steps == ref_summary.steps && s.l_final.to_bits() == ref_summary.l_final.to_bits()
+    };
+    Ok(ModelSpeed {
+        individuals,
+        steps,
+        run_steps_per_s,
+        run_pinned_steps_per_s: pinned_steps_per_s,
+        run_wall_s,
+        reference_steps_per_s,
+        reference_wall_s,
+        ratio: run_steps_per_s / reference_steps_per_s,
+        ratio_pinned: pinned_steps_per_s / reference_steps_per_s,
+        identical: same(&run_summary) && same(&pinned_summary),
+    })
+}
+
+/// One `lbcs-world run` of `file`: its steps per second while integrating (from the slower
+/// agent's round times, the first excluded), its wall time and its summary.
+fn timed_run(
+    run_id: &str,
+    file: &Path,
+    dir: &Path,
+    pinned: bool,
+) -> Result<(f64, f64, Summary), Failure> {
     let laps = dir.join("agent-{k}.laps");
+    let out = dir.join(if pinned { "run-pinned" } else { "run" });
     let mut run = world()?;
     run.args(["run", "--json", "-q", "--run-id", run_id])
-        .arg(&file)
+        .arg(file)
         .arg("--out")
-        .arg(dir.join("run"))
+        .arg(&out)
         .arg(format!("--agent-arg=--round-times={}", laps.display()));
+    if pinned {
+        run.arg("--pin");
+    }
     let t0 = Instant::now();
-    finish(run, &format!("the run at N = {individuals}"))?;
-    let run_wall_s = t0.elapsed().as_secs_f64();
-    let run_summary = read_summary(&dir.join("run"))?;
+    finish(run, "a run of the full model")?;
+    let wall_s = t0.elapsed().as_secs_f64();
+    let summary = read_summary(&out)?;
     let mut slowest = 0u64;
     let mut rounds = 0usize;
     for k in 0..2 {
@@ -197,25 +238,15 @@ pub fn model_speed(
             rounds = laps.len().saturating_sub(1);
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
-    if slowest == 0 || ref_summary.wall_s <= 0.0 {
-        return Err(Failure::runtime(format!(
-            "bench: the runs at N = {individuals} took no measurable time"
-        )));
+    if slowest == 0 {
+        return Err(Failure::runtime("bench: a run took no measurable time"));
     }
-    let run_steps_per_s = rounds as f64 / 4.0 / (slowest as f64 * 1e-9);
-    let reference_steps_per_s = ref_summary.steps as f64 / ref_summary.wall_s;
-    Ok(ModelSpeed {
-        individuals,
-        steps,
-        run_steps_per_s,
-        run_wall_s,
-        reference_steps_per_s,
-        reference_wall_s,
-        ratio: run_steps_per_s / reference_steps_per_s,
-        identical: run_summary.steps == ref_summary.steps
-            && run_summary.l_final.to_bits() == ref_summary.l_final.to_bits(),
-    })
+    let per_step = lbcs::integrate::rounds_per_step(lbcs::scenario::Integrator::Rk4) as f64;
+    Ok((
+        rounds as f64 / per_step / (slowest as f64 * 1e-9),
+        wall_s,
+        summary,
+    ))
 }
 
 #[derive(Debug, Clone, Serialize)]
