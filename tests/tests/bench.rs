@@ -133,6 +133,8 @@ fn quick_bench_writes_sane_results() {
             let ratio_pinned = number(&m["ratio_pinned"], "ratio_pinned");
             assert!((ratio_pinned - pinned / reference).abs() <= 1e-9 * ratio_pinned);
             number(&m["run_wall_s"], "run_wall_s");
+            number(&m["run_cores"], "run_cores");
+            number(&m["reference_cores"], "reference_cores");
             number(&m["reference_wall_s"], "reference_wall_s");
             // The distributed run and the reference end in the same state, bit for bit.
             assert_eq!(m["identical"], Value::Bool(true), "{m}");

@@ -622,10 +622,10 @@ fn markdown(
             p.speedup
         ));
     }
-    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s | run steps/s | run / reference | `run --pin` steps/s | `run --pin` / reference | run wall s | reference wall s | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
+    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s | run steps/s | run / reference | `run --pin` steps/s | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
     for m in model {
         s.push_str(&format!(
-            "| {} | {} | {:.1} | {:.1} | {:.2}× | {:.1} | {:.2}× | {:.2} | {:.2} | {} |\n",
+            "| {} | {} | {:.1} | {:.1} | {:.2}× | {:.1} | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
             m.individuals,
             m.steps,
             m.reference_steps_per_s,
@@ -635,6 +635,8 @@ fn markdown(
             m.ratio_pinned,
             m.run_wall_s,
             m.reference_wall_s,
+            m.run_cores,
+            m.reference_cores,
             if m.identical { "yes" } else { "NO" }
         ));
     }

@@ -34,6 +34,18 @@ fn finish(mut cmd: Command, what: &str) -> Result<(), Failure> {
     }
 }
 
+/// CPU seconds (user + system) of every finished child and their reaped descendants.
+fn children_cpu_s() -> f64 {
+    // SAFETY: getrusage fills the struct it is given; zeroed is a valid rusage.
+    let ru = unsafe {
+        let mut ru: libc::rusage = std::mem::zeroed();
+        libc::getrusage(libc::RUSAGE_CHILDREN, &mut ru);
+        ru
+    };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(ru.ru_utime) + s(ru.ru_stime)
+}
+
 fn read_summary(dir: &Path) -> Result<Summary, Failure> {
     let p = dir.join("summary.json");
     let text = std::fs::read_to_string(&p).map_err(|e| lbcs::error::io_failure("read", &p, e))?;
@@ -119,6 +131,10 @@ pub struct ModelSpeed {
     pub reference_wall_s: f64,
     pub ratio: f64,
     pub ratio_pinned: f64,
+    /// CPUs the process trees got on average (CPU time over wall time): a run can only be
+    /// faster than the reference when the machine gives it more than one.
+    pub reference_cores: f64,
+    pub run_cores: f64,
     /// The runs ended in the same state, bit for bit (`L_final` and the step count).
     pub identical: bool,
 }
@@ -171,12 +187,15 @@ pub fn model_speed(
         .arg(&file)
         .arg("--out")
         .arg(dir.join("reference"));
-    let t0 = Instant::now();
+    let (t0, cpu0) = (Instant::now(), children_cpu_s());
     finish(reference, &format!("the reference at N = {individuals}"))?;
     let reference_wall_s = t0.elapsed().as_secs_f64();
+    let reference_cores = (children_cpu_s() - cpu0) / reference_wall_s;
     let ref_summary = read_summary(&dir.join("reference"))?;
 
+    let (t0, cpu0) = (Instant::now(), children_cpu_s());
     let (run_steps_per_s, run_wall_s, run_summary) = timed_run(run_id, &file, &dir, false)?;
+    let run_cores = (children_cpu_s() - cpu0) / t0.elapsed().as_secs_f64();
     let (pinned_steps_per_s, _, pinned_summary) = timed_run(run_id, &file, &dir, true)?;
     let _ = std::fs::remove_dir_all(&dir);
     if ref_summary.wall_s <= 0.0 {
@@ -198,6 +217,8 @@ pub fn model_speed(
         reference_wall_s,
         ratio: run_steps_per_s / reference_steps_per_s,
         ratio_pinned: pinned_steps_per_s / reference_steps_per_s,
+        reference_cores,
+        run_cores,
         identical: same(&run_summary) && same(&pinned_summary),
     })
 }
