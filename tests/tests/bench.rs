@@ -123,7 +123,8 @@ fn quick_bench_writes_sane_results() {
             .iter()
             .map(|m| m["individuals"].as_u64().unwrap_or(0))
             .collect();
-        assert_eq!(ns, [16, 256, 2_048, 4_096, 8_192]);
+        // --quick leaves out N = 8,192 (the full bench has it).
+        assert_eq!(ns, [16, 256, 2_048, 4_096]);
         for m in model {
             let run = number(&m["run_steps_per_s"], "run_steps_per_s");
             let reference = number(&m["reference_steps_per_s"], "reference_steps_per_s");

@@ -278,10 +278,12 @@ impl Plan {
         if quick {
             Plan {
                 floor_trips: 2_000,
-                lockstep_t_end: 50.0,
+                lockstep_t_end: 25.0,
                 payload_sizes: vec![8, 512, 65_536],
                 payload_rounds: |n| (4_000_000 / n).clamp(100, 2_000),
-                model: vec![(16, 2_000), (256, 100), (2_048, 4), (4_096, 2), (8_192, 1)],
+                // 8,192 only in the full bench: its O(N²) start-up checks alone take seconds in a
+                // debug build, and CI runs this.
+                model: vec![(16, 400), (256, 20), (2_048, 2), (4_096, 1)],
                 paper_runs: 1,
             }
         } else {
