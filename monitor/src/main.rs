@@ -1,7 +1,9 @@
-//! lbcs-monitor: follows a distributed run from shared memory. It recomputes L, the
-//! collision-set minima and the velocities from the published positions (it does not trust
-//! the agents' numbers), writes the run directory's logs, reports violations, and tells the
-//! world how far it has logged so the agents never run more than a window ahead of it.
+//! lbcs-monitor: follows a distributed run from shared memory. It logs every step from what
+//! the agents publish about it — T, S and the collision-set minima of each swarm in the state
+//! headers, the velocities in the payload — in O(N) per step, the same bits as evaluating the
+//! model (it evaluates the O(N²) model itself only for a step no agent evaluates: the last),
+//! writes the run directory's logs, reports violations, and tells the world how far it has
+//! logged so the agents never run more than a window ahead of it.
 
 mod plot;
 mod watch;
@@ -205,6 +207,7 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64, resume: bool) 
     let mut abort_reason = String::new();
     let mut stop_reason = None;
     let mut terminated = false;
+    let mut notified = progress;
     loop {
         // Log every round that all swarms have published, in order.
         let before = progress;
@@ -310,9 +313,23 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64, resume: bool) 
             }
         }
         if progress != before {
-            log.flush()?;
-            let _ = progress_pub.send_copy(progress);
-            world.notify_world();
+            // The world moves the horizon from this progress, but waking it for every few
+            // rounds logged would put it (and its wake-ups) on the agents' critical path. It
+            // needs a wake when half a window more is logged, when the monitor has caught
+            // up with the horizon (agents wait there), or when a flag changed.
+            let half_window = u64::from(world.clock.window / 2).max(1);
+            if progress.flags != notified.flags
+                || progress.next_round >= notified.next_round + half_window
+                || progress.next_round > world.clock.horizon
+            {
+                // A published progress lets the agents run a window past it, so the logs
+                // must be in their files up to it first: a restarted monitor logs on from the
+                // states still in shared memory, which reach back only about a window.
+                log.flush()?;
+                let _ = progress_pub.send_copy(progress);
+                world.notify_world();
+                notified = progress;
+            }
         }
         let clock = world.poll()?;
         if Phase::from_u32(clock.phase) == Phase::Stop {

@@ -73,12 +73,26 @@ fn quick_bench_writes_sane_results() {
 
         latency(&j["floor"]["event"], "floor.event");
         latency(&j["floor"]["busy"], "floor.busy");
+        latency(&j["floor"]["event_pinned"], "floor.event_pinned");
+        latency(&j["floor"]["event_unpinned"], "floor.event_unpinned");
+        // The floor is the faster event-driven placement.
+        let med = |k: &str| j["floor"][k]["median_us"].as_f64().unwrap_or(f64::NAN);
+        assert_eq!(
+            med("event"),
+            med("event_pinned").min(med("event_unpinned")),
+            "floor"
+        );
         let lockstep = j["lockstep"].as_array().expect("lockstep");
         let ks: Vec<u64> = lockstep
             .iter()
             .map(|l| l["swarms"].as_u64().unwrap_or(0))
             .collect();
-        assert_eq!(ks, [2, 4]);
+        assert_eq!(ks, [2, 2, 4, 4]);
+        let pinned: Vec<bool> = lockstep
+            .iter()
+            .map(|l| l["pinned"].as_bool().expect("pinned"))
+            .collect();
+        assert_eq!(pinned, [false, true, false, true]);
         for l in lockstep {
             latency(&l["latency"], "lockstep");
             number(&l["rounds"], "lockstep.rounds");
@@ -109,13 +123,19 @@ fn quick_bench_writes_sane_results() {
             .iter()
             .map(|m| m["individuals"].as_u64().unwrap_or(0))
             .collect();
-        assert_eq!(ns, [16, 256, 2_048, 4_096, 8_192]);
+        // --quick leaves out N = 8,192 (the full bench has it).
+        assert_eq!(ns, [16, 256, 2_048, 4_096]);
         for m in model {
             let run = number(&m["run_steps_per_s"], "run_steps_per_s");
             let reference = number(&m["reference_steps_per_s"], "reference_steps_per_s");
             let ratio = number(&m["ratio"], "ratio");
             assert!((ratio - run / reference).abs() <= 1e-9 * ratio);
+            let pinned = number(&m["run_pinned_steps_per_s"], "run_pinned_steps_per_s");
+            let ratio_pinned = number(&m["ratio_pinned"], "ratio_pinned");
+            assert!((ratio_pinned - pinned / reference).abs() <= 1e-9 * ratio_pinned);
             number(&m["run_wall_s"], "run_wall_s");
+            number(&m["run_cores"], "run_cores");
+            number(&m["reference_cores"], "reference_cores");
             number(&m["reference_wall_s"], "reference_wall_s");
             // The distributed run and the reference end in the same state, bit for bit.
             assert_eq!(m["identical"], Value::Bool(true), "{m}");
@@ -137,7 +157,7 @@ fn quick_bench_writes_sane_results() {
         }
         let md = lbcs_tests::read(&out, "bench.md");
         assert!(
-            md.contains("| floor: iceoryx2 one-way, event-driven |"),
+            md.contains("| floor: iceoryx2 one-way, event-driven, unpinned |"),
             "{md}"
         );
         assert!(!md.contains("NaN"), "{md}");

@@ -34,6 +34,7 @@ const STOP_GRACE: Duration = Duration::from_secs(2);
 const TERM_GRACE: Duration = Duration::from_secs(1);
 /// The world's own wake-up period when nothing happens: child reaping and the progress bar.
 const IDLE_PERIOD: Duration = Duration::from_millis(100);
+const BAR_PERIOD: Duration = Duration::from_millis(100);
 
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -291,6 +292,20 @@ impl Domain {
             .send_copy(self.clock)
             .map_err(|e| Failure::runtime(format!("cannot publish the clock: {e:?}")))?;
         for n in &self.wake {
+            let _ = n.notify();
+        }
+        Ok(())
+    }
+
+    /// Publishes a moved horizon and wakes the agents, which may sleep on the old one; the
+    /// monitor never waits for the horizon, so it is left alone (waking it would put the world
+    /// on its path for nothing).
+    fn publish_horizon(&mut self, swarms: usize) -> Result<(), Failure> {
+        self.clock.seq += 1;
+        self.clock_pub
+            .send_copy(self.clock)
+            .map_err(|e| Failure::runtime(format!("cannot publish the clock: {e:?}")))?;
+        for n in &self.wake[..swarms] {
             let _ = n.notify();
         }
         Ok(())
@@ -861,6 +876,8 @@ fn supervise(
     let mut restarts_of: std::collections::HashMap<Role, u32> = Default::default();
     // Processes the world killed itself (stalled ones): their loss is expected.
     let mut killed_by_world: Vec<u32> = Vec::new();
+    let mut bar_drawn = Instant::now();
+    let mut reaped = Instant::now();
     let ending = loop {
         let wake = inbox.wait(&guard, plan.next_wait(IDLE_PERIOD))?;
         if wake == Wake::Terminate {
@@ -907,11 +924,15 @@ fn supervise(
             let horizon = (p.next_round + window - 1).min(final_round);
             if horizon > d.clock.horizon {
                 d.clock.horizon = horizon;
-                d.publish_clock()?;
+                d.publish_horizon(swarms)?;
             }
             if p.next_round != last_next {
                 last_next = p.next_round;
                 last_change = Instant::now();
+            }
+            // The bar is for eyes: redrawn a few times a second, not at every progress.
+            if bar_drawn.elapsed() >= BAR_PERIOD {
+                bar_drawn = Instant::now();
                 bar.set_position((p.t / t_end * 1000.0) as u64);
                 let rate = p.next_round as f64 / run_started.elapsed().as_secs_f64().max(1e-9);
                 bar.set_message(format!(
@@ -920,7 +941,13 @@ fn supervise(
                 ));
             }
         }
-        if let Some((role, label, pid, status)) = children.poll() {
+        // Children are reaped at the idle period's pace, not at every progress.
+        if (wake == Wake::Timeout || reaped.elapsed() >= IDLE_PERIOD)
+            && let Some((role, label, pid, status)) = {
+                reaped = Instant::now();
+                children.poll()
+            }
+        {
             let expected = killed_by_world.contains(&pid);
             events.push(json!({
                 "wall_ms": crate::run::wall_ms(), "kind": "process_lost", "process": label, "pid": pid, "step": step,

@@ -278,10 +278,12 @@ impl Plan {
         if quick {
             Plan {
                 floor_trips: 2_000,
-                lockstep_t_end: 50.0,
+                lockstep_t_end: 25.0,
                 payload_sizes: vec![8, 512, 65_536],
                 payload_rounds: |n| (4_000_000 / n).clamp(100, 2_000),
-                model: vec![(16, 2_000), (256, 100), (2_048, 4), (4_096, 2), (8_192, 1)],
+                // 8,192 only in the full bench: its O(N²) start-up checks alone take seconds in a
+                // debug build, and CI runs this.
+                model: vec![(16, 400), (256, 20), (2_048, 2), (4_096, 1)],
                 paper_runs: 1,
             }
         } else {
@@ -350,20 +352,45 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
 
     say("floor, event-driven");
     let id = domain("floor-event".into());
-    let floor_event = floor::measure(&id, false, plan.floor_trips)?;
+    let floor_free = floor::measure(&id, false, false, plan.floor_trips)?;
+    check(&id, &mut leftovers);
+    say("floor, event-driven, pinned");
+    let id = domain("floor-event-pinned".into());
+    let floor_pinned = floor::measure(&id, false, true, plan.floor_trips)?;
     check(&id, &mut leftovers);
     say("floor, busy-poll");
     let id = domain("floor-busy".into());
-    let floor_busy = floor::measure(&id, true, plan.floor_trips)?;
+    let floor_busy = floor::measure(&id, true, true, plan.floor_trips)?;
     check(&id, &mut leftovers);
+    // The floor is the faster of the two event-driven placements: the stricter reference.
+    let floor_event = if floor_pinned.median_us < floor_free.median_us {
+        floor_pinned
+    } else {
+        floor_free
+    };
 
     let mut lockstep = Vec::new();
     for k in [2, 4] {
-        say(&format!("lockstep K = {k}"));
-        let id = domain(format!("lockstep-k{k}"));
-        lockstep.push(runs::lockstep(&id, k, plan.lockstep_t_end, scratch)?);
-        check(&id, &mut leftovers);
+        for pinned in [false, true] {
+            let tag = if pinned { "-pinned" } else { "" };
+            say(&format!("lockstep K = {k}{tag}"));
+            let id = domain(format!("lockstep-k{k}{tag}"));
+            lockstep.push(runs::lockstep(
+                &id,
+                k,
+                pinned,
+                plan.lockstep_t_end,
+                scratch,
+            )?);
+            check(&id, &mut leftovers);
+        }
     }
+    let pinned = |k: usize| {
+        lockstep
+            .iter()
+            .find(|l| l.swarms == k && l.pinned)
+            .map_or(f64::NAN, |l| l.latency.median_us)
+    };
 
     let mut points = Vec::new();
     for &n in &plan.payload_sizes {
@@ -405,14 +432,14 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
     let at = |n: usize| points.iter().find(|p| p.individuals_per_swarm == n);
     let mut targets = vec![
         Target::new(
-            "lockstep K=2 median / floor event-driven one-way median",
-            lockstep[0].latency.median_us / floor,
+            "lockstep K=2 (run --pin) median / floor event-driven one-way median",
+            pinned(2) / floor,
             1.5,
             true,
         ),
         Target::new(
-            "lockstep K=4 median / floor event-driven one-way median",
-            lockstep[1].latency.median_us / floor,
+            "lockstep K=4 (run --pin) median / floor event-driven one-way median",
+            pinned(4) / floor,
             3.0,
             true,
         ),
@@ -435,8 +462,8 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
     }
     if let Some(m) = model.iter().find(|m| m.individuals == 4_096) {
         targets.push(Target::new(
-            "model N=2x2,048: run / reference steps/s",
-            m.ratio,
+            "model N=2x2,048: run --pin / reference steps/s",
+            m.ratio_pinned,
             1.8,
             false,
         ));
@@ -456,7 +483,13 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         "machine": machine(),
         "unix_time": SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
         "bench_wall_s": started.elapsed().as_secs_f64(),
-        "floor": { "event": floor_event, "busy": floor_busy, "trips": plan.floor_trips },
+        "floor": {
+            "event": floor_event,
+            "event_unpinned": floor_free,
+            "event_pinned": floor_pinned,
+            "busy": floor_busy,
+            "trips": plan.floor_trips,
+        },
         "lockstep": lockstep,
         "payload": points,
         "model": model,
@@ -466,15 +499,19 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         "leftovers": leftovers,
     });
     lbcs::rundir::write_json(&out.join("bench.json"), &report)?;
+    let floors = [
+        (
+            "floor: iceoryx2 one-way, event-driven, unpinned",
+            &floor_free,
+        ),
+        (
+            "floor: iceoryx2 one-way, event-driven, pinned to CPUs 0 and 1",
+            &floor_pinned,
+        ),
+        ("floor: iceoryx2 one-way, busy-poll, pinned", &floor_busy),
+    ];
     let md = markdown(
-        &report,
-        &floor_event,
-        &floor_busy,
-        &lockstep,
-        &points,
-        &model,
-        &paper,
-        &targets,
+        &report, floor, &floors, &lockstep, &points, &model, &paper, &targets,
     );
     let md_path = out.join("bench.md");
     std::fs::write(&md_path, &md).map_err(|e| lbcs::error::io_failure("write", &md_path, e))?;
@@ -527,8 +564,8 @@ fn lat_row(name: &str, l: &Latency, floor: f64) -> String {
 #[allow(clippy::too_many_arguments)]
 fn markdown(
     report: &serde_json::Value,
-    floor_event: &Latency,
-    floor_busy: &Latency,
+    floor: f64,
+    floors: &[(&str, &Latency)],
     lockstep: &[runs::Lockstep],
     points: &[PayloadPoint],
     model: &[runs::ModelSpeed],
@@ -549,27 +586,20 @@ fn markdown(
         m["kernel"].as_str().unwrap_or("?"),
         env!("CARGO_PKG_VERSION"),
     );
-    let floor = floor_event.median_us;
-    s.push_str(
-        "### Latency (µs; the last column is the median against the event-driven floor)\n\n",
-    );
+    s.push_str(&format!(
+        "### Latency (µs; the last column is the median against the floor, the faster event-driven one: {floor:.2} µs)\n\n"
+    ));
     s.push_str(
         "| measurement | median | p99 | p99.9 | max | / floor |\n|---|---:|---:|---:|---:|---:|\n",
     );
-    s.push_str(&lat_row(
-        "floor: iceoryx2 one-way, event-driven",
-        floor_event,
-        floor,
-    ));
-    s.push_str(&lat_row(
-        "floor: iceoryx2 one-way, busy-poll",
-        floor_busy,
-        floor,
-    ));
+    for (name, l) in floors {
+        s.push_str(&lat_row(name, l, floor));
+    }
     for l in lockstep {
+        let placement = if l.pinned { "`run --pin`" } else { "unpinned" };
         s.push_str(&lat_row(
             &format!(
-                "lbcs lockstep round, K = {}, null controller, window {}",
+                "lbcs lockstep round, K = {}, null controller, window {}, {placement}",
                 l.swarms, l.window
             ),
             &l.latency,
@@ -594,17 +624,21 @@ fn markdown(
             p.speedup
         ));
     }
-    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | run steps/s | reference steps/s | run / reference | run wall s | reference wall s | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---|\n");
+    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s | run steps/s | run / reference | `run --pin` steps/s | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
     for m in model {
         s.push_str(&format!(
-            "| {} | {} | {:.1} | {:.1} | {:.2}× | {:.2} | {:.2} | {} |\n",
+            "| {} | {} | {:.1} | {:.1} | {:.2}× | {:.1} | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
             m.individuals,
             m.steps,
-            m.run_steps_per_s,
             m.reference_steps_per_s,
+            m.run_steps_per_s,
             m.ratio,
+            m.run_pinned_steps_per_s,
+            m.ratio_pinned,
             m.run_wall_s,
             m.reference_wall_s,
+            m.run_cores,
+            m.reference_cores,
             if m.identical { "yes" } else { "NO" }
         ));
     }
