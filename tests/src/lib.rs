@@ -298,8 +298,13 @@ impl Isolated {
             let l = lines.next().expect("a command line").expect("utf8");
             commands.push(l.split_whitespace().map(str::to_string).collect::<Vec<_>>());
         }
-        // Keep draining stderr so the world never blocks on a full pipe.
-        std::thread::spawn(move || for _ in lines {});
+        // Keep draining stderr so the world never blocks on a full pipe; shown if the test
+        // fails.
+        std::thread::spawn(move || {
+            for l in lines.map_while(Result::ok) {
+                eprintln!("lbcs-world: {l}");
+            }
+        });
         NoSpawnWorld { pid, commands }
     }
 }

@@ -26,38 +26,15 @@
 //! The run's prefix is `lbcs_<FNV-1a 64 of the run id, 16 hex digits>_`; `watch.py --prefix`
 //! computes it without needing the iceoryx2 Python package.
 
-use std::io::{BufRead, BufReader};
-use std::process::Stdio;
 use std::time::Duration;
 
-use lbcs_tests::{Isolated, isolated, tools, world};
+use lbcs_tests::{Isolated, isolated, tools};
 use serde_json::Value;
 
 /// Starts `lbcs-world run --no-spawn`; it stays in the Joining phase until stopped.
 fn live_world(iso: &Isolated) -> u32 {
-    let out = iso.scratch.join("run");
-    let mut cmd = world(&[
-        "run",
-        "--no-spawn",
-        "--out",
-        out.to_str().unwrap(),
-        "--run-id",
-        &iso.run_id,
-    ]);
-    cmd.stdout(Stdio::null()).stderr(Stdio::piped());
-    let mut child = cmd.spawn().expect("spawn world");
-    let pid = child.id();
-    let mut lines = BufReader::new(child.stderr.take().expect("stderr")).lines();
-    iso.adopt(child);
-    // The first line comes after the domain and its services exist.
-    let first = lines.next().expect("world prints").expect("utf8");
-    assert!(first.contains("waiting for its processes"), "{first}");
-    std::thread::spawn(move || {
-        for l in lines.map_while(Result::ok) {
-            eprintln!("world: {l}");
-        }
-    });
-    pid
+    iso.no_spawn_world(&iso.scratch.join("run"), 2, &[], &[])
+        .pid
 }
 
 /// Runs `iox2 ARGS -f JSON` in `dir` and parses its output.

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::Duration;
 
-use lbcs_tests::{Isolated, isolated, read, scenario_file, summary, tools, world};
+use lbcs_tests::{isolated, read, scenario_file, summary, tools};
 
 /// Generous limits that only guard against a deadlock; nothing here measures time.
 const RUN_LIMIT: Duration = Duration::from_secs(600);
@@ -44,40 +44,6 @@ fn paper_every_step() -> String {
         "paper.toml has one `trajectory_every` key in [monitor]"
     );
     lines.join("\n") + "\n"
-}
-
-/// Starts `lbcs-world run SCENARIO --no-spawn` and returns its pid and the command lines of
-/// the monitor and the agents it printed (as in tests/distributed.rs).
-fn no_spawn_world(iso: &Isolated, scenario: &Path, out: &Path) -> (u32, Vec<Vec<String>>) {
-    let mut cmd = world(&[
-        "run",
-        scenario.to_str().unwrap(),
-        "--no-spawn",
-        "--out",
-        out.to_str().unwrap(),
-        "--run-id",
-        &iso.run_id,
-    ]);
-    cmd.stdout(Stdio::null()).stderr(Stdio::piped());
-    let mut child = cmd.spawn().expect("spawn world");
-    let pid = child.id();
-    let mut lines = BufReader::new(child.stderr.take().expect("stderr")).lines();
-    iso.adopt(child);
-    let first = lines.next().expect("world prints").expect("utf8");
-    assert!(first.contains("waiting for its processes"), "{first}");
-    let commands: Vec<Vec<String>> = (0..3)
-        .map(|_| {
-            let l = lines.next().expect("a command line").expect("utf8");
-            l.split_whitespace().map(str::to_string).collect()
-        })
-        .collect();
-    // Keep draining stderr so the world never blocks on a full pipe; shown if the test fails.
-    std::thread::spawn(move || {
-        for l in lines.map_while(Result::ok) {
-            eprintln!("lbcs-world: {l}");
-        }
-    });
-    (pid, commands)
 }
 
 /// Passes a child's stderr on to the test's output (shown when the test fails).
@@ -152,7 +118,8 @@ fn watch_py_reads_the_positions_the_monitor_logs() {
             .file("paper-every-step.toml", &paper_every_step());
         let out = iso.scratch.join("run");
         let csv = iso.scratch.join("watch.csv");
-        let (world_pid, commands) = no_spawn_world(iso, &scenario, &out);
+        let world_run = iso.no_spawn_world(&out, 2, &[scenario.to_str().unwrap()], &[]);
+        let (world_pid, commands) = (world_run.pid, world_run.commands);
 
         // The watcher first, so that it is subscribed before the first state is published.
         let mut watcher = Command::new(&python)
