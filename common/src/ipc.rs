@@ -393,6 +393,17 @@ impl Inbox {
             .map_err(|e| Failure::runtime(format!("cannot attach listener: {e:?}")))
     }
 
+    /// Attaches another file descriptor to the WaitSet: its readiness ends a wait (as
+    /// [`Wake::Timeout`]; the owner looks at it then). Keep the guard while you wait.
+    pub fn attach_fd<'a>(
+        &'a self,
+        fd: &'a WatchedFd,
+    ) -> Result<WaitSetGuard<'a, 'a, Svc>, Failure> {
+        self.waitset
+            .attach_notification(fd)
+            .map_err(|e| Failure::runtime(format!("cannot attach a file descriptor: {e:?}")))
+    }
+
     /// Waits up to `timeout` for a notification and drains every pending one.
     pub fn wait(
         &self,
@@ -434,6 +445,30 @@ impl Inbox {
         Ok(any)
     }
 }
+
+/// A file descriptor of this process that an [`Inbox`] can watch (see [`Inbox::attach_fd`]).
+#[derive(Debug)]
+pub struct WatchedFd(iceoryx2_bb_posix::file_descriptor::FileDescriptor);
+
+impl WatchedFd {
+    /// Takes ownership of `fd` (closed on drop); None if it is not an open descriptor.
+    pub fn new(fd: i32) -> Option<Self> {
+        iceoryx2_bb_posix::file_descriptor::FileDescriptor::new(fd).map(WatchedFd)
+    }
+
+    pub fn raw(&self) -> i32 {
+        // SAFETY: the descriptor stays owned by self; callers only read from it.
+        unsafe { self.0.native_handle() }
+    }
+}
+
+impl iceoryx2_bb_posix::file_descriptor::FileDescriptorBased for WatchedFd {
+    fn file_descriptor(&self) -> &iceoryx2_bb_posix::file_descriptor::FileDescriptor {
+        &self.0
+    }
+}
+
+impl iceoryx2_bb_posix::file_descriptor_set::SynchronousMultiplexing for WatchedFd {}
 
 /// A notifier for another process's inbox.
 pub fn notifier(

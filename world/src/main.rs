@@ -2,6 +2,7 @@
 //! the reference in one process, and (with `run`) spawns and supervises a distributed run.
 
 mod bench;
+mod child_exits;
 mod faults;
 mod reference;
 mod report;

@@ -805,6 +805,8 @@ fn supervise(
     let final_round = d.clock.final_round;
     let per = integrate::rounds_per_step(r.scenario.time.integrator);
     let guard = inbox.attach()?;
+    let exits = crate::child_exits::watch()?;
+    let _exits_guard = inbox.attach_fd(&exits)?;
     let interrupted = || Ending {
         reason: StopReason::Interrupted,
         message: "interrupted: stopping the run".into(),
@@ -941,8 +943,10 @@ fn supervise(
                 ));
             }
         }
-        // Children are reaped at the idle period's pace, not at every progress.
-        if (wake == Wake::Timeout || reaped.elapsed() >= IDLE_PERIOD)
+        // Children are reaped when one exits (SIGCHLD wakes the world) and at the idle
+        // period's pace, not at every progress.
+        let child_exited = crate::child_exits::drain(&exits);
+        if (child_exited || wake == Wake::Timeout || reaped.elapsed() >= IDLE_PERIOD)
             && let Some((role, label, pid, status)) = {
                 reaped = Instant::now();
                 children.poll()
