@@ -208,20 +208,39 @@ impl Isolated {
             let _ = c.kill();
             let _ = c.wait();
         }
-        for p in self.prefixes().iter().flat_map(|p| shm_entries(p)) {
-            let _ = std::fs::remove_file(&p);
+        let entries: Vec<PathBuf> = self
+            .prefixes()
+            .iter()
+            .flat_map(|p| shm_entries(p))
+            .collect();
+        remove_shm_entries(&entries);
+    }
+}
+
+/// Removes what [`Isolated::leftovers`] found, and the node directories that leaves empty.
+pub fn remove_shm_entries(entries: &[PathBuf]) {
+    for p in entries {
+        let _ = std::fs::remove_file(p);
+        // A node's files live in a directory of their own, named by the node id.
+        if let Some(dir) = p.parent().filter(|d| d.parent() == Some(Path::new(NODES))) {
+            let _ = std::fs::remove_dir(dir);
         }
     }
 }
 
+/// Where iceoryx2 keeps one directory per node (named by its id, not by the prefix).
+const NODES: &str = "/tmp/iceoryx2/nodes";
+
 fn shm_entries(prefix: &str) -> Vec<PathBuf> {
+    let mut dirs: Vec<PathBuf> = ["/dev/shm", NODES, "/tmp/iceoryx2/services", "/tmp/iceoryx2"]
+        .iter()
+        .map(PathBuf::from)
+        .collect();
+    if let Ok(rd) = std::fs::read_dir(NODES) {
+        dirs.extend(rd.flatten().map(|e| e.path()).filter(|p| p.is_dir()));
+    }
     let mut out = Vec::new();
-    for dir in [
-        "/dev/shm",
-        "/tmp/iceoryx2/nodes",
-        "/tmp/iceoryx2/services",
-        "/tmp/iceoryx2",
-    ] {
+    for dir in dirs {
         if let Ok(rd) = std::fs::read_dir(dir) {
             for e in rd.flatten() {
                 // Files and event sockets alike.

@@ -138,9 +138,13 @@ fn a_killed_world_is_not_listed() {
             .flatten()
             .collect();
         assert!(left.is_empty(), "stale entry removed: {left:?}");
-        // The dead world's domain: what the next world in this place would clean up.
-        for p in iso.leftovers() {
-            let _ = std::fs::remove_file(p);
-        }
+        // The dead world's domain, its node directory included: what the next world in
+        // this place would clean up.
+        let left = iso.leftovers();
+        assert!(
+            left.iter().any(|p| p.starts_with("/tmp/iceoryx2/nodes")),
+            "the killed world's node files are found: {left:?}"
+        );
+        lbcs_tests::remove_shm_entries(&left);
     });
 }
