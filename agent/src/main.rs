@@ -317,14 +317,7 @@ fn run(cli: &Cli) -> CommandResult {
         // A kill during a send can leave the last state delivered to some subscribers only:
         // publish it again (a subscriber that has it skips the copy as an older label).
         if let Some((header, payload)) = samples.iter().max_by_key(|(h, _)| h.round) {
-            let sample = publisher
-                .loan_slice_uninit(payload.len())
-                .map_err(|e| Failure::runtime(format!("cannot loan a state sample: {e:?}")))?;
-            let mut sample = sample.write_from_slice(payload);
-            *sample.user_header_mut() = *header;
-            sample
-                .send()
-                .map_err(|e| Failure::runtime(format!("cannot republish state {round}: {e:?}")))?;
+            ipc::send_copy(&publisher, header, payload, &format!("state {round} again"))?;
         }
         wake_peers(&peers);
         let _ = monitor.notify();

@@ -482,6 +482,40 @@ pub fn notifier(
 
 pub type StateSubscriber = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>;
 
+/// Publishes a copy of a sample taken from shared memory earlier (history handed over to a
+/// successor, a state published again); `what` names it in errors.
+pub fn send_copy<H: std::fmt::Debug + ZeroCopySend + Copy + Default>(
+    publisher: &iceoryx2::port::publisher::Publisher<Svc, [Individual], H>,
+    header: &H,
+    payload: &[Individual],
+    what: &str,
+) -> Result<(), Failure> {
+    let sample = publisher
+        .loan_slice_uninit(payload.len())
+        .map_err(|e| Failure::runtime(format!("cannot loan a sample for {what}: {e:?}")))?;
+    let mut sample = sample.write_from_slice(payload);
+    *sample.user_header_mut() = *header;
+    sample
+        .send()
+        .map_err(|e| Failure::runtime(format!("cannot publish {what}: {e:?}")))?;
+    Ok(())
+}
+
+/// Moves what `sub` holds into `ring`, which keeps the latest `capacity` samples (header and
+/// a copy of the payload).
+pub fn drain_into<H: std::fmt::Debug + ZeroCopySend + Copy>(
+    sub: &iceoryx2::port::subscriber::Subscriber<Svc, [Individual], H>,
+    ring: &mut std::collections::VecDeque<(H, Vec<Individual>)>,
+    capacity: usize,
+) {
+    while let Ok(Some(s)) = sub.receive() {
+        if ring.len() == capacity {
+            ring.pop_front();
+        }
+        ring.push_back((*s.user_header(), s.payload().to_vec()));
+    }
+}
+
 /// Reads swarm k's samples up to the one labelled `label`, copying its positions into `into`
 /// when given. Older samples (history) are skipped; later ones stay queued in shared memory for
 /// the next call. Returns None while the sample has not arrived, else its header; a later label first means a

@@ -259,27 +259,18 @@ impl TrialLink {
     }
 
     fn stash(&mut self) {
-        while let Ok(Some(s)) = self.sub.receive() {
-            if self.recent.len() == ipc::TRIAL_HISTORY {
-                self.recent.pop_front();
-            }
-            self.recent
-                .push_back((*s.user_header(), s.payload().to_vec()));
-        }
+        ipc::drain_into(&self.sub, &mut self.recent, ipc::TRIAL_HISTORY);
     }
 
     fn hand_over(&mut self, k: usize) -> Result<(), Failure> {
         self.stash();
         for (header, payload) in &self.recent {
-            let sample = self
-                .recovery_pub
-                .loan_slice_uninit(payload.len())
-                .map_err(|e| Failure::runtime(format!("cannot loan a recovery sample: {e:?}")))?;
-            let mut sample = sample.write_from_slice(payload);
-            *sample.user_header_mut() = *header;
-            sample.send().map_err(|e| {
-                Failure::runtime(format!("cannot hand over the trials of swarm {k}: {e:?}"))
-            })?;
+            ipc::send_copy(
+                &self.recovery_pub,
+                header,
+                payload,
+                &format!("the trials of swarm {k}"),
+            )?;
         }
         Ok(())
     }
@@ -329,13 +320,7 @@ impl Domain {
         if let Some(trials) = self.trials.get_mut(k) {
             trials.stash();
         }
-        while let Ok(Some(s)) = self.state_subs[k].receive() {
-            let ring = &mut self.recent[k];
-            if ring.len() == self.history {
-                ring.pop_front();
-            }
-            ring.push_back((*s.user_header(), s.payload().to_vec()));
-        }
+        ipc::drain_into(&self.state_subs[k], &mut self.recent[k], self.history);
     }
 
     /// Latest round each agent has published.
@@ -356,14 +341,12 @@ impl Domain {
             trials.hand_over(k)?;
         }
         for (header, payload) in &self.recent[k] {
-            let sample = self.recovery_pubs[k]
-                .loan_slice_uninit(payload.len())
-                .map_err(|e| Failure::runtime(format!("cannot loan a recovery sample: {e:?}")))?;
-            let mut sample = sample.write_from_slice(payload);
-            *sample.user_header_mut() = *header;
-            sample
-                .send()
-                .map_err(|e| Failure::runtime(format!("cannot hand over swarm {k}: {e:?}")))?;
+            ipc::send_copy(
+                &self.recovery_pubs[k],
+                header,
+                payload,
+                &format!("the hand-over of swarm {k}"),
+            )?;
         }
         Ok(())
     }
