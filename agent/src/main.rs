@@ -11,7 +11,7 @@ use iceoryx2::prelude::*;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, TrialEnd};
 use lbcs::ipc::{self, StateQos, Svc};
-use lbcs::join::{self, LIVENESS_PERIOD};
+use lbcs::join;
 use lbcs::model::{SwarmEval, SwarmPositions};
 use lbcs::scenario::{FaultAction, Integrator};
 use lbcs::wire::{Individual, LAYOUT_HASH, Phase, StateHeader, TrialHeader};
@@ -29,6 +29,10 @@ struct Cli {
     /// Swarm to serve: its name or its index in the scenario.
     #[arg(long)]
     swarm: String,
+    /// This host's iceoryx2 domain in a run spread over several hosts (see `lbcs-world link`);
+    /// every process of such a run names the domain of its host.
+    #[arg(long)]
+    domain: Option<String>,
     /// How long to wait for the run's world to answer, in milliseconds.
     #[arg(long, default_value_t = 10_000)]
     join_timeout_ms: u64,
@@ -92,7 +96,11 @@ fn main() {
 fn run(cli: &Cli) -> CommandResult {
     lbcs::cli::private_files();
     ipc::validate_run_id(&cli.run)?;
-    let cfg = ipc::config_for(&cli.run)?;
+    if let Some(d) = &cli.domain {
+        ipc::validate_domain(d)?;
+        ipc::set_spread_over_hosts();
+    }
+    let cfg = ipc::config_for(&cli.run, cli.domain.as_deref())?;
     let node = ipc::node(&cfg, &format!("lbcs-agent:{}", cli.swarm))?;
     let (mut world, r) = join::join(
         &node,
@@ -204,6 +212,11 @@ fn run(cli: &Cli) -> CommandResult {
         None
     };
     world.notify_world();
+    let spread = ipc::spread_over_hosts();
+    let mut announced = std::time::Instant::now();
+    if spread {
+        world.announce(k);
+    }
     tracing::info!("agent `{name}` ({n} individuals) joined run {}", cli.run);
 
     // Wait for the world's go: every process of the run is connected.
@@ -214,7 +227,11 @@ fn run(cli: &Cli) -> CommandResult {
             Phase::Stop => return Ok(exit::OK),
             Phase::Joining => {}
         }
-        world.check_wake(inbox.wait(&guard, LIVENESS_PERIOD)?)?;
+        world.wait(&inbox, &guard)?;
+        if spread && announced.elapsed() >= join::ANNOUNCE_PERIOD {
+            world.announce(k);
+            announced = std::time::Instant::now();
+        }
     }
 
     let final_round = world.clock.final_round;
@@ -372,10 +389,9 @@ fn run(cli: &Cli) -> CommandResult {
                 let _ = monitor.notify();
                 horizon_notified = round;
             }
-            let wake = inbox.wait(&guard, LIVENESS_PERIOD)?;
+            world.wait(&inbox, &guard)?;
             // A restarted peer or monitor gets this agent's history once it connects.
             let _ = publisher.update_connections();
-            world.check_wake(wake)?;
         }
 
         let eval = if integration.evaluates(round) && cli.null_controller {

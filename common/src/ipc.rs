@@ -32,21 +32,70 @@ pub fn agent_node(k: usize) -> String {
 }
 
 /// iceoryx2 prefix of a run: everything the run creates in /dev/shm and under iceoryx2's root
-/// path starts with it.
-pub fn prefix_for(run_id: &str) -> String {
-    format!("lbcs_{:016x}_", fnv1a(run_id.as_bytes()))
+/// path starts with it. A run spread over hosts has one domain per host, each named (see
+/// [`spread_over_hosts`]); the name joins the prefix so that two domains of one run can share
+/// a machine (the tests do).
+pub fn prefix_for(run_id: &str, domain: Option<&str>) -> String {
+    let hash = fnv1a(run_id.as_bytes());
+    match domain {
+        None => format!("lbcs_{hash:016x}_"),
+        Some(d) => format!("lbcs_{hash:016x}_{d}_"),
+    }
 }
 
-/// The iceoryx2 configuration of a run: the defaults with the run's prefix.
-pub fn config_for(run_id: &str) -> Result<Config, Failure> {
+/// The iceoryx2 configuration of a run's domain: the defaults with the domain's prefix.
+pub fn config_for(run_id: &str, domain: Option<&str>) -> Result<Config, Failure> {
     let mut cfg = Config::default();
-    cfg.global.prefix = FileName::new(prefix_for(run_id).as_bytes()).map_err(|e| {
+    cfg.global.prefix = FileName::new(prefix_for(run_id, domain).as_bytes()).map_err(|e| {
         Failure::bad_input(format!(
             "error: run id `{run_id}` gives no valid iceoryx2 prefix: {e:?}"
         ))
     })?;
     Ok(cfg)
 }
+
+/// Checks a domain name given with `--domain`.
+pub fn validate_domain(domain: &str) -> Result<(), Failure> {
+    let ok = !domain.is_empty()
+        && domain.len() <= 16
+        && domain
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit());
+    if ok {
+        Ok(())
+    } else {
+        Err(Failure::bad_input(format!(
+            "error: flag `--domain`: `{domain}` is not a domain name\n  fix: use 1 to 16 characters from a-z 0-9, one name per host (for example `a`, `b`)"
+        )))
+    }
+}
+
+static SPREAD: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Marks this process as part of a run spread over several iceoryx2 domains (one per host)
+/// that `lbcs-world link` joins. Every process of such a run must say so before it opens a
+/// service (`--domain`): the tunnel needs a publisher slot of its own on every service, no
+/// node crosses a tunnel (liveness goes by deadlines), and no history crosses either
+/// (joining goes by announcements).
+pub fn set_spread_over_hosts() {
+    SPREAD.store(true, std::sync::atomic::Ordering::Relaxed);
+}
+
+pub fn spread_over_hosts() -> bool {
+    SPREAD.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Publishers a pub-sub service admits: its one process, and in a run spread over hosts the
+/// link's relay as well (it publishes what arrives from the other hosts, and opens its
+/// publisher in every domain, also where the real publisher lives).
+fn publisher_slots() -> usize {
+    if spread_over_hosts() { 2 } else { 1 }
+}
+
+/// Custom event id with which agent k tells the world's inbox that it has all its ports
+/// ([`JOINED_EVENT`] + k): in a run spread over hosts the world cannot count a remote
+/// agent's ports, which live in another domain.
+pub const JOINED_EVENT: usize = 128;
 
 /// Checks a run id given on the command line.
 pub fn validate_run_id(run_id: &str) -> Result<(), Failure> {
@@ -139,7 +188,13 @@ fn service_name(name: &str) -> Result<ServiceName, Failure> {
 }
 
 fn open_err(name: &str, e: impl std::fmt::Debug) -> Failure {
-    Failure::runtime(format!("cannot open service `{name}`: {e:?}"))
+    let what = format!("{e:?}");
+    let hint = if spread_over_hosts() && what.contains("DoesNotSupportRequested") {
+        "\n  fix: this host's `lbcs-world link` made the run's services for other settings: give it the world's scenario file and its --window/--integrator flags, and start it again"
+    } else {
+        ""
+    };
+    Failure::runtime(format!("cannot open service `{name}`: {what}{hint}"))
 }
 
 /// `lbcs/swarm/<k>/state`: `[Individual]` with a [`StateHeader`]; one publisher (the agent).
@@ -189,7 +244,7 @@ fn trial_builder(node: &Node<Svc>, name: &str, qos: StateQos) -> Result<TrialSer
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<[Individual]>()
         .user_header::<TrialHeader>()
-        .max_publishers(1)
+        .max_publishers(publisher_slots())
         .max_subscribers(qos.max_subscribers())
         .max_nodes(qos.max_subscribers() + 4)
         .history_size(TRIAL_HISTORY)
@@ -224,7 +279,7 @@ fn state_builder(
         .service_builder(&service_name(name)?)
         .publish_subscribe::<[Individual]>()
         .user_header::<StateHeader>()
-        .max_publishers(1)
+        .max_publishers(publisher_slots())
         .max_subscribers(qos.max_subscribers())
         .max_nodes(qos.max_subscribers() + 4)
         .history_size(qos.history())
@@ -239,7 +294,7 @@ fn single_value_service<T: std::fmt::Debug + ZeroCopySend>(
 ) -> Result<publish_subscribe::PortFactory<Svc, T, ()>, Failure> {
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<T>()
-        .max_publishers(1)
+        .max_publishers(publisher_slots())
         .max_subscribers(64)
         .max_nodes(72)
         .history_size(1)
@@ -260,12 +315,17 @@ pub fn progress_service(node: &Node<Svc>) -> Result<ProgressService, Failure> {
     single_value_service(node, names::PROGRESS)
 }
 
-/// `lbcs/scenario`: the resolved scenario as TOML text, published once by the world, which
-/// creates the service.
+/// `lbcs/scenario`: the resolved scenario as TOML text, published by the world, which
+/// creates the service (in a run spread over hosts `lbcs-world link` may have made it first).
 pub fn create_scenario_service(node: &Node<Svc>) -> Result<ScenarioService, Failure> {
-    scenario_builder(node)?
-        .create()
-        .map_err(|e| open_err(names::SCENARIO, e))
+    let builder = scenario_builder(node)?;
+    if spread_over_hosts() {
+        builder
+            .open_or_create()
+            .map_err(|e| open_err(names::SCENARIO, e))
+    } else {
+        builder.create().map_err(|e| open_err(names::SCENARIO, e))
+    }
 }
 
 /// Opens the scenario service of a running world; fails while there is none.
@@ -281,7 +341,7 @@ fn scenario_builder(
     Ok(node
         .service_builder(&service_name(names::SCENARIO)?)
         .publish_subscribe::<[u8]>()
-        .max_publishers(1)
+        .max_publishers(publisher_slots())
         .max_subscribers(64)
         .max_nodes(72)
         .history_size(1)
@@ -289,12 +349,19 @@ fn scenario_builder(
         .enable_safe_overflow(true))
 }
 
+/// Listeners an inbox admits: its process and a successor not yet cleaned up after it; in
+/// a run spread over hosts also the link's relay and its wake-up (a notification is the
+/// link's cue to carry the samples that go with it to the other hosts at once).
+fn listener_slots() -> usize {
+    if spread_over_hosts() { 4 } else { 2 }
+}
+
 /// An inbox: many notifiers, one listener (the process it wakes).
 pub fn event_service(node: &Node<Svc>, name: &str) -> Result<EventService, Failure> {
     node.service_builder(&service_name(name)?)
         .event()
         .max_notifiers(64)
-        .max_listeners(2)
+        .max_listeners(listener_slots())
         .max_nodes(72)
         .open_or_create()
         .map_err(|e| open_err(name, e))
@@ -366,6 +433,8 @@ pub enum Wake {
 pub struct Inbox {
     listener: iceoryx2::port::listener::Listener<Svc>,
     waitset: WaitSet<Svc>,
+    /// Agents that announced themselves ([`JOINED_EVENT`] + k) since the last look.
+    announced: std::cell::RefCell<Vec<usize>>,
 }
 
 impl std::fmt::Debug for Inbox {
@@ -383,7 +452,11 @@ impl Inbox {
         let waitset = WaitSetBuilder::new()
             .create::<Svc>()
             .map_err(|e| Failure::runtime(format!("cannot create waitset: {e:?}")))?;
-        Ok(Inbox { listener, waitset })
+        Ok(Inbox {
+            listener,
+            waitset,
+            announced: Default::default(),
+        })
     }
 
     /// Attaches the listener to the WaitSet; keep the guard for as long as you wait.
@@ -436,11 +509,25 @@ impl Inbox {
         })
     }
 
+    /// The swarms whose agents announced themselves since the last call (see
+    /// [`JOINED_EVENT`]).
+    pub fn take_announced(&self) -> Vec<usize> {
+        std::mem::take(&mut *self.announced.borrow_mut())
+    }
+
     /// Consumes pending notifications; true if there were any.
     fn drain(&self) -> Result<bool, Failure> {
         let mut any = false;
+        let mut announced = self.announced.borrow_mut();
         self.listener
-            .try_wait(|_| any = true)
+            .try_wait(|id| {
+                any = true;
+                if let Some(k) = id.id.as_value().checked_sub(JOINED_EVENT)
+                    && !announced.contains(&k)
+                {
+                    announced.push(k);
+                }
+            })
             .map_err(|e| Failure::runtime(format!("listener failed: {e:?}")))?;
         Ok(any)
     }

@@ -14,6 +14,21 @@ use crate::wire::{Clock, LAYOUT_HASH, Phase};
 /// How often a waiting process looks whether the world is still alive.
 pub const LIVENESS_PERIOD: Duration = Duration::from_millis(250);
 
+/// In a run spread over hosts, a notification relayed by the link can arrive before the
+/// sample it announces (they travel on separate channels). A process that a notification
+/// woke for nothing looks again this soon, then at doubling intervals up to
+/// [`LIVENESS_PERIOD`].
+pub const RECHECK_PERIOD: Duration = Duration::from_millis(2);
+
+/// In a run spread over hosts, the world sends its clock at least this often, and a process
+/// that has not seen it for the scenario's `stall_timeout_ms` takes the world for gone: no
+/// node crosses a tunnel, so deadlines stand in for iceoryx2's dead-node detection.
+pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(250);
+
+/// In a run spread over hosts, how often a joining process says again that it is there
+/// (an announcement before the link has bridged the world's inbox goes nowhere).
+pub const ANNOUNCE_PERIOD: Duration = Duration::from_millis(100);
+
 /// A process's view of the world: the clock subscription and the world's inbox.
 pub struct WorldLink {
     pub cfg: Config,
@@ -22,6 +37,12 @@ pub struct WorldLink {
     world_notifier: iceoryx2::port::notifier::Notifier<Svc>,
     /// Latest clock sample seen.
     pub clock: Clock,
+    /// When the latest clock sample arrived, and how long the world may stay silent
+    /// (runs spread over hosts).
+    clock_seen: Instant,
+    world_deadline: Duration,
+    /// The next wait's timeout (see [`RECHECK_PERIOD`]).
+    period: Duration,
     _clock_service: ipc::ClockService,
     _world_events: ipc::EventService,
 }
@@ -133,6 +154,10 @@ pub fn join(
             clock_sub,
             world_notifier,
             clock,
+            clock_seen: Instant::now(),
+            world_deadline: Duration::from_millis(resolved.scenario.supervision.stall_timeout_ms)
+                .max(4 * HEARTBEAT_PERIOD),
+            period: LIVENESS_PERIOD,
             _clock_service: clock_service,
             _world_events: world_events,
         },
@@ -149,6 +174,7 @@ impl WorldLink {
             .map_err(|e| Failure::runtime(format!("cannot read the clock: {e:?}")))?
         {
             self.clock = *c.payload();
+            self.clock_seen = Instant::now();
         }
         Ok(self.clock)
     }
@@ -161,14 +187,54 @@ impl WorldLink {
         let _ = self.world_notifier.notify();
     }
 
+    /// Tells the world that agent k has all its ports (see [`ipc::JOINED_EVENT`]).
+    pub fn announce(&self, k: usize) {
+        let _ = self
+            .world_notifier
+            .notify_with_custom_event_id(EventId::new(ipc::JOINED_EVENT + k));
+    }
+
+    /// Waits on `inbox` until a notification, a signal or the liveness period, and checks the
+    /// outcome (see [`WorldLink::check_wake`]). In a run spread over hosts a notification that
+    /// brought nothing is looked at again soon (see [`RECHECK_PERIOD`]).
+    pub fn wait(
+        &mut self,
+        inbox: &ipc::Inbox,
+        guard: &iceoryx2::waitset::WaitSetGuard<'_, '_, Svc>,
+    ) -> Result<Wake, Failure> {
+        let wake = inbox.wait(guard, self.period)?;
+        if ipc::spread_over_hosts() {
+            self.period = match wake {
+                Wake::Event => RECHECK_PERIOD,
+                _ => (self.period * 2).min(LIVENESS_PERIOD),
+            };
+        }
+        self.check_wake(wake)?;
+        Ok(wake)
+    }
+
     /// Handles a wait's outcome shared by agents and the monitor: a timeout is the moment to
-    /// check that the world still exists.
-    pub fn check_wake(&self, wake: Wake) -> Result<(), Failure> {
+    /// check that the world still exists — by its node in the same domain, by its clock's
+    /// heartbeat across hosts.
+    pub fn check_wake(&mut self, wake: Wake) -> Result<(), Failure> {
         match wake {
             Wake::Terminate => Err(Failure {
                 code: exit::INTERRUPTED,
                 message: "terminated by signal".into(),
             }),
+            Wake::Timeout if ipc::spread_over_hosts() => {
+                self.poll()?;
+                let silent = self.clock_seen.elapsed();
+                if silent > self.world_deadline {
+                    Err(Failure::runtime(format!(
+                        "error: the world of run `{}` sent no clock for {} ms (its host, its link or the network is gone); stopping",
+                        self.run_id,
+                        silent.as_millis()
+                    )))
+                } else {
+                    Ok(())
+                }
+            }
             Wake::Timeout if !ipc::node_alive(&self.cfg, ipc::WORLD_NODE) => {
                 Err(Failure::runtime(format!(
                     "error: the world of run `{}` is gone; stopping",

@@ -15,7 +15,7 @@ use clap::Parser;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate::{self, AdaptiveClock, TrialEnd};
 use lbcs::ipc::{self, StateQos};
-use lbcs::join::{self, LIVENESS_PERIOD};
+use lbcs::join;
 use lbcs::model::{Evaluation, Model, SwarmEval, SwarmPositions, lyapunov_from_parts};
 use lbcs::rundir::{Outcome, ResumePoint, RunEnd, RunLog, write_json};
 use lbcs::scenario::Integrator;
@@ -42,6 +42,9 @@ struct Cli {
     /// Run directory to write.
     #[arg(long, required = true)]
     out: Option<PathBuf>,
+    /// This host's iceoryx2 domain in a run spread over several hosts (see `lbcs-world link`).
+    #[arg(long)]
+    domain: Option<String>,
     /// How long to wait for the run's world to answer, in milliseconds.
     #[arg(long, default_value_t = 10_000)]
     join_timeout_ms: u64,
@@ -106,7 +109,13 @@ fn main() {
             join_timeout: Duration::from_millis(*join_timeout_ms),
             once: *once,
         }),
-        (None, Some(run_id), Some(out)) => run(run_id, out, cli.join_timeout_ms, cli.resume),
+        (None, Some(run_id), Some(out)) => run(
+            run_id,
+            cli.domain.as_deref(),
+            out,
+            cli.join_timeout_ms,
+            cli.resume,
+        ),
         _ => Err(Failure::bad_input(
             "error: give --run and --out, or the `plot` subcommand",
         )),
@@ -114,10 +123,20 @@ fn main() {
     lbcs::cli::exit_with(result);
 }
 
-fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64, resume: bool) -> CommandResult {
+fn run(
+    run_id: &str,
+    domain: Option<&str>,
+    out: &std::path::Path,
+    join_timeout_ms: u64,
+    resume: bool,
+) -> CommandResult {
     lbcs::cli::private_files();
     ipc::validate_run_id(run_id)?;
-    let cfg = ipc::config_for(run_id)?;
+    if let Some(d) = domain {
+        ipc::validate_domain(d)?;
+        ipc::set_spread_over_hosts();
+    }
+    let cfg = ipc::config_for(run_id, domain)?;
     let node = ipc::node(&cfg, ipc::MONITOR_NODE)?;
     let (mut world, r) = join::join(
         &node,
@@ -208,6 +227,7 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64, resume: bool) 
     let mut stop_reason = None;
     let mut terminated = false;
     let mut notified = progress;
+    let mut announced = std::time::Instant::now();
     loop {
         // Log every round that all swarms have published, in order.
         let before = progress;
@@ -332,19 +352,31 @@ fn run(run_id: &str, out: &std::path::Path, join_timeout_ms: u64, resume: bool) 
             }
         }
         let clock = world.poll()?;
-        if Phase::from_u32(clock.phase) == Phase::Stop {
-            stop_reason = Some(StopReason::from_u32(clock.stop_reason));
-            break;
+        match Phase::from_u32(clock.phase) {
+            Phase::Stop => {
+                stop_reason = Some(StopReason::from_u32(clock.stop_reason));
+                break;
+            }
+            // No history crosses a link between hosts: say again that this monitor is ready
+            // until the world starts the run.
+            Phase::Joining
+                if ipc::spread_over_hosts() && announced.elapsed() >= join::ANNOUNCE_PERIOD =>
+            {
+                let _ = progress_pub.send_copy(progress);
+                world.notify_world();
+                announced = std::time::Instant::now();
+            }
+            _ => {}
         }
-        match inbox.wait(&guard, LIVENESS_PERIOD) {
-            Ok(wake) => {
-                if let Err(f) = world.check_wake(wake) {
-                    terminated = f.code == exit::INTERRUPTED;
-                    if !terminated {
-                        let _ = log.event(&json!({"kind": "world_lost", "message": f.message}));
-                    }
-                    break;
-                }
+        match world.wait(&inbox, &guard) {
+            Ok(_) => {}
+            Err(f) if f.code == exit::INTERRUPTED => {
+                terminated = true;
+                break;
+            }
+            Err(f) if f.code == exit::RUNTIME_FAULT => {
+                let _ = log.event(&json!({"kind": "world_lost", "message": f.message}));
+                break;
             }
             Err(f) => return Err(f),
         }

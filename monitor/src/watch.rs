@@ -64,7 +64,7 @@ fn list_text(list: &[runs::RunEntry]) -> String {
 
 fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
     ipc::validate_run_id(run_id)?;
-    let cfg = ipc::config_for(run_id)?;
+    let cfg = ipc::config_for(run_id, None)?;
     let node = ipc::node(&cfg, &format!("lbcs-watch-{}", std::process::id()))?;
     let (mut world, r) = join::join(&node, &cfg, run_id, args.join_timeout, None).map_err(|f| {
         if f.code == exit::RUNTIME_FAULT && runs::find(run_id).is_none() {

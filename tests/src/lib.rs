@@ -45,6 +45,9 @@ fn build_binaries(profile_dir: &Path) {
     if profile_dir.file_name().is_some_and(|n| n == "release") {
         cmd.arg("--release");
     }
+    if cfg!(feature = "tunnel") {
+        cmd.args(["--features", "lbcs-world/tunnel"]);
+    }
     let status = cmd.status().expect("run cargo build for the lbcs binaries");
     assert!(status.success(), "cargo build of the lbcs binaries failed");
 }
@@ -123,7 +126,7 @@ impl Isolated {
     pub fn new(test: &str) -> Self {
         let run_id = format!("t-{test}-{}", std::process::id());
         Isolated {
-            prefix: lbcs::ipc::prefix_for(&run_id),
+            prefix: lbcs::ipc::prefix_for(&run_id, None),
             run_id,
             scratch: Scratch::new(test),
             children: std::sync::Mutex::new(Vec::new()),
@@ -138,7 +141,7 @@ impl Isolated {
         self.more_prefixes
             .lock()
             .expect("prefixes")
-            .push(lbcs::ipc::prefix_for(&id));
+            .push(lbcs::ipc::prefix_for(&id, None));
         id
     }
 

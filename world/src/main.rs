@@ -4,6 +4,7 @@
 mod bench;
 mod child_exits;
 mod faults;
+mod link;
 mod reference;
 mod report;
 mod run;
@@ -49,6 +50,14 @@ enum Command {
         /// each other then run side by side instead of taking turns on one core.
         #[arg(long)]
         pin: bool,
+        /// This host's iceoryx2 domain, for a run spread over several hosts joined by
+        /// `lbcs-world link` (every process of such a run names its host's domain).
+        #[arg(long)]
+        domain: Option<String>,
+        /// A swarm whose agent runs on another host (repeatable; needs --domain): the world
+        /// does not spawn it and waits for it to join through the link.
+        #[arg(long = "remote", requires = "domain")]
+        remote: Vec<String>,
         /// Benchmarks only: an extra argument for every agent (`{k}` becomes its index).
         #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
         agent_args: Vec<String>,
@@ -81,6 +90,9 @@ enum Command {
         #[arg(long)]
         run_id: Option<String>,
     },
+    /// Join this host's iceoryx2 domain of a run to the other hosts' over Zenoh (iceoryx2's
+    /// link tunnel); runs until the run stops. Needs the `tunnel` feature.
+    Link(link::LinkArgs),
     /// The other process of a bench measurement (started by `bench`).
     #[command(hide = true)]
     BenchPeer(bench::PeerArgs),
@@ -173,9 +185,27 @@ fn dispatch(command: Command) -> CommandResult {
             no_spawn,
             run_id,
             pin,
+            domain,
+            remote,
             mut agent_args,
         } => {
             let r = args.load()?;
+            let remote = remote
+                .iter()
+                .map(|name| {
+                    r.swarm_index(name).ok_or_else(|| {
+                        lbcs::error::Failure::bad_input(format!(
+                            "error: flag `--remote`: `{name}` names no swarm of the scenario\n  fix: use one of {}",
+                            r.scenario
+                                .swarm
+                                .iter()
+                                .map(|s| s.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ))
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
             if pin {
                 agent_args.push("--pin".into());
             }
@@ -183,6 +213,8 @@ fn dispatch(command: Command) -> CommandResult {
                 out: args.out_dir(&r),
                 run_id,
                 no_spawn,
+                domain,
+                remote,
                 agent_args,
             };
             run::run(&r, &opts, args.json)
@@ -193,6 +225,7 @@ fn dispatch(command: Command) -> CommandResult {
             run_id,
         }),
         Command::BenchPeer(args) => bench::peer(&args),
+        Command::Link(args) => link::link(&args),
         Command::Reference(args) => {
             let r = args.load()?;
             if !r.scenario.fault.is_empty() {

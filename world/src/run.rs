@@ -30,6 +30,12 @@ use lbcs::wire::{
 
 /// Time the children get to exit by themselves after the stop command.
 const STOP_GRACE: Duration = Duration::from_secs(2);
+/// How long a world of a run spread over hosts repeats its stop command.
+const STOP_REPEAT: Duration = Duration::from_millis(500);
+/// A run spread over hosts starts this long after the last process announced itself: the
+/// links then have had time to bridge every service (they discover new ones every 100 ms),
+/// so that no start sample is sent before the other hosts subscribe to it.
+const SPREAD_SETTLE: Duration = Duration::from_millis(300);
 /// Time between SIGTERM and SIGKILL on the stop ladder.
 const TERM_GRACE: Duration = Duration::from_secs(1);
 /// The world's own wake-up period when nothing happens: child reaping and the progress bar.
@@ -41,6 +47,10 @@ pub struct RunOptions {
     pub out: PathBuf,
     pub run_id: Option<String>,
     pub no_spawn: bool,
+    /// This world's iceoryx2 domain in a run spread over hosts (`--domain`).
+    pub domain: Option<String>,
+    /// Swarms whose agents run on other hosts (`--remote`): never spawned, never restarted.
+    pub remote: Vec<usize>,
     /// Extra arguments for every spawned agent (`lbcs-world bench`: the null controller).
     pub agent_args: Vec<String>,
 }
@@ -221,6 +231,10 @@ struct Domain {
     _clock_service: ipc::ClockService,
     _scenario_service: ipc::ScenarioService,
     clock: Clock,
+    /// The scenario as published, and when the clock was last sent: a run spread over hosts
+    /// gets them again (no history crosses a link; the clock doubles as the heartbeat).
+    scenario_text: String,
+    clock_sent: Instant,
 }
 
 /// The world's side of a dopri5 agent's trial checkpoints: it follows them (its buffer holds
@@ -278,24 +292,32 @@ impl TrialLink {
 
 impl Domain {
     fn publish_clock(&mut self) -> Result<(), Failure> {
-        self.clock.seq += 1;
-        self.clock_pub
-            .send_copy(self.clock)
-            .map_err(|e| Failure::runtime(format!("cannot publish the clock: {e:?}")))?;
+        self.send_clock()?;
         for n in &self.wake {
             let _ = n.notify();
         }
         Ok(())
     }
 
+    /// Sends the clock without waking anyone: the heartbeat of a run spread over hosts.
+    fn send_clock(&mut self) -> Result<(), Failure> {
+        self.clock.seq += 1;
+        self.clock_sent = Instant::now();
+        self.clock_pub
+            .send_copy(self.clock)
+            .map_err(|e| Failure::runtime(format!("cannot publish the clock: {e:?}")))?;
+        Ok(())
+    }
+
+    fn publish_scenario(&self) -> Result<(), Failure> {
+        publish_scenario(&self.scenario_pub, &self.scenario_text)
+    }
+
     /// Publishes a moved horizon and wakes the agents, which may sleep on the old one; the
     /// monitor never waits for the horizon, so it is left alone (waking it would put the world
     /// on its path for nothing).
     fn publish_horizon(&mut self, swarms: usize) -> Result<(), Failure> {
-        self.clock.seq += 1;
-        self.clock_pub
-            .send_copy(self.clock)
-            .map_err(|e| Failure::runtime(format!("cannot publish the clock: {e:?}")))?;
+        self.send_clock()?;
         for n in &self.wake[..swarms] {
             let _ = n.notify();
         }
@@ -368,8 +390,25 @@ impl Domain {
     }
 }
 
-fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Failure> {
-    let cfg = ipc::config_for(run_id)?;
+fn publish_scenario(
+    publisher: &iceoryx2::port::publisher::Publisher<Svc, [u8], ()>,
+    text: &str,
+) -> Result<(), Failure> {
+    publisher
+        .loan_slice_uninit(text.len())
+        .map_err(|e| Failure::runtime(format!("cannot loan the scenario sample: {e:?}")))?
+        .write_from_slice(text.as_bytes())
+        .send()
+        .map_err(|e| Failure::runtime(format!("cannot publish the scenario: {e:?}")))?;
+    Ok(())
+}
+
+fn create_domain(
+    r: &Resolved,
+    run_id: &str,
+    domain: Option<&str>,
+) -> Result<(Domain, ipc::Inbox), Failure> {
+    let cfg = ipc::config_for(run_id, domain)?;
     ipc::cleanup_dead_nodes(&cfg);
     if ipc::node_alive(&cfg, ipc::WORLD_NODE) {
         return Err(Failure::bad_input(format!(
@@ -386,12 +425,7 @@ fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Fai
         .initial_max_slice_len(text.len())
         .create()
         .map_err(|e| Failure::runtime(format!("cannot publish the scenario: {e:?}")))?;
-    scenario_pub
-        .loan_slice_uninit(text.len())
-        .map_err(|e| Failure::runtime(format!("cannot loan the scenario sample: {e:?}")))?
-        .write_from_slice(text.as_bytes())
-        .send()
-        .map_err(|e| Failure::runtime(format!("cannot publish the scenario: {e:?}")))?;
+    publish_scenario(&scenario_pub, &text)?;
     let clock_service = ipc::clock_service(&node)?;
     let clock_pub = clock_service
         .publisher_builder()
@@ -485,6 +519,8 @@ fn create_domain(r: &Resolved, run_id: &str) -> Result<(Domain, ipc::Inbox), Fai
         _clock_service: clock_service,
         _scenario_service: scenario_service,
         clock,
+        scenario_text: text,
+        clock_sent: Instant::now(),
     };
     domain.publish_clock()?;
     Ok((domain, inbox))
@@ -505,7 +541,12 @@ struct Launcher {
 impl Launcher {
     /// `extra_agent_args` are appended to every agent's command line, `{k}` replaced by the
     /// swarm index (the bench's hidden agent flags).
-    fn new(r: &Resolved, run_id: &str, out: &Path, extra_agent_args: &[String]) -> Self {
+    fn new(r: &Resolved, run_id: &str, out: &Path, opts: &RunOptions) -> Self {
+        let extra_agent_args = &opts.agent_args;
+        let domain_args: Vec<String> = match &opts.domain {
+            Some(d) => vec!["--domain".into(), d.clone()],
+            None => Vec::new(),
+        };
         let swarms = r.model.swarm_count();
         let mut agent_faults = vec![Vec::new(); swarms];
         for f in &r.scenario.fault {
@@ -518,12 +559,15 @@ impl Launcher {
         Launcher {
             monitor_bin: sibling_binary("lbcs-monitor"),
             agent_bin: sibling_binary("lbcs-agent"),
-            monitor_args: vec![
+            monitor_args: [
                 "--run".to_string(),
                 run_id.to_string(),
                 "--out".into(),
                 out.display().to_string(),
-            ],
+            ]
+            .into_iter()
+            .chain(domain_args.iter().cloned())
+            .collect(),
             agent_args: (0..swarms)
                 .map(|k| {
                     let mut args = vec![
@@ -532,6 +576,7 @@ impl Launcher {
                         "--swarm".into(),
                         r.scenario.swarm[k].name.clone(),
                     ];
+                    args.extend(domain_args.iter().cloned());
                     args.extend(
                         extra_agent_args
                             .iter()
@@ -639,14 +684,20 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     // A stale summary from an earlier run in the same place must not be taken for this one.
     let summary_path = out.join("summary.json");
     let _ = std::fs::remove_file(&summary_path);
+    let domain = opts.domain.as_deref();
+    if let Some(d) = domain {
+        ipc::validate_domain(d)?;
+        ipc::set_spread_over_hosts();
+    }
+    let prefix = ipc::prefix_for(&run_id, domain);
     let meta = Meta {
-        iceoryx2_prefix: Some(ipc::prefix_for(&run_id)),
+        iceoryx2_prefix: Some(prefix.clone()),
         ..Meta::new(&run_id, "run", r)
     };
     write_json(&out.join("meta.json"), &meta)?;
 
     let started = Instant::now();
-    let (mut domain, inbox) = create_domain(r, &run_id)?;
+    let (mut domain, inbox) = create_domain(r, &run_id, opts.domain.as_deref())?;
     let swarms = r.model.swarm_count();
     // Lets `lbcs-monitor watch` find the run; a run it cannot list still runs.
     let _listed = lbcs::runs::register(&lbcs::runs::RunEntry {
@@ -660,21 +711,33 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     })
     .inspect_err(|f| tracing::warn!("{}", f.message))
     .ok();
-    let launcher = Launcher::new(r, &run_id, out, &opts.agent_args);
+    let launcher = Launcher::new(r, &run_id, out, opts);
     let mut children = Children::default();
+    let local: Vec<usize> = (0..swarms).filter(|k| !opts.remote.contains(k)).collect();
     if opts.no_spawn {
         eprintln!(
-            "run {run_id} (iceoryx2 prefix {}): waiting for its processes; start each of them (any order):",
-            ipc::prefix_for(&run_id)
+            "run {run_id} (iceoryx2 prefix {prefix}): waiting for its processes; start each of them (any order):"
         );
         eprintln!("  {}", launcher.command_line(Role::Monitor));
-        for k in 0..swarms {
+        for &k in &local {
             eprintln!("  {}", launcher.command_line(Role::Agent(k)));
         }
-    } else {
+    }
+    if !opts.remote.is_empty() {
+        eprintln!(
+            "run {run_id}: waiting for the agents on other hosts; on each, with `lbcs-world link` running there:"
+        );
+        for &k in &opts.remote {
+            eprintln!(
+                "  lbcs-agent --run {run_id} --swarm {} --domain <that host's domain>",
+                r.scenario.swarm[k].name
+            );
+        }
+    }
+    if !opts.no_spawn {
         let spawned = (|| {
             launcher.start(&mut children, Role::Monitor, false)?;
-            for k in 0..swarms {
+            for &k in &local {
                 launcher.start(&mut children, Role::Agent(k), false)?;
             }
             Ok::<(), Failure>(())
@@ -710,6 +773,15 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     domain.clock.phase = Phase::Stop as u32;
     domain.clock.stop_reason = ending.reason as u32;
     domain.publish_clock()?;
+    if ipc::spread_over_hosts() {
+        // The stop must reach the other hosts, and a link relays only what is sent while
+        // both ends are bridged: say it a few more times.
+        let until = Instant::now() + STOP_REPEAT;
+        while Instant::now() < until {
+            let _ = domain.node.wait(lbcs::join::ANNOUNCE_PERIOD);
+            domain.publish_clock()?;
+        }
+    }
     children.stop_ladder();
     if opts.no_spawn {
         // Processes started by hand: give them the grace period to write their files.
@@ -814,12 +886,37 @@ fn supervise(
     let startup = Duration::from_millis(sup.startup_timeout_ms);
     let join_deadline = Instant::now() + startup;
     let mut progress: Option<Progress> = None;
+    let spread = ipc::spread_over_hosts();
+    // A run spread over hosts: who announced itself, and since when everyone has.
+    let mut announced = vec![false; swarms];
+    let mut ready_since: Option<Instant> = None;
+    let mut resent = Instant::now();
     loop {
         let _ = d.scenario_pub.update_connections();
         let _ = d.clock_pub.update_connections();
         d.latest_progress(&mut progress)?;
         let monitor_ready = progress.is_some_and(|p| p.flags & PROGRESS_READY != 0);
-        if monitor_ready && d.everyone_connected(swarms) {
+        if spread {
+            for k in inbox.take_announced() {
+                if let Some(a) = announced.get_mut(k) {
+                    *a = true;
+                }
+            }
+            // The ports of processes in other domains cannot be counted from here; their
+            // announcements stand in, and no history crosses a link: repeat the scenario
+            // and the clock for those still joining.
+            if monitor_ready && announced.iter().all(|&a| a) {
+                let since = *ready_since.get_or_insert_with(Instant::now);
+                if since.elapsed() >= SPREAD_SETTLE {
+                    break;
+                }
+            }
+            if resent.elapsed() >= lbcs::join::ANNOUNCE_PERIOD * 2 {
+                resent = Instant::now();
+                d.publish_scenario()?;
+                d.send_clock()?;
+            }
+        } else if monitor_ready && d.everyone_connected(swarms) {
             break;
         }
         if let Some((role, label, pid, status)) = children.poll() {
@@ -830,7 +927,8 @@ fn supervise(
             );
             return Ok(e);
         }
-        if !opts.no_spawn && Instant::now() >= join_deadline {
+        // Processes started by hand (here or on other hosts) take as long as they take.
+        if !opts.no_spawn && opts.remote.is_empty() && Instant::now() >= join_deadline {
             return Ok(Ending {
                 reason: StopReason::Faulted,
                 message: format!(
@@ -884,6 +982,9 @@ fn supervise(
             let _ = t.recovery_pub.update_connections();
         }
         d.latest_progress(&mut progress)?;
+        if spread && d.clock_sent.elapsed() >= lbcs::join::HEARTBEAT_PERIOD {
+            d.send_clock()?;
+        }
         let step = progress.map_or(0, |p| p.step);
         let next_round = progress.map_or(0, |p| p.next_round);
         if plan.due(step, next_round, children, events, &mut d.clock.faults) {
@@ -1014,6 +1115,23 @@ fn supervise(
                 describe.join(", ")
             );
             let pid = children.pid_of(laggard);
+            if let Role::Agent(k) = laggard
+                && opts.remote.contains(&k)
+            {
+                let last = d.recent[k].back().map(|(h, _)| h.pid);
+                events.push(json!({
+                    "wall_ms": crate::run::wall_ms(), "kind": "stall", "process": launcher.label(laggard),
+                    "pid": last, "step": step, "message": message, "remote": true,
+                }));
+                break Ending {
+                    reason: StopReason::Faulted,
+                    message: format!(
+                        "error: {message}\n  agent `{}` (pid {} on another host) holds the run up; this world cannot restart a process on another host, so the run stops",
+                        r.scenario.swarm[k].name,
+                        last.map_or_else(|| "unknown".to_string(), |p| p.to_string())
+                    ),
+                };
+            }
             if sup.restart == RestartPolicy::OnFailure
                 && let Some(pid) = pid
             {

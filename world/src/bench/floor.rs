@@ -41,7 +41,7 @@ fn port_err(what: &str, e: impl std::fmt::Debug) -> Failure {
 /// One floor measurement in the domain of `run_id`: `busy` selects busy polling; busy or
 /// `pin`, the two processes run on CPUs 0 and 1.
 pub fn measure(run_id: &str, busy: bool, pin: bool, trips: usize) -> Result<Latency, Failure> {
-    let cfg = ipc::config_for(run_id)?;
+    let cfg = ipc::config_for(run_id, None)?;
     let node = ipc::node(&cfg, MAIN_NODE)?;
     let ping_svc = channel(&node, PING)?;
     let pong_svc = channel(&node, PONG)?;
@@ -183,7 +183,7 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
     if let Some(cpu) = a.cpu {
         pin_to_cpu(cpu);
     }
-    let cfg = ipc::config_for(&a.run_id)?;
+    let cfg = ipc::config_for(&a.run_id, None)?;
     let node = ipc::node(&cfg, "lbcs-bench-peer")?;
     let ping_svc = channel(&node, PING)?;
     let pong_svc = channel(&node, PONG)?;

@@ -342,7 +342,7 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
     };
     let check = |id: &str, leftovers: &mut Vec<String>| {
         leftovers.extend(
-            shm_leftovers(&lbcs::ipc::prefix_for(id))
+            shm_leftovers(&lbcs::ipc::prefix_for(id, None))
                 .into_iter()
                 .map(|p| p.display().to_string()),
         );

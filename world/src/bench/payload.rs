@@ -141,7 +141,7 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
         super::pin_to_cpu(cpu);
     }
     let (k, swarms, n) = (a.index, a.swarms, a.individuals);
-    let cfg = ipc::config_for(&a.run_id)?;
+    let cfg = ipc::config_for(&a.run_id, None)?;
     let node = ipc::node(&cfg, &format!("lbcs-bench-peer-{k}"))?;
     // Sized like the state services of an rk4 run.
     let qos = StateQos {

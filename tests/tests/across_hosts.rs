@@ -1,0 +1,293 @@
+//! One run spread over two iceoryx2 domains — two "hosts" on this machine, each with its own
+//! prefix — joined by two `lbcs-world link` processes over Zenoh on TCP loopback. The world,
+//! the monitor and agent `red` live in domain `a`; agent `blue` lives in domain `b`. Both
+//! domains are this test's run id's, so the leftover check covers them.
+//!
+//! Needs the `tunnel` feature (`cargo test --all-features`); without it this file is empty.
+#![cfg(feature = "tunnel")]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use lbcs_tests::{Isolated, bin, isolated, output, read, summary, world};
+
+const LOGS: [&str; 4] = [
+    "lyapunov.csv",
+    "swarms.csv",
+    "trajectory.csv",
+    "clearance.csv",
+];
+
+/// A TCP port on loopback that nothing listens on right now.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
+/// `cmd` with its stderr in `log` (shown when a test fails).
+fn logged(mut cmd: Command, log: &Path) -> Command {
+    let file = std::fs::File::create(log).expect("create log file");
+    cmd.stdout(Stdio::null()).stderr(file);
+    cmd
+}
+
+fn show(log: &Path) -> String {
+    format!(
+        "--- {} ---\n{}",
+        log.display(),
+        std::fs::read_to_string(log).unwrap_or_default()
+    )
+}
+
+/// The two links of a test: domain `a` listens on a loopback port, `b` connects to it.
+struct Links {
+    pids: [u32; 2],
+    logs: [PathBuf; 2],
+}
+
+fn start_links(iso: &Isolated, extra: &[&str]) -> Links {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut pids = [0; 2];
+    let logs = [iso.scratch.join("link-a.log"), iso.scratch.join("link-b.log")];
+    for (i, (domain, flag)) in [("a", "--listen"), ("b", "--connect")].iter().enumerate() {
+        let mut args = vec![
+            "link",
+            "--run-id",
+            &iso.run_id,
+            "--domain",
+            domain,
+            flag,
+            &endpoint,
+        ];
+        args.extend_from_slice(extra);
+        pids[i] = iso.spawn(logged(world(&args), &logs[i]));
+    }
+    Links { pids, logs }
+}
+
+impl Links {
+    /// Both links exit by themselves once the run has stopped.
+    fn wait(&self, iso: &Isolated) {
+        for (pid, log) in self.pids.iter().zip(&self.logs) {
+            let status = iso.wait(*pid, Duration::from_secs(20));
+            assert!(status.success(), "link exited with {status:?}\n{}", show(log));
+        }
+    }
+}
+
+fn remote_agent(iso: &Isolated, swarm: &str) -> (u32, PathBuf) {
+    let log = iso.scratch.join(&format!("agent-{swarm}.log"));
+    let mut cmd = Command::new(bin("lbcs-agent"));
+    cmd.args(["--run", &iso.run_id, "--swarm", swarm, "--domain", "b"]);
+    (iso.spawn(logged(cmd, &log)), log)
+}
+
+/// `lbcs-world run` in domain `a` with agent `blue` remote; returns its pid and stderr log.
+fn world_in_a(iso: &Isolated, out: &Path, extra: &[&str]) -> (u32, PathBuf) {
+    let log = iso.scratch.join("world.log");
+    let mut args = vec![
+        "run",
+        "--out",
+        out.to_str().expect("utf-8 path"),
+        "--run-id",
+        &iso.run_id,
+        "--domain",
+        "a",
+        "--remote",
+        "blue",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    (iso.spawn(logged(world(&args), &log)), log)
+}
+
+fn reference(iso: &Isolated, extra: &[&str]) -> (PathBuf, Option<i32>) {
+    let out = iso.scratch.join("reference");
+    let mut args = vec!["reference", "--out", out.to_str().expect("utf-8 path")];
+    args.extend_from_slice(extra);
+    let o = output(world(&args));
+    assert!(
+        matches!(o.status.code(), Some(0 | 1)),
+        "reference failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    (out, o.status.code())
+}
+
+#[test]
+fn a_run_split_over_two_domains_is_bit_identical_to_reference() {
+    isolated("hosts-split", |iso| {
+        let flags = ["--t-end", "10"];
+        let (reference, reference_code) = reference(iso, &flags);
+        let links = start_links(iso, &[]);
+        let out = iso.scratch.join("run");
+        let (world_pid, world_log) = world_in_a(iso, &out, &flags);
+        let (agent_pid, agent_log) = remote_agent(iso, "blue");
+
+        let status = iso.wait(world_pid, Duration::from_secs(120));
+        let logs = || {
+            [&world_log, &agent_log, &links.logs[0], &links.logs[1]]
+                .map(|l| show(l))
+                .join("\n")
+        };
+        assert_eq!(status.code(), reference_code, "world exit\n{}", logs());
+        for f in LOGS {
+            assert!(
+                read(&reference, f) == read(&out, f),
+                "{f} differs from reference\n{}",
+                logs()
+            );
+        }
+        let s = summary(&out);
+        assert_eq!(s["restarts"], 0, "{s}");
+        assert_eq!(s["steps"], summary(&reference)["steps"], "{s}");
+        let agent = iso.wait(agent_pid, Duration::from_secs(10));
+        assert!(agent.success(), "remote agent: {agent:?}\n{}", logs());
+        links.wait(iso);
+    });
+}
+
+/// The link creates the run's services in its domain before the tunnel starts, so the
+/// tunnel exports them with lbcs's settings instead of mirroring them with the local
+/// defaults. This looks at what domain `b` holds while only the links run: the same state
+/// service settings as lbcs asks for, with room for the tunnel's publisher.
+#[test]
+fn the_links_services_have_the_settings_of_the_run() {
+    use iceoryx2::prelude::*;
+    use iceoryx2::service::messaging_pattern::MessagingPattern;
+    isolated("hosts-qos", |iso| {
+        let links = start_links(iso, &["--window", "12"]);
+        let cfg = lbcs::ipc::config_for(&iso.run_id, Some("b")).expect("config");
+        let name = ServiceName::new("lbcs/swarm/1/state").expect("name");
+        let until = Instant::now() + Duration::from_secs(10);
+        let details = loop {
+            if let Ok(Some(d)) = ipc::Service::details(&name, &cfg, MessagingPattern::PublishSubscribe)
+            {
+                break d;
+            }
+            assert!(Instant::now() < until, "domain b has no state service\n{}", show(&links.logs[1]));
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let ps = details.static_details.publish_subscribe();
+        // The paper scenario with window 12 and rk4: 12 + 4 + 2 samples of history.
+        assert_eq!(ps.history_size(), 18);
+        assert_eq!(ps.subscriber_max_buffer_size(), 18);
+        assert_eq!(ps.max_publishers(), 2);
+        assert!(ps.has_safe_overflow());
+        for pid in links.pids {
+            // SAFETY: kill has no memory-safety preconditions.
+            unsafe {
+                libc::kill(pid as i32, libc::SIGTERM);
+            }
+        }
+        for (pid, log) in links.pids.iter().zip(&links.logs) {
+            let status = iso.wait(*pid, Duration::from_secs(10));
+            assert_eq!(status.code(), Some(130), "link after SIGTERM\n{}", show(log));
+        }
+    });
+}
+
+/// A link sizes the run's services from the scenario it is given. Given a larger window
+/// than the world's, it notices when the world's scenario arrives; given a smaller one, the
+/// world cannot open the services and says why.
+#[test]
+fn a_link_started_for_other_settings_says_so() {
+    isolated("hosts-mismatch", |iso| {
+        let out = iso.scratch.join("run");
+        let links = start_links(iso, &["--window", "20"]);
+        let (world_pid, _) = world_in_a(iso, &out, &["--t-end", "1", "--window", "16"]);
+        for (pid, log) in links.pids.iter().zip(&links.logs) {
+            let status = iso.wait(*pid, Duration::from_secs(20));
+            let text = show(log);
+            assert_eq!(status.code(), Some(2), "link\n{text}");
+            assert!(text.contains("window 16"), "{text}");
+            assert!(text.contains("started for 2 swarms, window 20"), "{text}");
+        }
+        // SAFETY: kill has no memory-safety preconditions.
+        unsafe {
+            libc::kill(world_pid as i32, libc::SIGINT);
+        }
+        iso.wait(world_pid, Duration::from_secs(20));
+    });
+    isolated("hosts-mismatch-small", |iso| {
+        let out = iso.scratch.join("run");
+        let links = start_links(iso, &["--window", "3"]);
+        // Wait for domain a's services (the link makes them before its tunnel).
+        let until = Instant::now() + Duration::from_secs(10);
+        while !links.logs[0].exists()
+            || !std::fs::read_to_string(&links.logs[0])
+                .unwrap_or_default()
+                .contains("relaying")
+        {
+            assert!(Instant::now() < until, "{}", show(&links.logs[0]));
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let (world_pid, world_log) = world_in_a(iso, &out, &["--t-end", "1"]);
+        let status = iso.wait(world_pid, Duration::from_secs(20));
+        let text = show(&world_log);
+        assert_eq!(status.code(), Some(3), "{text}");
+        assert!(
+            text.contains("fix: this host's `lbcs-world link` made the run's services for other settings"),
+            "{text}"
+        );
+        for pid in links.pids {
+            // SAFETY: kill has no memory-safety preconditions.
+            unsafe {
+                libc::kill(pid as i32, libc::SIGTERM);
+            }
+        }
+        for (pid, log) in links.pids.iter().zip(&links.logs) {
+            let status = iso.wait(*pid, Duration::from_secs(10));
+            assert_eq!(status.code(), Some(130), "link after SIGTERM\n{}", show(log));
+        }
+    });
+}
+
+#[test]
+fn a_killed_remote_agent_is_found_by_the_stall_deadline() {
+    isolated("hosts-kill", |iso| {
+        let links = start_links(iso, &[]);
+        let out = iso.scratch.join("run");
+        let (world_pid, world_log) = world_in_a(iso, &out, &["--t-end", "200"]);
+        let (agent_pid, agent_log) = remote_agent(iso, "blue");
+        // Kill it once the run is under way.
+        let until = Instant::now() + Duration::from_secs(60);
+        while std::fs::read_to_string(out.join("lyapunov.csv"))
+            .map_or(0, |t| t.lines().count())
+            < 50
+        {
+            assert!(Instant::now() < until, "the run did not start\n{}", show(&world_log));
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        // SAFETY: kill has no memory-safety preconditions.
+        unsafe {
+            libc::kill(agent_pid as i32, libc::SIGKILL);
+        }
+        let killed = Instant::now();
+        let status = iso.wait(world_pid, Duration::from_secs(30));
+        let stopped_after = killed.elapsed();
+        let text = show(&world_log);
+        assert_eq!(status.code(), Some(3), "{text}\n{}", show(&agent_log));
+        assert!(text.contains("agent `blue`"), "{text}");
+        assert!(text.contains("on another host"), "{text}");
+        // The default stall_timeout_ms is 2000; the run stops after it, with the stop ladder.
+        assert!(
+            stopped_after >= Duration::from_millis(2000),
+            "stopped {stopped_after:?} after the kill: before the stall deadline?\n{text}"
+        );
+        let events = read(&out, "events.jsonl");
+        let stall = events
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .find(|e| e["kind"] == "stall")
+            .unwrap_or_else(|| panic!("no stall event in events.jsonl:\n{events}"));
+        assert_eq!(stall["process"], "agent `blue`", "{stall}");
+        assert_eq!(stall["remote"], true, "{stall}");
+        assert_eq!(stall["pid"], agent_pid, "{stall}");
+        assert_eq!(summary(&out)["verdict"], "faulted");
+        links.wait(iso);
+    });
+}
