@@ -367,6 +367,14 @@ pub fn event_service(node: &Node<Svc>, name: &str) -> Result<EventService, Failu
         .map_err(|e| open_err(name, e))
 }
 
+/// Installs iceoryx2's handling of SIGINT and SIGTERM now (it turns them into a termination
+/// request that waits report) rather than at the first wait: for a process that may take a
+/// while before it waits (`lbcs-world link` opening its Zenoh session).
+pub fn catch_termination_signals() {
+    // Installs the handler as a side effect; no signal can be pending this early.
+    let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
+}
+
 /// Creates a node in the run's domain. iceoryx2's own handling of SIGINT/SIGTERM stays on:
 /// waits report a termination request, which every process turns into an orderly stop.
 pub fn node(cfg: &Config, name: &str) -> Result<Node<Svc>, Failure> {
@@ -483,8 +491,13 @@ impl Inbox {
         guard: &WaitSetGuard<'_, '_, Svc>,
         timeout: Duration,
     ) -> Result<Wake, Failure> {
-        // Pending notifications first: no syscall into the reactor when work is waiting.
+        // Pending notifications first: no syscall into the reactor when work is waiting. A
+        // process that always finds some would then never see a termination request, which
+        // only the WaitSet reports: look for one here as well.
         if self.drain()? {
+            if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+                return Ok(Wake::Terminate);
+            }
             return Ok(Wake::Event);
         }
         let mut woke = false;

@@ -26,27 +26,23 @@ pub fn bin_dir() -> &'static Path {
 
 /// `cargo test` builds only the binaries of packages with integration tests of their own, so
 /// build the three lbcs binaries once per test process (a no-op when they are up to date).
+/// With the test targets in the same build, cargo resolves the dependencies' features as
+/// `cargo test` did (dev-dependencies included) and reuses what that built; the binaries
+/// alone would resolve them otherwise and rebuild much of the tree, Zenoh's above all.
 fn build_binaries(profile_dir: &Path) {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let workspace = Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
         .expect("workspace root");
     let mut cmd = Command::new(cargo);
-    cmd.current_dir(workspace).args([
-        "build",
-        "--quiet",
-        "-p",
-        "lbcs-world",
-        "-p",
-        "lbcs-agent",
-        "-p",
-        "lbcs-monitor",
-    ]);
+    cmd.current_dir(workspace)
+        .args(["build", "--quiet", "--workspace", "--bins", "--tests"]);
     if profile_dir.file_name().is_some_and(|n| n == "release") {
         cmd.arg("--release");
     }
+    // The tunnel tests run under `cargo test --all-features` (see across_hosts.rs).
     if cfg!(feature = "tunnel") {
-        cmd.args(["--features", "lbcs-world/tunnel"]);
+        cmd.arg("--all-features");
     }
     let status = cmd.status().expect("run cargo build for the lbcs binaries");
     assert!(status.success(), "cargo build of the lbcs binaries failed");
@@ -171,6 +167,17 @@ impl Isolated {
 
     /// Waits for a child started with [`Isolated::spawn`], up to `limit`.
     pub fn wait(&self, pid: u32, limit: std::time::Duration) -> std::process::ExitStatus {
+        self.wait_timeout(pid, limit)
+            .unwrap_or_else(|| panic!("process {pid} did not exit within {limit:?}"))
+    }
+
+    /// Waits for a child started with [`Isolated::spawn`], up to `limit`; None if it still
+    /// runs then.
+    pub fn wait_timeout(
+        &self,
+        pid: u32,
+        limit: std::time::Duration,
+    ) -> Option<std::process::ExitStatus> {
         let until = std::time::Instant::now() + limit;
         loop {
             {
@@ -180,13 +187,12 @@ impl Isolated {
                     .find(|c| c.id() == pid)
                     .expect("known child");
                 if let Some(s) = c.try_wait().expect("try_wait") {
-                    return s;
+                    return Some(s);
                 }
             }
-            assert!(
-                std::time::Instant::now() < until,
-                "process {pid} did not exit within {limit:?}"
-            );
+            if std::time::Instant::now() >= until {
+                return None;
+            }
             std::thread::sleep(std::time::Duration::from_millis(10));
         }
     }

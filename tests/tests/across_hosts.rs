@@ -51,7 +51,10 @@ struct Links {
 fn start_links(iso: &Isolated, extra: &[&str]) -> Links {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut pids = [0; 2];
-    let logs = [iso.scratch.join("link-a.log"), iso.scratch.join("link-b.log")];
+    let logs = [
+        iso.scratch.join("link-a.log"),
+        iso.scratch.join("link-b.log"),
+    ];
     for (i, (domain, flag)) in [("a", "--listen"), ("b", "--connect")].iter().enumerate() {
         let mut args = vec![
             "link",
@@ -64,8 +67,21 @@ fn start_links(iso: &Isolated, extra: &[&str]) -> Links {
         ];
         args.extend_from_slice(extra);
         pids[i] = iso.spawn(logged(world(&args), &logs[i]));
+        // B connects once A listens (a failed first connect is retried only after a second).
+        wait_for_line(&logs[i], "relaying");
     }
     Links { pids, logs }
+}
+
+fn wait_for_line(log: &Path, text: &str) {
+    let until = Instant::now() + Duration::from_secs(20);
+    while !std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .contains(text)
+    {
+        assert!(Instant::now() < until, "no `{text}` in\n{}", show(log));
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }
 
 impl Links {
@@ -73,7 +89,11 @@ impl Links {
     fn wait(&self, iso: &Isolated) {
         for (pid, log) in self.pids.iter().zip(&self.logs) {
             let status = iso.wait(*pid, Duration::from_secs(20));
-            assert!(status.success(), "link exited with {status:?}\n{}", show(log));
+            assert!(
+                status.success(),
+                "link exited with {status:?}\n{}",
+                show(log)
+            );
         }
     }
 }
@@ -164,11 +184,16 @@ fn the_links_services_have_the_settings_of_the_run() {
         let name = ServiceName::new("lbcs/swarm/1/state").expect("name");
         let until = Instant::now() + Duration::from_secs(10);
         let details = loop {
-            if let Ok(Some(d)) = ipc::Service::details(&name, &cfg, MessagingPattern::PublishSubscribe)
+            if let Ok(Some(d)) =
+                ipc::Service::details(&name, &cfg, MessagingPattern::PublishSubscribe)
             {
                 break d;
             }
-            assert!(Instant::now() < until, "domain b has no state service\n{}", show(&links.logs[1]));
+            assert!(
+                Instant::now() < until,
+                "domain b has no state service\n{}",
+                show(&links.logs[1])
+            );
             std::thread::sleep(Duration::from_millis(20));
         };
         let ps = details.static_details.publish_subscribe();
@@ -185,7 +210,12 @@ fn the_links_services_have_the_settings_of_the_run() {
         }
         for (pid, log) in links.pids.iter().zip(&links.logs) {
             let status = iso.wait(*pid, Duration::from_secs(10));
-            assert_eq!(status.code(), Some(130), "link after SIGTERM\n{}", show(log));
+            assert_eq!(
+                status.code(),
+                Some(130),
+                "link after SIGTERM\n{}",
+                show(log)
+            );
         }
     });
 }
@@ -197,52 +227,78 @@ fn the_links_services_have_the_settings_of_the_run() {
 fn a_link_started_for_other_settings_says_so() {
     isolated("hosts-mismatch", |iso| {
         let out = iso.scratch.join("run");
-        let links = start_links(iso, &["--window", "20"]);
-        let (world_pid, _) = world_in_a(iso, &out, &["--t-end", "1", "--window", "16"]);
-        for (pid, log) in links.pids.iter().zip(&links.logs) {
-            let status = iso.wait(*pid, Duration::from_secs(20));
-            let text = show(log);
-            assert_eq!(status.code(), Some(2), "link\n{text}");
-            assert!(text.contains("window 16"), "{text}");
-            assert!(text.contains("started for 2 swarms, window 20"), "{text}");
-        }
+        let log = iso.scratch.join("link-a.log");
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let args = [
+            "link",
+            "--run-id",
+            &iso.run_id,
+            "--domain",
+            "a",
+            "--listen",
+            &endpoint,
+            "--window",
+            "20",
+        ];
+        let link = iso.spawn(logged(world(&args), &log));
+        wait_for_line(&log, "relaying");
+        // A world that spawns nothing: the link's verdict is all this looks at.
+        let world_log = iso.scratch.join("world.log");
+        let args = [
+            "run",
+            "--out",
+            out.to_str().expect("utf-8 path"),
+            "--run-id",
+            &iso.run_id,
+            "--domain",
+            "a",
+            "--no-spawn",
+            "--t-end",
+            "1",
+            "--window",
+            "16",
+        ];
+        let world_pid = iso.spawn(logged(world(&args), &world_log));
+        let status = iso.wait_timeout(link, Duration::from_secs(20));
+        let text = format!("{}\n{}", show(&log), show(&world_log));
+        let status = status.unwrap_or_else(|| panic!("link still runs\n{text}"));
+        assert_eq!(status.code(), Some(2), "link\n{text}");
+        assert!(text.contains("window 16"), "{text}");
+        assert!(text.contains("started for 2 swarms, window 20"), "{text}");
         // SAFETY: kill has no memory-safety preconditions.
         unsafe {
             libc::kill(world_pid as i32, libc::SIGINT);
         }
-        iso.wait(world_pid, Duration::from_secs(20));
+        let status = iso.wait(world_pid, Duration::from_secs(20));
+        assert_eq!(status.code(), Some(130), "{}", show(&world_log));
     });
     isolated("hosts-mismatch-small", |iso| {
+        // What a link started with `--window 3` makes in its domain, made here so that it
+        // is there, whatever the timing, when the world comes.
+        lbcs::ipc::set_spread_over_hosts();
+        let cfg = lbcs::ipc::config_for(&iso.run_id, Some("a")).expect("config");
+        let node = lbcs::ipc::node(&cfg, "test-link").expect("node");
+        let qos = lbcs::ipc::StateQos {
+            swarms: 2,
+            window: 3,
+            rounds_per_step: 4,
+        };
+        let service = lbcs::ipc::state_service(&node, 0, qos).expect("state service");
         let out = iso.scratch.join("run");
-        let links = start_links(iso, &["--window", "3"]);
-        // Wait for domain a's services (the link makes them before its tunnel).
-        let until = Instant::now() + Duration::from_secs(10);
-        while !links.logs[0].exists()
-            || !std::fs::read_to_string(&links.logs[0])
-                .unwrap_or_default()
-                .contains("relaying")
-        {
-            assert!(Instant::now() < until, "{}", show(&links.logs[0]));
-            std::thread::sleep(Duration::from_millis(20));
-        }
         let (world_pid, world_log) = world_in_a(iso, &out, &["--t-end", "1"]);
-        let status = iso.wait(world_pid, Duration::from_secs(20));
+        let status = iso.wait_timeout(world_pid, Duration::from_secs(20));
         let text = show(&world_log);
+        let status = status.unwrap_or_else(|| panic!("the world still runs\n{text}"));
         assert_eq!(status.code(), Some(3), "{text}");
+        assert!(text.contains("DoesNotSupportRequested"), "{text}");
         assert!(
-            text.contains("fix: this host's `lbcs-world link` made the run's services for other settings"),
+            text.contains(
+                "fix: this host's `lbcs-world link` made the run's services for other settings"
+            ),
             "{text}"
         );
-        for pid in links.pids {
-            // SAFETY: kill has no memory-safety preconditions.
-            unsafe {
-                libc::kill(pid as i32, libc::SIGTERM);
-            }
-        }
-        for (pid, log) in links.pids.iter().zip(&links.logs) {
-            let status = iso.wait(*pid, Duration::from_secs(10));
-            assert_eq!(status.code(), Some(130), "link after SIGTERM\n{}", show(log));
-        }
+        drop(service);
+        drop(node);
     });
 }
 
@@ -255,11 +311,14 @@ fn a_killed_remote_agent_is_found_by_the_stall_deadline() {
         let (agent_pid, agent_log) = remote_agent(iso, "blue");
         // Kill it once the run is under way.
         let until = Instant::now() + Duration::from_secs(60);
-        while std::fs::read_to_string(out.join("lyapunov.csv"))
-            .map_or(0, |t| t.lines().count())
+        while std::fs::read_to_string(out.join("lyapunov.csv")).map_or(0, |t| t.lines().count())
             < 50
         {
-            assert!(Instant::now() < until, "the run did not start\n{}", show(&world_log));
+            assert!(
+                Instant::now() < until,
+                "the run did not start\n{}",
+                show(&world_log)
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
         // SAFETY: kill has no memory-safety preconditions.
@@ -289,5 +348,54 @@ fn a_killed_remote_agent_is_found_by_the_stall_deadline() {
         assert_eq!(stall["pid"], agent_pid, "{stall}");
         assert_eq!(summary(&out)["verdict"], "faulted");
         links.wait(iso);
+    });
+}
+
+/// No node crosses a link, so the remote agent cannot see the world die: the world's clock is
+/// its heartbeat, and `stall_timeout_ms` without it ends the agent.
+#[test]
+fn a_remote_agent_stops_when_the_world_is_gone() {
+    isolated("hosts-world-killed", |iso| {
+        let links = start_links(iso, &[]);
+        let out = iso.scratch.join("run");
+        let (world_pid, world_log) = world_in_a(iso, &out, &["--t-end", "200"]);
+        let (agent_pid, agent_log) = remote_agent(iso, "blue");
+        let until = Instant::now() + Duration::from_secs(60);
+        while std::fs::read_to_string(out.join("lyapunov.csv")).map_or(0, |t| t.lines().count())
+            < 50
+        {
+            assert!(
+                Instant::now() < until,
+                "the run did not start\n{}",
+                show(&world_log)
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        // SAFETY: kill has no memory-safety preconditions.
+        unsafe {
+            libc::kill(world_pid as i32, libc::SIGKILL);
+        }
+        iso.wait(world_pid, Duration::from_secs(5));
+        let status = iso.wait(agent_pid, Duration::from_secs(20));
+        let text = show(&agent_log);
+        assert_eq!(status.code(), Some(3), "{text}");
+        assert!(text.contains("sent no clock for"), "{text}");
+        // The links outlive a world that never said stop; they clean up after the dead.
+        std::thread::sleep(Duration::from_millis(500));
+        for pid in links.pids {
+            // SAFETY: kill has no memory-safety preconditions.
+            unsafe {
+                libc::kill(pid as i32, libc::SIGTERM);
+            }
+        }
+        for (pid, log) in links.pids.iter().zip(&links.logs) {
+            let status = iso.wait(*pid, Duration::from_secs(10));
+            assert_eq!(
+                status.code(),
+                Some(130),
+                "link after SIGTERM\n{}",
+                show(log)
+            );
+        }
     });
 }

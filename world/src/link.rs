@@ -17,6 +17,8 @@ use clap::Args;
 use lbcs::error::CommandResult;
 
 #[derive(Args, Debug)]
+// Without the feature the command only says how to get it.
+#[cfg_attr(not(feature = "tunnel"), allow(dead_code))]
 pub struct LinkArgs {
     /// The run's scenario file (default: the embedded paper scenario): the link sizes the
     /// run's services from it, so give it the same scenario and flags as the world.
@@ -134,9 +136,8 @@ mod tunnel {
             None => zenoh::Config::default(),
         };
         let endpoints = |flag: &str, list: &[String]| {
-            serde_json::to_string(list).map_err(|e| {
-                Failure::bad_input(format!("error: flag `--{flag}`: {e}"))
-            })
+            serde_json::to_string(list)
+                .map_err(|e| Failure::bad_input(format!("error: flag `--{flag}`: {e}")))
         };
         let mut set = |key: &str, value: String, flag: &str| {
             cfg.insert_json5(key, &value).map_err(|e| {
@@ -146,10 +147,18 @@ mod tunnel {
             })
         };
         if !args.listen.is_empty() {
-            set("listen/endpoints", endpoints("listen", &args.listen)?, "listen")?;
+            set(
+                "listen/endpoints",
+                endpoints("listen", &args.listen)?,
+                "listen",
+            )?;
         }
         if !args.connect.is_empty() {
-            set("connect/endpoints", endpoints("connect", &args.connect)?, "connect")?;
+            set(
+                "connect/endpoints",
+                endpoints("connect", &args.connect)?,
+                "connect",
+            )?;
         }
         if args.zenoh_config.is_none() {
             // Peers are named explicitly: no multicast scouting on the hosts' networks.
@@ -161,6 +170,7 @@ mod tunnel {
 
     pub fn run(args: &LinkArgs) -> CommandResult {
         lbcs::cli::private_files();
+        ipc::catch_termination_signals();
         ipc::validate_run_id(&args.run_id)?;
         ipc::validate_domain(&args.domain)?;
         ipc::set_spread_over_hosts();
@@ -269,7 +279,11 @@ mod tunnel {
             {
                 checked_scenario = true;
                 let text = String::from_utf8_lossy(sample.payload()).into_owned();
-                check_same_sizes(&text, qos, &args.run_id)?;
+                if let Err(f) = check_same_sizes(&text, qos, &args.run_id) {
+                    // Out through the orderly end below: the Zenoh session closes first.
+                    eprintln!("{}", f.message);
+                    break f.code;
+                }
             }
             while let Some(c) = clock_sub
                 .receive()

@@ -666,6 +666,16 @@ struct Ending {
 
 pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     faults::check(r)?;
+    for (i, f) in r.scenario.fault.iter().enumerate() {
+        if let Some(FaultTarget::Agent(k)) = r.fault_target(f)
+            && opts.remote.contains(&k)
+        {
+            return Err(Failure::bad_input(format!(
+                "error: field `fault[{i}].target`: agent `{}` runs on another host (--remote), where this world can inject no fault\n  fix: inject faults into the processes this world spawns, or by hand on that host",
+                r.scenario.swarm[k].name
+            )));
+        }
+    }
     lbcs::cli::private_files();
     wall_ms();
     let run_id = match &opts.run_id {
