@@ -37,6 +37,26 @@ fn build_binaries(profile_dir: &Path) {
     let mut cmd = Command::new(cargo);
     cmd.current_dir(workspace)
         .args(["build", "--quiet", "--workspace", "--bins", "--tests"]);
+    // Cargo sets these for the test process, not for the build that made it; a build script
+    // that watches one (ring's watches CARGO_MANIFEST_DIR) would rerun and rebuild its
+    // dependents, Zenoh among them.
+    for (name, _) in std::env::vars_os() {
+        let name = name.to_string_lossy();
+        if name.starts_with("CARGO_PKG_")
+            || [
+                "CARGO_MANIFEST_DIR",
+                "CARGO_MANIFEST_PATH",
+                "CARGO_CRATE_NAME",
+                "CARGO_BIN_NAME",
+                "CARGO_PRIMARY_PACKAGE",
+                "CARGO_TARGET_TMPDIR",
+                "CARGO_RUSTC_CURRENT_DIR",
+            ]
+            .contains(&name.as_ref())
+        {
+            cmd.env_remove(name.as_ref());
+        }
+    }
     if profile_dir.file_name().is_some_and(|n| n == "release") {
         cmd.arg("--release");
     }
