@@ -206,6 +206,9 @@ fn setup_cli() -> PathBuf {
         .current_dir(ws)
         .args([
             "install",
+            // A tool of the tests, not measured: the dev profile builds it in a fraction of
+            // the release build's time.
+            "--debug",
             "--locked",
             "--force",
             "--version",

@@ -302,6 +302,23 @@ fn a_link_started_for_other_settings_says_so() {
     });
 }
 
+/// Kills `pid` with SIGKILL once the run writing `out` has logged 50 steps.
+fn kill_once_under_way(out: &Path, world_log: &Path, pid: u32) {
+    let until = Instant::now() + Duration::from_secs(60);
+    while std::fs::read_to_string(out.join("lyapunov.csv")).map_or(0, |t| t.lines().count()) < 50 {
+        assert!(
+            Instant::now() < until,
+            "the run did not start\n{}",
+            show(world_log)
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // SAFETY: kill has no memory-safety preconditions.
+    unsafe {
+        libc::kill(pid as i32, libc::SIGKILL);
+    }
+}
+
 #[test]
 fn a_killed_remote_agent_is_found_by_the_stall_deadline() {
     isolated("hosts-kill", |iso| {
@@ -309,22 +326,7 @@ fn a_killed_remote_agent_is_found_by_the_stall_deadline() {
         let out = iso.scratch.join("run");
         let (world_pid, world_log) = world_in_a(iso, &out, &["--t-end", "200"]);
         let (agent_pid, agent_log) = remote_agent(iso, "blue");
-        // Kill it once the run is under way.
-        let until = Instant::now() + Duration::from_secs(60);
-        while std::fs::read_to_string(out.join("lyapunov.csv")).map_or(0, |t| t.lines().count())
-            < 50
-        {
-            assert!(
-                Instant::now() < until,
-                "the run did not start\n{}",
-                show(&world_log)
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        // SAFETY: kill has no memory-safety preconditions.
-        unsafe {
-            libc::kill(agent_pid as i32, libc::SIGKILL);
-        }
+        kill_once_under_way(&out, &world_log, agent_pid);
         let killed = Instant::now();
         let status = iso.wait(world_pid, Duration::from_secs(30));
         let stopped_after = killed.elapsed();
@@ -360,21 +362,7 @@ fn a_remote_agent_stops_when_the_world_is_gone() {
         let out = iso.scratch.join("run");
         let (world_pid, world_log) = world_in_a(iso, &out, &["--t-end", "200"]);
         let (agent_pid, agent_log) = remote_agent(iso, "blue");
-        let until = Instant::now() + Duration::from_secs(60);
-        while std::fs::read_to_string(out.join("lyapunov.csv")).map_or(0, |t| t.lines().count())
-            < 50
-        {
-            assert!(
-                Instant::now() < until,
-                "the run did not start\n{}",
-                show(&world_log)
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        // SAFETY: kill has no memory-safety preconditions.
-        unsafe {
-            libc::kill(world_pid as i32, libc::SIGKILL);
-        }
+        kill_once_under_way(&out, &world_log, world_pid);
         iso.wait(world_pid, Duration::from_secs(5));
         let status = iso.wait(agent_pid, Duration::from_secs(20));
         let text = show(&agent_log);

@@ -161,6 +161,22 @@ fn quick_bench_writes_sane_results() {
             "{md}"
         );
         assert!(!md.contains("NaN"), "{md}");
+
+        // Built with the tunnel, the bench also measures across two domains.
+        let across = &j["across_hosts"];
+        if cfg!(feature = "tunnel") {
+            latency(&across["floor"], "across_hosts.floor");
+            latency(&across["round"]["latency"], "across_hosts.round");
+            assert_eq!(across["round"]["swarms"], 2, "{across}");
+            number(&across["round"]["rounds"], "across_hosts.round.rounds");
+            assert!(
+                md.contains("| floor: one-way through the tunnel, event-driven |"),
+                "{md}"
+            );
+        } else {
+            assert!(across.is_null(), "{across}");
+            assert!(md.contains("without the `tunnel` feature"), "{md}");
+        }
     });
 }
 

@@ -48,6 +48,10 @@ pub struct LinkArgs {
     /// stop reaches every host), then exit.
     #[arg(long, default_value_t = 1000)]
     linger_ms: u64,
+    /// Benchmarks only: relay the services of the bench's tunnel floor instead of a run's,
+    /// until SIGTERM.
+    #[arg(long, hide = true)]
+    bench_floor: bool,
 }
 
 #[cfg(not(feature = "tunnel"))]
@@ -174,15 +178,19 @@ mod tunnel {
         ipc::validate_run_id(&args.run_id)?;
         ipc::validate_domain(&args.domain)?;
         ipc::set_spread_over_hosts();
+        let zenoh = zenoh_config(args)?;
+        let cfg = ipc::config_for(&args.run_id, Some(&args.domain))?;
+        let node = ipc::node(&cfg, &format!("lbcs-link-{}", args.domain))?;
+        if args.bench_floor {
+            let floor = crate::bench::floor::Services::create(&node)?;
+            return relay(&cfg, args, zenoh, &floor.inboxes(), || Ok(None));
+        }
         let overrides = Overrides {
             window: args.window,
             integrator: args.integrator.clone(),
             ..Overrides::default()
         };
         let r = scenario::load(args.scenario.as_deref(), &overrides)?;
-        let zenoh = zenoh_config(args)?;
-        let cfg = ipc::config_for(&args.run_id, Some(&args.domain))?;
-        let node = ipc::node(&cfg, &format!("lbcs-link-{}", args.domain))?;
         let services = RunServices::create(&node, &r)?;
         let clock_sub = services
             .clock
@@ -194,7 +202,52 @@ mod tunnel {
             .subscriber_builder()
             .create()
             .map_err(|e| Failure::runtime(format!("cannot follow the scenario: {e:?}")))?;
+        let qos = StateQos::of(&r);
+        let mut stop_at: Option<Instant> = None;
+        let mut checked_scenario = false;
+        let inboxes: Vec<&ipc::EventService> = services.events.iter().collect();
+        let code = relay(&cfg, args, zenoh, &inboxes, || {
+            if !checked_scenario
+                && let Some(sample) = scenario_sub
+                    .receive()
+                    .map_err(|e| Failure::runtime(format!("cannot read the scenario: {e:?}")))?
+            {
+                checked_scenario = true;
+                let text = String::from_utf8_lossy(sample.payload()).into_owned();
+                if let Err(f) = check_same_sizes(&text, qos, &args.run_id) {
+                    // Out through the orderly end of the relay: the Zenoh session closes first.
+                    eprintln!("{}", f.message);
+                    return Ok(Some(f.code));
+                }
+            }
+            while let Some(c) = clock_sub
+                .receive()
+                .map_err(|e| Failure::runtime(format!("cannot read the clock: {e:?}")))?
+            {
+                let c: Clock = *c.payload();
+                if Phase::from_u32(c.phase) == Phase::Stop && stop_at.is_none() {
+                    stop_at = Some(Instant::now() + Duration::from_millis(args.linger_ms));
+                }
+            }
+            Ok(stop_at
+                .is_some_and(|t| Instant::now() >= t)
+                .then_some(exit::OK))
+        });
+        drop(services);
+        code
+    }
 
+    /// Relays the domain's `lbcs/` services over Zenoh until `after_relay` returns an exit code
+    /// or a termination signal arrives (exit 130). It relays whenever one of `inboxes` is
+    /// notified (a notification that goes to another host follows a sample that should go with
+    /// it), whenever data arrives from a peer, and on a tick.
+    fn relay(
+        cfg: &iceoryx2::config::Config,
+        args: &LinkArgs,
+        zenoh: zenoh::Config,
+        inboxes: &[&ipc::EventService],
+        mut after_relay: impl FnMut() -> Result<Option<i32>, Failure>,
+    ) -> CommandResult {
         // Made before the Zenoh session, which may take a while to open: it installs the
         // handling of SIGINT and SIGTERM that ends the loop below in order.
         let waitset = WaitSetBuilder::new()
@@ -205,8 +258,8 @@ mod tunnel {
                 "error: cannot open the Zenoh session ({e:?})\n  fix: check the endpoints of --listen/--connect or the Zenoh config (is the port in use?)"
             ))
         })?;
-        let link_node = ipc::node(&cfg, &format!("lbcs-tunnel-{}", args.domain))?;
-        let mut link = Link::new(link_node, Tunnel::new(carrier, &cfg))
+        let link_node = ipc::node(cfg, &format!("lbcs-tunnel-{}", args.domain))?;
+        let mut link = Link::new(link_node, Tunnel::new(carrier, cfg))
             .with_filter(|name: &ServiceName| name.as_str().starts_with("lbcs/"));
         let wake = link
             .listener()
@@ -214,10 +267,7 @@ mod tunnel {
         let _wake_guard = waitset
             .attach_notification(&wake)
             .map_err(|e| Failure::runtime(format!("cannot attach the wake-up: {e:?}")))?;
-        // Woken by every notification in this domain: one that goes to another host
-        // follows a sample that should go with it.
-        let inboxes = services
-            .events
+        let listeners = inboxes
             .iter()
             .map(|svc| {
                 svc.listener_builder()
@@ -225,7 +275,7 @@ mod tunnel {
                     .map_err(|e| Failure::runtime(format!("cannot listen to an inbox: {e:?}")))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let _inbox_guards = inboxes
+        let _listener_guards = listeners
             .iter()
             .map(|l| {
                 waitset
@@ -243,12 +293,9 @@ mod tunnel {
             ipc::prefix_for(&args.run_id, Some(&args.domain))
         );
 
-        let qos = StateQos::of(&r);
         let started = Instant::now();
         let mut discovered = Instant::now() - DISCOVERY_PERIOD;
-        let mut stop_at: Option<Instant> = None;
         let mut propagations = 0u64;
-        let mut checked_scenario = false;
         let code = loop {
             let result = waitset
                 .wait_and_process_once(|_| CallbackProgression::Continue)
@@ -257,7 +304,7 @@ mod tunnel {
                 break exit::INTERRUPTED;
             }
             let _ = wake.try_wait(|_| {});
-            for l in &inboxes {
+            for l in &listeners {
                 let _ = l.try_wait(|_| {});
             }
             if discovered.elapsed() >= DISCOVERY_PERIOD {
@@ -266,36 +313,14 @@ mod tunnel {
                     tracing::warn!("discovery failed: {e:?}");
                 }
                 // Processes of this host that died leave ports that block their successors.
-                ipc::cleanup_dead_nodes(&cfg);
+                ipc::cleanup_dead_nodes(cfg);
             }
             if let Err(e) = link.propagate() {
                 tracing::warn!("propagation failed: {e:?}");
             }
             propagations += 1;
-            if !checked_scenario
-                && let Some(sample) = scenario_sub
-                    .receive()
-                    .map_err(|e| Failure::runtime(format!("cannot read the scenario: {e:?}")))?
-            {
-                checked_scenario = true;
-                let text = String::from_utf8_lossy(sample.payload()).into_owned();
-                if let Err(f) = check_same_sizes(&text, qos, &args.run_id) {
-                    // Out through the orderly end below: the Zenoh session closes first.
-                    eprintln!("{}", f.message);
-                    break f.code;
-                }
-            }
-            while let Some(c) = clock_sub
-                .receive()
-                .map_err(|e| Failure::runtime(format!("cannot read the clock: {e:?}")))?
-            {
-                let c: Clock = *c.payload();
-                if Phase::from_u32(c.phase) == Phase::Stop && stop_at.is_none() {
-                    stop_at = Some(Instant::now() + Duration::from_millis(args.linger_ms));
-                }
-            }
-            if stop_at.is_some_and(|t| Instant::now() >= t) {
-                break exit::OK;
+            if let Some(code) = after_relay()? {
+                break code;
             }
         };
         tracing::info!(
@@ -303,8 +328,6 @@ mod tunnel {
             args.run_id,
             started.elapsed().as_secs_f64()
         );
-        drop(link);
-        drop(services);
         Ok(code)
     }
 

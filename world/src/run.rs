@@ -643,7 +643,7 @@ fn append_events(path: &Path, events: &[serde_json::Value]) -> Result<(), Failur
     Ok(())
 }
 
-fn sibling_binary(name: &str) -> PathBuf {
+pub(crate) fn sibling_binary(name: &str) -> PathBuf {
     std::env::current_exe()
         .ok()
         .and_then(|p| p.parent().map(|d| d.join(name)))

@@ -1,6 +1,7 @@
 //! (a) The floor: raw iceoryx2 one-way latency between two processes, half the round trip
 //! of a ping-pong of one `u64`, with event-driven waits (the WaitSet the lbcs processes use)
-//! and with busy polling (both sides spin; the only spinning in lbcs).
+//! and with busy polling (both sides spin; the only spinning in lbcs). Across the tunnel
+//! (feature `tunnel`), the same ping-pong runs between two domains joined by two links.
 
 use std::time::{Duration, Instant};
 
@@ -19,19 +20,86 @@ const MAIN_EVENTS: &str = "lbcs/bench/events/main";
 const PEER_EVENTS: &str = "lbcs/bench/events/peer";
 /// A wait longer than this means the other side is gone.
 const STALL: Duration = Duration::from_secs(10);
+/// Across the tunnel the main pings this value until the peer echoes it: the first pings
+/// may be lost while the tunnel's Zenoh routes form. It counts for no round.
+const PROBE: u64 = u64::MAX;
+
+/// A wait for an answer: event-driven, and across domains with the re-check of the lbcs
+/// processes (a notification may overtake its sample in the tunnel: after a wake that
+/// brought nothing, look again after 2 ms, then 4, …).
+struct Waits {
+    across: bool,
+    next: Duration,
+}
+
+impl Waits {
+    const IDLE: Duration = Duration::from_secs(1);
+
+    fn new(across: bool) -> Self {
+        Waits {
+            across,
+            next: Self::IDLE,
+        }
+    }
+
+    fn timeout(&self) -> Duration {
+        self.next
+    }
+
+    /// After a look for samples: `woke` when the wait before it ended by a notification,
+    /// `empty` when the look found nothing.
+    fn after(&mut self, woke: bool, empty: bool) {
+        self.next = if !self.across || !empty {
+            Self::IDLE
+        } else if woke {
+            lbcs::join::RECHECK_PERIOD
+        } else {
+            (self.next * 2).min(Self::IDLE)
+        };
+    }
+}
 
 fn channel(node: &Node<Svc>, name: &str) -> Result<PubSub<Svc, u64, ()>, Failure> {
     let service_name = ServiceName::new(name)
         .map_err(|e| Failure::runtime(format!("invalid service name `{name}`: {e:?}")))?;
+    // Across domains the tunnel has a publisher and a subscriber of its own in each.
+    let ports = if ipc::spread_over_hosts() { 2 } else { 1 };
     node.service_builder(&service_name)
         .publish_subscribe::<u64>()
-        .max_publishers(1)
-        .max_subscribers(1)
+        .max_publishers(ports)
+        .max_subscribers(ports)
         .history_size(0)
         .subscriber_max_buffer_size(1)
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|e| Failure::runtime(format!("cannot open `{name}`: {e:?}")))
+}
+
+/// The floor's services, as a bench link creates them in its domain before its tunnel
+/// starts (so that the tunnel mirrors them with these settings).
+#[cfg(feature = "tunnel")]
+pub(crate) struct Services {
+    _ping: PubSub<Svc, u64, ()>,
+    _pong: PubSub<Svc, u64, ()>,
+    main_events: ipc::EventService,
+    peer_events: ipc::EventService,
+}
+
+#[cfg(feature = "tunnel")]
+impl Services {
+    pub(crate) fn create(node: &Node<Svc>) -> Result<Self, Failure> {
+        Ok(Services {
+            _ping: channel(node, PING)?,
+            _pong: channel(node, PONG)?,
+            main_events: ipc::event_service(node, MAIN_EVENTS)?,
+            peer_events: ipc::event_service(node, PEER_EVENTS)?,
+        })
+    }
+
+    /// The inboxes whose notifications the link relays at once.
+    pub(crate) fn inboxes(&self) -> [&ipc::EventService; 2] {
+        [&self.main_events, &self.peer_events]
+    }
 }
 
 fn port_err(what: &str, e: impl std::fmt::Debug) -> Failure {
@@ -41,7 +109,27 @@ fn port_err(what: &str, e: impl std::fmt::Debug) -> Failure {
 /// One floor measurement in the domain of `run_id`: `busy` selects busy polling; busy or
 /// `pin`, the two processes run on CPUs 0 and 1.
 pub fn measure(run_id: &str, busy: bool, pin: bool, trips: usize) -> Result<Latency, Failure> {
-    let cfg = ipc::config_for(run_id, None)?;
+    measure_in(run_id, None, busy, pin, trips)
+}
+
+/// The event-driven floor between domain `a` (this process) and domain `b` (the peer) of
+/// `run_id`, joined by the tunnel of two links the caller runs: the tunnel's one-way latency.
+/// Call it only after `ipc::set_spread_over_hosts`.
+#[cfg(feature = "tunnel")]
+pub fn measure_across_tunnel(run_id: &str, trips: usize) -> Result<Latency, Failure> {
+    measure_in(run_id, Some(("a", "b")), false, false, trips)
+}
+
+/// `domains`: this process's and the peer's, for a ping-pong across the tunnel.
+fn measure_in(
+    run_id: &str,
+    domains: Option<(&str, &str)>,
+    busy: bool,
+    pin: bool,
+    trips: usize,
+) -> Result<Latency, Failure> {
+    let across = domains.is_some();
+    let cfg = ipc::config_for(run_id, domains.map(|d| d.0))?;
     let node = ipc::node(&cfg, MAIN_NODE)?;
     let ping_svc = channel(&node, PING)?;
     let pong_svc = channel(&node, PONG)?;
@@ -70,6 +158,9 @@ pub fn measure(run_id: &str, busy: bool, pin: bool, trips: usize) -> Result<Late
         "--rounds".into(),
         total.to_string(),
     ];
+    if let Some((_, theirs)) = domains {
+        args.extend(["--domain".into(), theirs.into()]);
+    }
     // Two spinning processes on two cores: one core each, so neither preempts the other.
     let cores = super::cores();
     let pin = (busy || pin) && cores >= 2;
@@ -77,11 +168,17 @@ pub fn measure(run_id: &str, busy: bool, pin: bool, trips: usize) -> Result<Late
         args.extend(["--cpu".into(), "1".into()]);
     }
     let mut peer = Spawned::peer(&args)?;
-    // Ready when the peer's ports exist; it notifies us once it has created them.
+    // Ready when the peer's ports exist (it notifies us once it has created them); across
+    // the tunnel, whose ports are there from the start, when the peer answers.
+    let connected = || {
+        ping_svc.dynamic_config().number_of_subscribers() == 1
+            && pong_svc.dynamic_config().number_of_publishers() == 1
+    };
+    if across {
+        probe(&ping, &to_peer, &pong, &inbox, &guard, &mut peer)?;
+    }
     let deadline = Instant::now() + STALL;
-    while !(ping_svc.dynamic_config().number_of_subscribers() == 1
-        && pong_svc.dynamic_config().number_of_publishers() == 1)
-    {
+    while !(across || connected()) {
         peer.check_alive()?;
         if Instant::now() >= deadline {
             return Err(Failure::runtime("bench: the floor peer did not connect"));
@@ -103,7 +200,7 @@ pub fn measure(run_id: &str, busy: bool, pin: bool, trips: usize) -> Result<Late
             let answer = if busy {
                 spin_receive(&pong)?
             } else {
-                wait_receive(&pong, &inbox, &guard, &mut peer)?
+                wait_receive(&pong, &inbox, &guard, &mut peer, across)?
             };
             let rtt = t0.elapsed().as_nanos() as u64;
             if answer != i {
@@ -124,6 +221,40 @@ pub fn measure(run_id: &str, busy: bool, pin: bool, trips: usize) -> Result<Late
     peer.wait_ok()?;
     rec.summary()
         .ok_or_else(|| Failure::runtime("bench: no floor samples"))
+}
+
+/// Pings [`PROBE`] until the peer across the tunnel echoes it: then both directions carry.
+fn probe(
+    ping: &iceoryx2::port::publisher::Publisher<Svc, u64, ()>,
+    to_peer: &iceoryx2::port::notifier::Notifier<Svc>,
+    pong: &iceoryx2::port::subscriber::Subscriber<Svc, u64, ()>,
+    inbox: &ipc::Inbox,
+    guard: &WaitSetGuard<'_, '_, Svc>,
+    peer: &mut Spawned,
+) -> Result<(), Failure> {
+    let deadline = Instant::now() + STALL;
+    loop {
+        ping.send_copy(PROBE)
+            .map_err(|e| Failure::runtime(format!("bench: ping failed: {e:?}")))?;
+        let _ = to_peer.notify();
+        if inbox.wait(guard, Duration::from_millis(50))? == Wake::Terminate {
+            return Err(interrupted());
+        }
+        while let Some(s) = pong
+            .receive()
+            .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
+        {
+            if *s.payload() == PROBE {
+                return Ok(());
+            }
+        }
+        peer.check_alive()?;
+        if Instant::now() >= deadline {
+            return Err(Failure::runtime(
+                "bench: no answer from the floor peer across the tunnel",
+            ));
+        }
+    }
 }
 
 fn interrupted() -> Failure {
@@ -158,20 +289,29 @@ fn wait_receive(
     inbox: &ipc::Inbox,
     guard: &WaitSetGuard<'_, '_, Svc>,
     peer: &mut Spawned,
+    across: bool,
 ) -> Result<u64, Failure> {
     let start = Instant::now();
+    let mut waits = Waits::new(across);
+    let mut woke = false;
     loop {
-        if let Some(s) = sub
+        while let Some(s) = sub
             .receive()
             .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
         {
-            return Ok(*s.payload());
+            // A late echo of the probe, still in the tunnel when the rounds began.
+            if *s.payload() != PROBE {
+                return Ok(*s.payload());
+            }
         }
-        match inbox.wait(guard, Duration::from_secs(1))? {
+        waits.after(woke, true);
+        let wake = inbox.wait(guard, waits.timeout())?;
+        match wake {
             Wake::Terminate => return Err(interrupted()),
             Wake::Timeout => peer.check_alive()?,
             Wake::Event => {}
         }
+        woke = wake == Wake::Event;
         if start.elapsed() > STALL {
             return Err(Failure::runtime("bench: the floor peer stopped answering"));
         }
@@ -183,7 +323,12 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
     if let Some(cpu) = a.cpu {
         pin_to_cpu(cpu);
     }
-    let cfg = ipc::config_for(&a.run_id, None)?;
+    if let Some(d) = &a.domain {
+        ipc::validate_domain(d)?;
+        ipc::set_spread_over_hosts();
+    }
+    let across = a.domain.is_some();
+    let cfg = ipc::config_for(&a.run_id, a.domain.as_deref())?;
     let node = ipc::node(&cfg, "lbcs-bench-peer")?;
     let ping_svc = channel(&node, PING)?;
     let pong_svc = channel(&node, PONG)?;
@@ -203,6 +348,8 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
     let _ = to_main.notify();
     let mut answered = 0;
     let mut last = Instant::now();
+    let mut waits = Waits::new(across);
+    let mut woke = false;
     while answered < a.rounds {
         if busy {
             let v = spin_receive(&ping)?;
@@ -211,6 +358,7 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
             answered += 1;
             continue;
         }
+        let mut got = false;
         while let Some(s) = ping
             .receive()
             .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
@@ -218,19 +366,25 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
             pong.send_copy(*s.payload())
                 .map_err(|e| Failure::runtime(format!("bench: pong failed: {e:?}")))?;
             let _ = to_main.notify();
-            answered += 1;
+            if *s.payload() != PROBE {
+                answered += 1;
+            }
+            got = true;
             last = Instant::now();
         }
         if answered >= a.rounds {
             break;
         }
-        match inbox.wait(&guard, Duration::from_secs(1))? {
+        waits.after(woke, !got);
+        let wake = inbox.wait(&guard, waits.timeout())?;
+        match wake {
             Wake::Terminate => return Err(interrupted()),
             _ if last.elapsed() > STALL => {
                 return Err(Failure::runtime("bench: the floor main stopped pinging"));
             }
             _ => {}
         }
+        woke = wake == Wake::Event;
     }
     Ok(exit::OK)
 }

@@ -5,11 +5,13 @@
 //! Every measurement that uses shared memory runs in its own iceoryx2 domain
 //! (`<run id>-<name>`), and the bench checks afterwards that each domain left nothing behind.
 
-mod floor;
+pub(crate) mod floor;
 mod payload;
 mod plot;
 mod runs;
 mod stats;
+#[cfg(feature = "tunnel")]
+mod tunnel;
 
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -53,6 +55,9 @@ pub struct PeerArgs {
     /// Pin this process to one CPU.
     #[arg(long)]
     pub cpu: Option<usize>,
+    /// The peer's domain, when it answers across the tunnel (floor-event only).
+    #[arg(long)]
+    pub domain: Option<String>,
     /// `PEER:FD`: the baseline's socket to that peer (repeatable).
     #[arg(long = "fd", value_parser = parse_fd)]
     pub fds: Vec<(usize, i32)>,
@@ -105,14 +110,17 @@ impl Spawned {
 
     /// Starts `lbcs-world bench-peer ARGS` with each `(fd, target)` of `fds` at `target`.
     fn peer_with_fds(args: &[String], fds: &[(i32, i32)]) -> Result<Self, Failure> {
-        let exe = std::env::current_exe()
-            .map_err(|e| Failure::runtime(format!("bench: cannot find lbcs-world itself: {e}")))?;
-        let mut cmd = Command::new(exe);
+        let mut cmd = Command::new(world_exe()?);
         cmd.arg("bench-peer")
             .args(args)
             .arg("-q")
             .stdin(Stdio::null())
             .stdout(Stdio::null());
+        Self::spawn(cmd, fds)
+    }
+
+    /// Starts `cmd` with each `(fd, target)` of `fds` at `target`.
+    pub(crate) fn spawn(mut cmd: Command, fds: &[(i32, i32)]) -> Result<Self, Failure> {
         let fds = fds.to_vec();
         // SAFETY: only async-signal-safe calls (prctl, dup2) run between fork and exec.
         unsafe {
@@ -128,10 +136,38 @@ impl Spawned {
                 Ok(())
             });
         }
-        let child = cmd
-            .spawn()
-            .map_err(|e| Failure::runtime(format!("bench: cannot start a peer: {e}")))?;
+        let child = cmd.spawn().map_err(|e| {
+            Failure::runtime(format!(
+                "bench: cannot start {}: {e}",
+                cmd.get_program().to_string_lossy()
+            ))
+        })?;
         Ok(Spawned { child: Some(child) })
+    }
+
+    /// Waits for the end; the exit status (`None` if it was already reaped).
+    pub(crate) fn wait(&mut self) -> Result<Option<std::process::ExitStatus>, Failure> {
+        match self.child.take() {
+            Some(mut c) => c
+                .wait()
+                .map(Some)
+                .map_err(|e| Failure::runtime(format!("bench: waiting for a process: {e}"))),
+            None => Ok(None),
+        }
+    }
+
+    /// Asks the process to end (SIGTERM) and waits for it.
+    #[cfg(feature = "tunnel")]
+    pub(crate) fn terminate(&mut self) -> Result<Option<std::process::ExitStatus>, Failure> {
+        if let Some(c) = &self.child
+            && let Ok(pid) = i32::try_from(c.id())
+        {
+            // SAFETY: kill with a pid of our own unreaped child and a valid signal.
+            unsafe {
+                libc::kill(pid, libc::SIGTERM);
+            }
+        }
+        self.wait()
     }
 
     fn check_alive(&mut self) -> Result<(), Failure> {
@@ -145,15 +181,10 @@ impl Spawned {
     }
 
     fn wait_ok(&mut self) -> Result<(), Failure> {
-        if let Some(mut c) = self.child.take() {
-            let s = c
-                .wait()
-                .map_err(|e| Failure::runtime(format!("bench: waiting for a peer: {e}")))?;
-            if !s.success() {
-                return Err(Failure::runtime(format!("bench: a peer failed ({s})")));
-            }
+        match self.wait()? {
+            Some(s) if !s.success() => Err(Failure::runtime(format!("bench: a peer failed ({s})"))),
+            _ => Ok(()),
         }
-        Ok(())
     }
 }
 
@@ -164,6 +195,11 @@ impl Drop for Spawned {
             let _ = c.wait();
         }
     }
+}
+
+fn world_exe() -> Result<PathBuf, Failure> {
+    std::env::current_exe()
+        .map_err(|e| Failure::runtime(format!("bench: cannot find lbcs-world itself: {e}")))
 }
 
 pub(crate) fn cores() -> usize {
@@ -271,6 +307,9 @@ struct Plan {
     payload_rounds: fn(usize) -> usize,
     model: Vec<(usize, u64)>,
     paper_runs: usize,
+    /// Across the tunnel: floor trips and the null-controller run's end time.
+    #[cfg_attr(not(feature = "tunnel"), allow(dead_code))]
+    tunnel: (usize, f64),
 }
 
 impl Plan {
@@ -285,6 +324,7 @@ impl Plan {
                 // debug build, and CI runs this.
                 model: vec![(16, 400), (256, 20), (2_048, 2), (4_096, 1)],
                 paper_runs: 1,
+                tunnel: (200, 5.0),
             }
         } else {
             Plan {
@@ -300,6 +340,8 @@ impl Plan {
                     (8_192, 8),
                 ],
                 paper_runs: 3,
+                // About a millisecond a round: 8,000 rounds.
+                tunnel: (2_000, 100.0),
             }
         }
     }
@@ -428,6 +470,21 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         check(id, &mut leftovers);
     }
 
+    // Last: from here on this process opens services for a run spread over hosts.
+    #[cfg(feature = "tunnel")]
+    let across = {
+        say("across two domains through the Zenoh tunnel");
+        let floor_id = domain("tunnel-floor".into());
+        let round_id = domain("tunnel-round".into());
+        let (trips, t_end) = plan.tunnel;
+        let across = tunnel::measure(&floor_id, &round_id, trips, t_end, scratch)?;
+        check(&floor_id, &mut leftovers);
+        check(&round_id, &mut leftovers);
+        Some(across)
+    };
+    #[cfg(not(feature = "tunnel"))]
+    let across: Option<serde_json::Value> = None;
+
     let floor = floor_event.median_us;
     let at = |n: usize| points.iter().find(|p| p.individuals_per_swarm == n);
     let mut targets = vec![
@@ -494,6 +551,7 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         "payload": points,
         "model": model,
         "paper_end_to_end": paper,
+        "across_hosts": across,
         "targets": targets,
         "domains": domains,
         "leftovers": leftovers,
@@ -510,9 +568,10 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         ),
         ("floor: iceoryx2 one-way, busy-poll, pinned", &floor_busy),
     ];
-    let md = markdown(
+    let mut md = markdown(
         &report, floor, &floors, &lockstep, &points, &model, &paper, &targets,
     );
+    md.push_str(&across_markdown(&report["across_hosts"], &lockstep));
     let md_path = out.join("bench.md");
     std::fs::write(&md_path, &md).map_err(|e| lbcs::error::io_failure("write", &md_path, e))?;
     plot::latency_png(&out.join("latency.png"), &points)?;
@@ -548,6 +607,42 @@ fn shm_leftovers(prefix: &str) -> Vec<PathBuf> {
         }
     }
     found
+}
+
+/// The section on a run across hosts, from `bench.json`'s `across_hosts`.
+fn across_markdown(across: &serde_json::Value, lockstep: &[runs::Lockstep]) -> String {
+    let mut s = String::from("\n### Across hosts: two domains joined by the Zenoh tunnel (µs)\n\n");
+    let lat = |v: &serde_json::Value| -> Option<Latency> { serde_json::from_value(v.clone()).ok() };
+    let (Some(floor), Some(round)) = (lat(&across["floor"]), lat(&across["round"]["latency"]))
+    else {
+        s.push_str(
+            "Not measured: this lbcs-world was built without the `tunnel` feature (`cargo build --release --features lbcs-world/tunnel`).\n",
+        );
+        return s;
+    };
+    s.push_str(&format!(
+        "{}; the last column is the median against the tunnel's floor.\n\n| measurement | median | p99 | p99.9 | max | / tunnel floor |\n|---|---:|---:|---:|---:|---:|\n",
+        across["transport"].as_str().unwrap_or("?")
+    ));
+    let f = floor.median_us;
+    s.push_str(&lat_row(
+        "floor: one-way through the tunnel, event-driven",
+        &floor,
+        f,
+    ));
+    s.push_str(&lat_row(
+        "lbcs lockstep round, K = 2, null controller, agent `blue` in the other domain",
+        &round,
+        f,
+    ));
+    if let Some(one_host) = lockstep.iter().find(|l| l.swarms == 2 && !l.pinned) {
+        s.push_str(&lat_row(
+            "lbcs lockstep round, K = 2, null controller, one host (as above)",
+            &one_host.latency,
+            f,
+        ));
+    }
+    s
 }
 
 fn lat_row(name: &str, l: &Latency, floor: f64) -> String {

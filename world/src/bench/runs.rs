@@ -73,7 +73,23 @@ pub fn lockstep(
     scratch: &Path,
 ) -> Result<Lockstep, Failure> {
     let dir = scratch.join(run_id);
-    std::fs::create_dir_all(&dir).map_err(|e| lbcs::error::io_failure("create", &dir, e))?;
+    let file = null_controller_scenario(&dir, swarms)?;
+    let mut cmd = null_controller_run(run_id, &file, t_end, &dir)?;
+    if pinned {
+        cmd.arg("--pin");
+    }
+    finish(cmd, &format!("the K = {swarms} null-controller run"))?;
+    let result = null_controller_result(&dir, swarms, pinned);
+    let _ = std::fs::remove_dir_all(&dir);
+    result
+}
+
+/// Writes the scenario of a null-controller run with `swarms` swarms into `dir` (created).
+pub(crate) fn null_controller_scenario(
+    dir: &Path,
+    swarms: usize,
+) -> Result<std::path::PathBuf, Failure> {
+    std::fs::create_dir_all(dir).map_err(|e| lbcs::error::io_failure("create", dir, e))?;
     let text = match swarms {
         2 => lbcs::scenario::PAPER_TOML
             .replace("on_violation = \"abort\"", "on_violation = \"continue\""),
@@ -84,8 +100,19 @@ pub fn lockstep(
     // itself: L "rises" there, which must not abort the run.
     let file = dir.join("scenario.toml");
     std::fs::write(&file, text).map_err(|e| lbcs::error::io_failure("write", &file, e))?;
+    Ok(file)
+}
+
+/// `lbcs-world run` of `scenario` with the null controller in every agent it spawns, which
+/// write their round times to `dir/agent-{k}.laps`; the run directory is `dir/run`.
+pub(crate) fn null_controller_run(
+    run_id: &str,
+    scenario: &Path,
+    t_end: f64,
+    dir: &Path,
+) -> Result<Command, Failure> {
     let mut cmd = world()?;
-    cmd.arg("run").arg(&file);
+    cmd.arg("run").arg(scenario);
     let laps = dir.join("agent-{k}.laps");
     cmd.args(["--run-id", run_id, "--json", "-q", "--t-end"])
         .arg(t_end.to_string())
@@ -93,17 +120,21 @@ pub fn lockstep(
         .arg(dir.join("run"))
         .arg("--agent-arg=--null-controller")
         .arg(format!("--agent-arg=--round-times={}", laps.display()));
-    if pinned {
-        cmd.arg("--pin");
-    }
-    finish(cmd, &format!("the K = {swarms} null-controller run"))?;
+    Ok(cmd)
+}
+
+/// The round times of a finished null-controller run in `dir`, all agents in one histogram.
+pub(crate) fn null_controller_result(
+    dir: &Path,
+    swarms: usize,
+    pinned: bool,
+) -> Result<Lockstep, Failure> {
     let summary = read_summary(&dir.join("run"))?;
     let mut rec = Recorder::new();
     for k in 0..swarms {
         let f = dir.join(format!("agent-{k}.laps"));
         record_file(&mut rec, &f).map_err(Failure::runtime)?;
     }
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(Lockstep {
         swarms,
         pinned,

@@ -1,10 +1,10 @@
 //! Latency statistics from an HDR histogram (nanosecond resolution, 3 significant digits).
 
 use hdrhistogram::Histogram;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Median, tail percentiles and extremes of one latency measurement, in microseconds.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Latency {
     pub samples: u64,
     pub min_us: f64,
