@@ -1,5 +1,6 @@
 //! One run spread over two iceoryx2 domains — two "hosts" on this machine, each with its own
-//! prefix — joined by two `lbcs-world link` processes over Zenoh on TCP loopback. The world,
+//! prefix — joined by two `lbcs-world link` processes over Zenoh on TCP loopback (one test
+//! puts each domain in a network namespace of its own, joined by a veth pair). The world,
 //! the monitor and agent `red` live in domain `a`; agent `blue` lives in domain `b`. Both
 //! domains are this test's run id's, so the leftover check covers them.
 //!
@@ -50,6 +51,12 @@ struct Links {
 
 fn start_links(iso: &Isolated, extra: &[&str]) -> Links {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    start_links_at(iso, &Hosts::loopback(), [&endpoint, &endpoint], extra)
+}
+
+/// The links of domains `a` and `b` on `hosts`: `a` listens on `endpoints[0]`, `b` connects
+/// to `endpoints[1]`.
+fn start_links_at(iso: &Isolated, hosts: &Hosts, endpoints: [&str; 2], extra: &[&str]) -> Links {
     let mut pids = [0; 2];
     let logs = [
         iso.scratch.join("link-a.log"),
@@ -63,14 +70,114 @@ fn start_links(iso: &Isolated, extra: &[&str]) -> Links {
             "--domain",
             domain,
             flag,
-            &endpoint,
+            endpoints[i],
         ];
         args.extend_from_slice(extra);
-        pids[i] = iso.spawn(logged(world(&args), &logs[i]));
+        pids[i] = iso.spawn(logged(hosts.on(i, world(&args)), &logs[i]));
         // B connects once A listens (a failed first connect is retried only after a second).
         wait_for_line(&logs[i], "relaying");
     }
     Links { pids, logs }
+}
+
+/// Where the two "hosts" of a test are: both in this network namespace (loopback), or each in
+/// a network namespace of its own, joined by a veth pair. Shared memory is not namespaced by
+/// network namespaces, but each domain's processes see only their own host's network.
+struct Hosts {
+    netns: Option<[String; 2]>,
+    /// One end of the veth pair, for a setup that failed before it left this namespace.
+    veth: Option<String>,
+}
+
+impl Hosts {
+    fn loopback() -> Self {
+        Hosts {
+            netns: None,
+            veth: None,
+        }
+    }
+
+    /// Two network namespaces `lbcs<pid>a`/`…b` with a veth pair, 10.231.0.1 and 10.231.0.2;
+    /// `Err` says why they cannot be made (not root, no `ip`).
+    fn network_namespaces() -> Result<Self, String> {
+        let base = format!("lbcs{}", std::process::id() % 100_000);
+        let ns = [format!("{base}a"), format!("{base}b")];
+        let (va, vb) = (format!("{base}va"), format!("{base}vb"));
+        let hosts = Hosts {
+            netns: Some(ns.clone()),
+            veth: Some(va.clone()),
+        };
+        let steps: [Vec<&str>; 11] = [
+            vec!["netns", "add", &ns[0]],
+            vec!["netns", "add", &ns[1]],
+            vec!["link", "add", &va, "type", "veth", "peer", "name", &vb],
+            vec!["link", "set", &va, "netns", &ns[0]],
+            vec!["link", "set", &vb, "netns", &ns[1]],
+            vec!["-n", &ns[0], "addr", "add", "10.231.0.1/24", "dev", &va],
+            vec!["-n", &ns[1], "addr", "add", "10.231.0.2/24", "dev", &vb],
+            vec!["-n", &ns[0], "link", "set", &va, "up"],
+            vec!["-n", &ns[1], "link", "set", &vb, "up"],
+            vec!["-n", &ns[0], "link", "set", "lo", "up"],
+            vec!["-n", &ns[1], "link", "set", "lo", "up"],
+        ];
+        for step in steps {
+            let out = Command::new("ip")
+                .args(&step)
+                .output()
+                .map_err(|e| format!("cannot run `ip`: {e}"))?;
+            if !out.status.success() {
+                // `hosts` is dropped here: what was made is removed.
+                return Err(format!(
+                    "`ip {}` failed: {}",
+                    step.join(" "),
+                    String::from_utf8_lossy(&out.stderr).trim()
+                ));
+            }
+        }
+        Ok(hosts)
+    }
+
+    /// `cmd` to run on host `i` (0: domain a, 1: domain b).
+    fn on(&self, i: usize, cmd: Command) -> Command {
+        let Some(ns) = &self.netns else {
+            return cmd;
+        };
+        // `ip netns exec` execs the command in place: its pid is the command's.
+        let mut wrapped = Command::new("ip");
+        wrapped
+            .args(["netns", "exec", &ns[i]])
+            .arg(cmd.get_program())
+            .args(cmd.get_args());
+        for (k, v) in cmd.get_envs() {
+            match v {
+                Some(v) => wrapped.env(k, v),
+                None => wrapped.env_remove(k),
+            };
+        }
+        if let Some(dir) = cmd.get_current_dir() {
+            wrapped.current_dir(dir);
+        }
+        wrapped
+    }
+}
+
+impl Drop for Hosts {
+    /// Deleting a namespace deletes its end of the veth pair, and with it the pair.
+    fn drop(&mut self) {
+        let veth = self.veth.iter().map(|v| vec!["link", "del", v.as_str()]);
+        let netns = self
+            .netns
+            .iter()
+            .flatten()
+            .map(|ns| vec!["netns", "del", ns.as_str()]);
+        for args in veth.chain(netns) {
+            let _ = Command::new("ip")
+                .args(args)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status();
+        }
+    }
 }
 
 fn wait_for_line(log: &Path, text: &str) {
@@ -99,14 +206,22 @@ impl Links {
 }
 
 fn remote_agent(iso: &Isolated, swarm: &str) -> (u32, PathBuf) {
+    remote_agent_on(iso, &Hosts::loopback(), swarm)
+}
+
+fn remote_agent_on(iso: &Isolated, hosts: &Hosts, swarm: &str) -> (u32, PathBuf) {
     let log = iso.scratch.join(&format!("agent-{swarm}.log"));
     let mut cmd = Command::new(bin("lbcs-agent"));
     cmd.args(["--run", &iso.run_id, "--swarm", swarm, "--domain", "b"]);
-    (iso.spawn(logged(cmd, &log)), log)
+    (iso.spawn(logged(hosts.on(1, cmd), &log)), log)
 }
 
 /// `lbcs-world run` in domain `a` with agent `blue` remote; returns its pid and stderr log.
 fn world_in_a(iso: &Isolated, out: &Path, extra: &[&str]) -> (u32, PathBuf) {
+    world_in_a_on(iso, &Hosts::loopback(), out, extra)
+}
+
+fn world_in_a_on(iso: &Isolated, hosts: &Hosts, out: &Path, extra: &[&str]) -> (u32, PathBuf) {
     let log = iso.scratch.join("world.log");
     let mut args = vec![
         "run",
@@ -121,7 +236,7 @@ fn world_in_a(iso: &Isolated, out: &Path, extra: &[&str]) -> (u32, PathBuf) {
         "--json",
     ];
     args.extend_from_slice(extra);
-    (iso.spawn(logged(world(&args), &log)), log)
+    (iso.spawn(logged(hosts.on(0, world(&args)), &log)), log)
 }
 
 fn reference(iso: &Isolated, extra: &[&str]) -> (PathBuf, Option<i32>) {
@@ -140,34 +255,67 @@ fn reference(iso: &Isolated, extra: &[&str]) -> (PathBuf, Option<i32>) {
 #[test]
 fn a_run_split_over_two_domains_is_bit_identical_to_reference() {
     isolated("hosts-split", |iso| {
-        let flags = ["--t-end", "10"];
-        let (reference, reference_code) = reference(iso, &flags);
-        let links = start_links(iso, &[]);
-        let out = iso.scratch.join("run");
-        let (world_pid, world_log) = world_in_a(iso, &out, &flags);
-        let (agent_pid, agent_log) = remote_agent(iso, "blue");
-
-        let status = iso.wait(world_pid, Duration::from_secs(120));
-        let logs = || {
-            [&world_log, &agent_log, &links.logs[0], &links.logs[1]]
-                .map(|l| show(l))
-                .join("\n")
-        };
-        assert_eq!(status.code(), reference_code, "world exit\n{}", logs());
-        for f in LOGS {
-            assert!(
-                read(&reference, f) == read(&out, f),
-                "{f} differs from reference\n{}",
-                logs()
-            );
-        }
-        let s = summary(&out);
-        assert_eq!(s["restarts"], 0, "{s}");
-        assert_eq!(s["steps"], summary(&reference)["steps"], "{s}");
-        let agent = iso.wait(agent_pid, Duration::from_secs(10));
-        assert!(agent.success(), "remote agent: {agent:?}\n{}", logs());
-        links.wait(iso);
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        split_run_equals_reference(iso, &Hosts::loopback(), [&endpoint, &endpoint]);
     });
+}
+
+/// The same across two network namespaces joined by a veth pair: the tunnel crosses a network
+/// interface, as between hosts. Making them needs root (CAP_NET_ADMIN); without it the test
+/// says so on the terminal and passes, unless `LBCS_REQUIRE_NETNS=1` makes that a failure.
+#[test]
+fn a_run_split_over_two_network_namespaces_is_bit_identical_to_reference() {
+    let hosts = match Hosts::network_namespaces() {
+        Ok(h) => h,
+        Err(why) => {
+            assert!(
+                std::env::var_os("LBCS_REQUIRE_NETNS").is_none(),
+                "LBCS_REQUIRE_NETNS is set, but no network namespaces: {why}"
+            );
+            // Past the test harness's capture: a skipped test must be seen.
+            use std::io::Write;
+            let _ = writeln!(
+                std::io::stderr(),
+                "across_hosts: the network-namespace test did not run: {why} (it needs root)"
+            );
+            return;
+        }
+    };
+    isolated("hosts-netns", |iso| {
+        split_run_equals_reference(iso, &hosts, ["tcp/10.231.0.1:7447", "tcp/10.231.0.1:7447"]);
+    });
+}
+
+/// The paper scenario to t = 10 with world, monitor and `red` on host a and `blue` on host b:
+/// every log byte-identical to `reference`.
+fn split_run_equals_reference(iso: &Isolated, hosts: &Hosts, endpoints: [&str; 2]) {
+    let flags = ["--t-end", "10"];
+    let (reference, reference_code) = reference(iso, &flags);
+    let links = start_links_at(iso, hosts, endpoints, &[]);
+    let out = iso.scratch.join("run");
+    let (world_pid, world_log) = world_in_a_on(iso, hosts, &out, &flags);
+    let (agent_pid, agent_log) = remote_agent_on(iso, hosts, "blue");
+
+    let status = iso.wait(world_pid, Duration::from_secs(120));
+    let logs = || {
+        [&world_log, &agent_log, &links.logs[0], &links.logs[1]]
+            .map(|l| show(l))
+            .join("\n")
+    };
+    assert_eq!(status.code(), reference_code, "world exit\n{}", logs());
+    for f in LOGS {
+        assert!(
+            read(&reference, f) == read(&out, f),
+            "{f} differs from reference\n{}",
+            logs()
+        );
+    }
+    let s = summary(&out);
+    assert_eq!(s["restarts"], 0, "{s}");
+    assert_eq!(s["steps"], summary(&reference)["steps"], "{s}");
+    let agent = iso.wait(agent_pid, Duration::from_secs(10));
+    assert!(agent.success(), "remote agent: {agent:?}\n{}", logs());
+    links.wait(iso);
 }
 
 /// The link creates the run's services in its domain before the tunnel starts, so the
