@@ -29,6 +29,8 @@ fn latency(v: &Value, what: &str) {
         min <= med && med <= p99 && p99 <= p999 && p999 <= max,
         "{what}: percentiles out of order: {v}"
     );
+    let mean = get("mean_us");
+    assert!(min <= mean && mean <= max, "{what}: mean out of range: {v}");
     assert!(get("samples") >= 10.0, "{what}: too few samples: {v}");
 }
 

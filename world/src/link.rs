@@ -9,7 +9,7 @@
 //! had to create itself, because the other host offered it first, would get the local
 //! defaults instead, which the run's processes might not accept.
 //!
-//! Built only with the `tunnel` cargo feature: Zenoh adds some 370 crates.
+//! Built only with the `tunnel` cargo feature: Zenoh adds some 250 crates to the build.
 
 use std::path::PathBuf;
 

@@ -621,25 +621,33 @@ fn across_markdown(across: &serde_json::Value, lockstep: &[runs::Lockstep]) -> S
         return s;
     };
     s.push_str(&format!(
-        "{}; the last column is the median against the tunnel's floor.\n\n| measurement | median | p99 | p99.9 | max | / tunnel floor |\n|---|---:|---:|---:|---:|---:|\n",
+        "{}. The last column is the median against the tunnel's floor. With window 16 an agent runs ahead in bursts and then waits for the other host, so a round's median says little about the rate: the mean is its reciprocal.\n\n| measurement | median | mean | p99 | p99.9 | max | / tunnel floor |\n|---|---:|---:|---:|---:|---:|---:|\n",
         across["transport"].as_str().unwrap_or("?")
     ));
     let f = floor.median_us;
-    s.push_str(&lat_row(
+    let row = |name: &str, l: &Latency| {
+        format!(
+            "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× |\n",
+            l.median_us,
+            l.mean_us,
+            l.p99_us,
+            l.p999_us,
+            l.max_us,
+            l.median_us / f
+        )
+    };
+    s.push_str(&row(
         "floor: one-way through the tunnel, event-driven",
         &floor,
-        f,
     ));
-    s.push_str(&lat_row(
+    s.push_str(&row(
         "lbcs lockstep round, K = 2, null controller, agent `blue` in the other domain",
         &round,
-        f,
     ));
     if let Some(one_host) = lockstep.iter().find(|l| l.swarms == 2 && !l.pinned) {
-        s.push_str(&lat_row(
+        s.push_str(&row(
             "lbcs lockstep round, K = 2, null controller, one host (as above)",
             &one_host.latency,
-            f,
         ));
     }
     s

@@ -9,6 +9,9 @@ pub struct Latency {
     pub samples: u64,
     pub min_us: f64,
     pub median_us: f64,
+    /// The mean: in a pipelined lockstep run (window > 1) rounds come in bursts, and the mean
+    /// is the reciprocal of the rate, which the median is not.
+    pub mean_us: f64,
     pub p99_us: f64,
     #[serde(rename = "p99_9_us")]
     pub p999_us: f64,
@@ -43,6 +46,7 @@ impl Recorder {
             samples: self.hist.len(),
             min_us: us(self.hist.min()),
             median_us: us(self.hist.value_at_quantile(0.5)),
+            mean_us: self.hist.mean() / 1000.0,
             p99_us: us(self.hist.value_at_quantile(0.99)),
             p999_us: us(self.hist.value_at_quantile(0.999)),
             max_us: us(self.hist.max()),
