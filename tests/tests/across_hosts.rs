@@ -192,6 +192,25 @@ fn wait_for_line(log: &Path, text: &str) {
 }
 
 impl Links {
+    /// Links of a run that never said stop end on SIGTERM, with 130.
+    fn terminate(&self, iso: &Isolated) {
+        for pid in self.pids {
+            // SAFETY: kill has no memory-safety preconditions.
+            unsafe {
+                libc::kill(pid as i32, libc::SIGTERM);
+            }
+        }
+        for (pid, log) in self.pids.iter().zip(&self.logs) {
+            let status = iso.wait(*pid, Duration::from_secs(10));
+            assert_eq!(
+                status.code(),
+                Some(130),
+                "link after SIGTERM\n{}",
+                show(log)
+            );
+        }
+    }
+
     /// Both links exit by themselves once the run has stopped.
     fn wait(&self, iso: &Isolated) {
         for (pid, log) in self.pids.iter().zip(&self.logs) {
@@ -350,21 +369,7 @@ fn the_links_services_have_the_settings_of_the_run() {
         assert_eq!(ps.subscriber_max_buffer_size(), 18);
         assert_eq!(ps.max_publishers(), 2);
         assert!(ps.has_safe_overflow());
-        for pid in links.pids {
-            // SAFETY: kill has no memory-safety preconditions.
-            unsafe {
-                libc::kill(pid as i32, libc::SIGTERM);
-            }
-        }
-        for (pid, log) in links.pids.iter().zip(&links.logs) {
-            let status = iso.wait(*pid, Duration::from_secs(10));
-            assert_eq!(
-                status.code(),
-                Some(130),
-                "link after SIGTERM\n{}",
-                show(log)
-            );
-        }
+        links.terminate(iso);
     });
 }
 
@@ -518,20 +523,6 @@ fn a_remote_agent_stops_when_the_world_is_gone() {
         assert!(text.contains("sent no clock for"), "{text}");
         // The links outlive a world that never said stop; they clean up after the dead.
         std::thread::sleep(Duration::from_millis(500));
-        for pid in links.pids {
-            // SAFETY: kill has no memory-safety preconditions.
-            unsafe {
-                libc::kill(pid as i32, libc::SIGTERM);
-            }
-        }
-        for (pid, log) in links.pids.iter().zip(&links.logs) {
-            let status = iso.wait(*pid, Duration::from_secs(10));
-            assert_eq!(
-                status.code(),
-                Some(130),
-                "link after SIGTERM\n{}",
-                show(log)
-            );
-        }
+        links.terminate(iso);
     });
 }
