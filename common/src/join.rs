@@ -20,6 +20,35 @@ pub const LIVENESS_PERIOD: Duration = Duration::from_millis(250);
 /// [`LIVENESS_PERIOD`].
 pub const RECHECK_PERIOD: Duration = Duration::from_millis(2);
 
+/// The timeout of a process's next wait in a run spread over hosts: after a wake by a
+/// notification [`RECHECK_PERIOD`], then doubling after each timeout, up to `ceiling`.
+#[derive(Debug, Clone, Copy)]
+pub struct Recheck {
+    next: Duration,
+    ceiling: Duration,
+}
+
+impl Recheck {
+    pub fn new(ceiling: Duration) -> Self {
+        Recheck {
+            next: ceiling,
+            ceiling,
+        }
+    }
+
+    pub fn timeout(&self) -> Duration {
+        self.next
+    }
+
+    /// After a wait that ended with `wake`.
+    pub fn after(&mut self, wake: Wake) {
+        self.next = match wake {
+            Wake::Event => RECHECK_PERIOD,
+            _ => (self.next * 2).min(self.ceiling),
+        };
+    }
+}
+
 /// In a run spread over hosts, the world sends its clock at least this often, and a process
 /// that has not seen it for the scenario's `stall_timeout_ms` takes the world for gone: no
 /// node crosses a tunnel, so deadlines stand in for iceoryx2's dead-node detection.
@@ -41,8 +70,8 @@ pub struct WorldLink {
     /// (runs spread over hosts).
     clock_seen: Instant,
     world_deadline: Duration,
-    /// The next wait's timeout (see [`RECHECK_PERIOD`]).
-    period: Duration,
+    /// The next wait's timeout in a run spread over hosts.
+    recheck: Recheck,
     _clock_service: ipc::ClockService,
     _world_events: ipc::EventService,
 }
@@ -157,7 +186,7 @@ pub fn join(
             clock_seen: Instant::now(),
             world_deadline: Duration::from_millis(resolved.scenario.supervision.stall_timeout_ms)
                 .max(4 * HEARTBEAT_PERIOD),
-            period: LIVENESS_PERIOD,
+            recheck: Recheck::new(LIVENESS_PERIOD),
             _clock_service: clock_service,
             _world_events: world_events,
         },
@@ -202,12 +231,9 @@ impl WorldLink {
         inbox: &ipc::Inbox,
         guard: &iceoryx2::waitset::WaitSetGuard<'_, '_, Svc>,
     ) -> Result<Wake, Failure> {
-        let wake = inbox.wait(guard, self.period)?;
+        let wake = inbox.wait(guard, self.recheck.timeout())?;
         if ipc::spread_over_hosts() {
-            self.period = match wake {
-                Wake::Event => RECHECK_PERIOD,
-                _ => (self.period * 2).min(LIVENESS_PERIOD),
-            };
+            self.recheck.after(wake);
         }
         self.check_wake(wake)?;
         Ok(wake)

@@ -9,6 +9,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::ipc::{self, Svc, Wake};
+use lbcs::join::Recheck;
 
 use super::stats::{Latency, Recorder};
 use super::{PeerArgs, Spawned, pin_to_cpu};
@@ -24,40 +25,10 @@ const STALL: Duration = Duration::from_secs(10);
 /// may be lost while the tunnel's Zenoh routes form. It counts for no round.
 const PROBE: u64 = u64::MAX;
 
-/// A wait for an answer: event-driven, and across domains with the re-check of the lbcs
-/// processes (a notification may overtake its sample in the tunnel: after a wake that
-/// brought nothing, look again after 2 ms, then 4, …).
-struct Waits {
-    across: bool,
-    next: Duration,
-}
-
-impl Waits {
-    const IDLE: Duration = Duration::from_secs(1);
-
-    fn new(across: bool) -> Self {
-        Waits {
-            across,
-            next: Self::IDLE,
-        }
-    }
-
-    fn timeout(&self) -> Duration {
-        self.next
-    }
-
-    /// After a look for samples: `woke` when the wait before it ended by a notification,
-    /// `empty` when the look found nothing.
-    fn after(&mut self, woke: bool, empty: bool) {
-        self.next = if !self.across || !empty {
-            Self::IDLE
-        } else if woke {
-            lbcs::join::RECHECK_PERIOD
-        } else {
-            (self.next * 2).min(Self::IDLE)
-        };
-    }
-}
+/// The wait for an answer when nothing arrives: a second on one host; across domains the
+/// lbcs processes' re-check ([`lbcs::join::Recheck`]), as a notification may overtake its
+/// sample in the tunnel.
+const IDLE: Duration = Duration::from_secs(1);
 
 fn channel(node: &Node<Svc>, name: &str) -> Result<PubSub<Svc, u64, ()>, Failure> {
     let service_name = ServiceName::new(name)
@@ -292,8 +263,7 @@ fn wait_receive(
     across: bool,
 ) -> Result<u64, Failure> {
     let start = Instant::now();
-    let mut waits = Waits::new(across);
-    let mut woke = false;
+    let mut waits = Recheck::new(IDLE);
     loop {
         while let Some(s) = sub
             .receive()
@@ -304,14 +274,15 @@ fn wait_receive(
                 return Ok(*s.payload());
             }
         }
-        waits.after(woke, true);
         let wake = inbox.wait(guard, waits.timeout())?;
         match wake {
             Wake::Terminate => return Err(interrupted()),
             Wake::Timeout => peer.check_alive()?,
             Wake::Event => {}
         }
-        woke = wake == Wake::Event;
+        if across {
+            waits.after(wake);
+        }
         if start.elapsed() > STALL {
             return Err(Failure::runtime("bench: the floor peer stopped answering"));
         }
@@ -348,8 +319,7 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
     let _ = to_main.notify();
     let mut answered = 0;
     let mut last = Instant::now();
-    let mut waits = Waits::new(across);
-    let mut woke = false;
+    let mut waits = Recheck::new(IDLE);
     while answered < a.rounds {
         if busy {
             let v = spin_receive(&ping)?;
@@ -358,7 +328,6 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
             answered += 1;
             continue;
         }
-        let mut got = false;
         while let Some(s) = ping
             .receive()
             .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
@@ -369,13 +338,11 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
             if *s.payload() != PROBE {
                 answered += 1;
             }
-            got = true;
             last = Instant::now();
         }
         if answered >= a.rounds {
             break;
         }
-        waits.after(woke, !got);
         let wake = inbox.wait(&guard, waits.timeout())?;
         match wake {
             Wake::Terminate => return Err(interrupted()),
@@ -384,7 +351,9 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
             }
             _ => {}
         }
-        woke = wake == Wake::Event;
+        if across {
+            waits.after(wake);
+        }
     }
     Ok(exit::OK)
 }
