@@ -37,7 +37,8 @@ struct Cli {
     #[arg(long, default_value_t = 10_000)]
     join_timeout_ms: u64,
     /// Rejoin a run in progress: rebuild the state of a lost predecessor from what the world
-    /// hands over in shared memory (the world passes this when it restarts an agent).
+    /// hands over in shared memory (the world passes this when it restarts an agent; an agent
+    /// that finds the run under way does so without it).
     #[arg(long)]
     resume: bool,
     /// A fault this agent carries out itself, `ACTION@STEP[:MS]` (delay, drop, nan, panic);
@@ -123,6 +124,20 @@ fn run(cli: &Cli) -> CommandResult {
     let qos = StateQos::of(&r);
     let name = r.scenario.swarm[k].name.clone();
     let n = r.start[k].len();
+    // The world starts a run only once every agent has its ports, so one that finds the run
+    // going is the successor of a lost agent: the world's own restart passes `--resume`, a
+    // successor started on another host (by hand or by its supervisor) needs no flag.
+    let resume = cli.resume || world.phase() == Phase::Running;
+    if resume {
+        if !cli.resume {
+            tracing::info!(
+                "run {} is under way: agent `{name}` takes over from the world's hand-over",
+                cli.run
+            );
+        }
+        // A killed predecessor's ports would refuse this agent its publisher.
+        ipc::cleanup_dead_nodes(&cfg);
+    }
     if cli.pin {
         pin_to_own_cpu(k);
     }
@@ -182,7 +197,7 @@ fn run(cli: &Cli) -> CommandResult {
     let own_events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
     let inbox = ipc::Inbox::new(&own_events)?;
     let guard = inbox.attach()?;
-    let recovery = if cli.resume {
+    let recovery = if resume {
         let svc = ipc::recovery_service(&node, k, qos)?;
         let sub = svc
             .subscriber_builder()
@@ -244,6 +259,23 @@ fn run(cli: &Cli) -> CommandResult {
     let mut vel = SwarmPositions::zeros(n);
     let pid = std::process::id();
 
+    let send_state = |header: &StateHeader, pos: &SwarmPositions, vel: &SwarmPositions| {
+        let mut sample = publisher
+            .loan_slice_uninit(n)
+            .map_err(|e| Failure::runtime(format!("cannot loan a state sample: {e:?}")))?;
+        *sample.user_header_mut() = *header;
+        let sample = sample.write_from_fn(|i| Individual {
+            x: pos.xs[i],
+            y: pos.ys[i],
+            vx: vel.xs[i],
+            vy: vel.ys[i],
+        });
+        sample.send().map_err(|e| {
+            Failure::runtime(format!("cannot publish state {}: {e:?}", header.round))
+        })?;
+        Ok::<(), Failure>(())
+    };
+    // Returns the header it sent, to send the same state again on request.
     let publish = |round: u64,
                    label: &Label,
                    pos: &SwarmPositions,
@@ -275,20 +307,8 @@ fn run(cli: &Cli) -> CommandResult {
             prev_gap_w: sets[4],
             prev_gap_o: sets[5],
         };
-        let mut sample = publisher
-            .loan_slice_uninit(n)
-            .map_err(|e| Failure::runtime(format!("cannot loan a state sample: {e:?}")))?;
-        *sample.user_header_mut() = header;
-        let sample = sample.write_from_fn(|i| Individual {
-            x: pos.xs[i],
-            y: pos.ys[i],
-            vx: vel.xs[i],
-            vy: vel.ys[i],
-        });
-        sample
-            .send()
-            .map_err(|e| Failure::runtime(format!("cannot publish state {round}: {e:?}")))?;
-        Ok::<(), Failure>(())
+        send_state(&header, pos, vel)?;
+        Ok::<StateHeader, Failure>(header)
     };
     let wake_peers = |peers: &[Peer]| {
         for p in peers {
@@ -301,10 +321,15 @@ fn run(cli: &Cli) -> CommandResult {
     // underflow that the monitor sees too); it then only waits for the world's stop.
     let mut done = false;
     let mut round = 0u64;
+    // The latest state this agent published (its positions and velocities are this swarm's
+    // in `positions` and `vel` until the next round is computed).
+    let mut last_sent: Option<StateHeader> = None;
     if let Some((_svc, sub, trial_sub)) = &recovery {
         // The world handed over the predecessor's latest samples before starting us.
         let mut samples = Vec::new();
         let mut trials = Vec::new();
+        let waited = std::time::Instant::now();
+        let resume_deadline = Duration::from_millis(cli.join_timeout_ms);
         loop {
             while let Some(s) = sub
                 .receive()
@@ -322,19 +347,43 @@ fn run(cli: &Cli) -> CommandResult {
             // A dopri5 predecessor that got past its start sample left trial checkpoints too.
             let last = samples.iter().map(|(h, _)| h.round).max();
             let need_trials = trial_sub.is_some() && last.is_some_and(|l| l > 0);
-            if last.is_some() && (!need_trials || !trials.is_empty()) {
-                break;
+            // Across hosts the world sends its hand-over again and again, each time oldest
+            // first, since no history crosses a link and the first sends may be lost. Only a
+            // label that does not follow its predecessor (a new send beginning) proves that
+            // the latest label was seen; until then the samples may stop short of it.
+            let complete = match spread {
+                true => burst_seen(&samples),
+                false => last.is_some() && (!need_trials || !trials.is_empty()),
+            };
+            if complete {
+                let mut restored = Integration::new(&r, k);
+                let (mut own, mut own_vel) = (positions[k].clone(), vel.clone());
+                match restored.restore(&samples, &trials, &mut own, &mut own_vel) {
+                    Ok(at) => {
+                        (integration, positions[k], vel, round) = (restored, own, own_vel, at);
+                        break;
+                    }
+                    // Across hosts a later send of the hand-over may bring what is missing.
+                    Err(f) if !spread || waited.elapsed() >= resume_deadline => return Err(f),
+                    Err(_) => {}
+                }
+            }
+            if spread && waited.elapsed() >= resume_deadline {
+                return Err(Failure::runtime(format!(
+                    "error: no complete hand-over of swarm `{name}` arrived within {} ms\n  fix: check that `lbcs-world link` runs on this host and on the world's",
+                    resume_deadline.as_millis()
+                )));
             }
             // The world's and the peers' publishers deliver history when they next look.
             world.notify_world();
             wake_peers(&peers);
             world.check_wake(inbox.wait(&guard, Duration::from_millis(20))?)?;
         }
-        round = integration.restore(&samples, &trials, &mut positions[k], &mut vel)?;
         // A kill during a send can leave the last state delivered to some subscribers only:
         // publish it again (a subscriber that has it skips the copy as an older label).
         if let Some((header, payload)) = samples.iter().max_by_key(|(h, _)| h.round) {
             ipc::send_copy(&publisher, header, payload, &format!("state {round} again"))?;
+            last_sent = Some(*header);
         }
         wake_peers(&peers);
         let _ = monitor.notify();
@@ -350,7 +399,10 @@ fn run(cli: &Cli) -> CommandResult {
             inject(f, &name, &mut start);
         }
         if !dropped {
-            publish(0, &label, &start, &vel, None)?;
+            last_sent = Some(publish(0, &label, &start, &vel, None)?);
+            // Go on from the state as published (a fault may have changed it): a copy sent
+            // again on request must equal it.
+            positions[k] = start;
         }
         wake_peers(&peers);
         let _ = monitor.notify();
@@ -362,6 +414,8 @@ fn run(cli: &Cli) -> CommandResult {
     let mut have: Vec<Option<f64>> = vec![None; peers.len()];
     let mut errors = vec![0.0; swarms];
     let mut horizon_notified = u64::MAX;
+    let mut waiting_for_peers_since_resume = recovery.is_some();
+    let mut asked = std::time::Instant::now();
     loop {
         // Wait for permission (the horizon) and for every peer's state labelled `round`.
         loop {
@@ -392,7 +446,26 @@ fn run(cli: &Cli) -> CommandResult {
             world.wait(&inbox, &guard)?;
             // A restarted peer or monitor gets this agent's history once it connects.
             let _ = publisher.update_connections();
+            if inbox.take_resend_request()
+                && let Some(header) = &last_sent
+            {
+                send_state(header, &positions[k], &vel)?;
+                wake_peers(&peers);
+                let _ = monitor.notify();
+            }
+            // Across hosts a resumed agent's peers may have published their states of its
+            // first round before it subscribed: ask them again until they are here.
+            if spread && waiting_for_peers_since_resume && asked.elapsed() >= join::ANNOUNCE_PERIOD
+            {
+                asked = std::time::Instant::now();
+                for (p, got) in peers.iter().zip(&have) {
+                    if got.is_none() {
+                        ipc::request_resend(&p.notifier);
+                    }
+                }
+            }
         }
+        waiting_for_peers_since_resume = false;
 
         let eval = if integration.evaluates(round) && cli.null_controller {
             // No model work: velocities stay zero; T is O(n) and keeps the header meaningful.
@@ -468,7 +541,7 @@ fn run(cli: &Cli) -> CommandResult {
             }
             inject(f, &name, &mut next);
         }
-        publish(round, &label, &next, &vel, eval.as_ref())?;
+        last_sent = Some(publish(round, &label, &next, &vel, eval.as_ref())?);
         round_times.lap();
         std::mem::swap(&mut positions[k], &mut next);
         wake_peers(&peers);
@@ -479,6 +552,12 @@ fn run(cli: &Cli) -> CommandResult {
             let _ = monitor.notify();
         }
     }
+}
+
+/// Whether `samples` (in the order received) hold the start of a send after another: a label
+/// that does not follow the one before it.
+fn burst_seen(samples: &[(StateHeader, Vec<Individual>)]) -> bool {
+    samples.windows(2).any(|w| w[1].0.round <= w[0].0.round)
 }
 
 /// Pins the process to the (k mod n)-th of the n CPUs it may run on; a failure only costs

@@ -97,6 +97,17 @@ fn publisher_slots() -> usize {
 /// agent's ports, which live in another domain.
 pub const JOINED_EVENT: usize = 128;
 
+/// Custom event id with which a process that joined a run in progress asks an agent to send
+/// its latest state again. A link's publisher delivers its history to a new subscriber only
+/// when it next sends, so across hosts a successor would otherwise never get the states that
+/// its peers published before it subscribed (see [`Inbox::take_resend_request`]).
+pub const RESEND_EVENT: usize = 64;
+
+/// Asks the agent behind `notifier` to send its latest state again (see [`RESEND_EVENT`]).
+pub fn request_resend(notifier: &iceoryx2::port::notifier::Notifier<Svc>) {
+    let _ = notifier.notify_with_custom_event_id(EventId::new(RESEND_EVENT));
+}
+
 /// Checks a run id given on the command line.
 pub fn validate_run_id(run_id: &str) -> Result<(), Failure> {
     let ok = !run_id.is_empty()
@@ -443,6 +454,8 @@ pub struct Inbox {
     waitset: WaitSet<Svc>,
     /// Agents that announced themselves ([`JOINED_EVENT`] + k) since the last look.
     announced: std::cell::RefCell<Vec<usize>>,
+    /// Someone asked for the latest state again ([`RESEND_EVENT`]) since the last look.
+    resend_requested: std::cell::Cell<bool>,
 }
 
 impl std::fmt::Debug for Inbox {
@@ -464,6 +477,7 @@ impl Inbox {
             listener,
             waitset,
             announced: Default::default(),
+            resend_requested: Default::default(),
         })
     }
 
@@ -528,6 +542,12 @@ impl Inbox {
         std::mem::take(&mut *self.announced.borrow_mut())
     }
 
+    /// Whether a process asked for the latest state again since the last call (see
+    /// [`RESEND_EVENT`]).
+    pub fn take_resend_request(&self) -> bool {
+        self.resend_requested.replace(false)
+    }
+
     /// Consumes pending notifications; true if there were any.
     fn drain(&self) -> Result<bool, Failure> {
         let mut any = false;
@@ -535,7 +555,10 @@ impl Inbox {
         self.listener
             .try_wait(|id| {
                 any = true;
-                if let Some(k) = id.id.as_value().checked_sub(JOINED_EVENT)
+                let id = id.id.as_value();
+                if id == RESEND_EVENT {
+                    self.resend_requested.set(true);
+                } else if let Some(k) = id.checked_sub(JOINED_EVENT)
                     && !announced.contains(&k)
                 {
                     announced.push(k);
@@ -601,14 +624,38 @@ pub fn send_copy<H: std::fmt::Debug + ZeroCopySend + Copy + Default>(
     Ok(())
 }
 
+/// A sample header that carries the round it is labelled with.
+pub trait Labelled {
+    fn round(&self) -> u64;
+}
+
+impl Labelled for StateHeader {
+    fn round(&self) -> u64 {
+        self.round
+    }
+}
+
+impl Labelled for TrialHeader {
+    fn round(&self) -> u64 {
+        self.round
+    }
+}
+
 /// Moves what `sub` holds into `ring`, which keeps the latest `capacity` samples (header and
-/// a copy of the payload).
-pub fn drain_into<H: std::fmt::Debug + ZeroCopySend + Copy>(
+/// a copy of the payload). A sample labelled no later than the ring's latest is a copy sent
+/// again (see [`RESEND_EVENT`]) and is left out: copies must not push out older samples.
+pub fn drain_into<H: std::fmt::Debug + ZeroCopySend + Copy + Labelled>(
     sub: &iceoryx2::port::subscriber::Subscriber<Svc, [Individual], H>,
     ring: &mut std::collections::VecDeque<(H, Vec<Individual>)>,
     capacity: usize,
 ) {
     while let Ok(Some(s)) = sub.receive() {
+        if ring
+            .back()
+            .is_some_and(|(h, _)| h.round() >= s.user_header().round())
+        {
+            continue;
+        }
         if ring.len() == capacity {
             ring.pop_front();
         }

@@ -166,6 +166,16 @@ fn run(
             "cannot publish progress (is another monitor attached?): {e:?}"
         ))
     })?;
+    // Across hosts a resumed monitor gets a remote agent's history only once that agent's link
+    // sends again: it asks the agents to send their latest state again (see below).
+    let mut resend_requests = Vec::new();
+    if resume && ipc::spread_over_hosts() {
+        for k in 0..swarms {
+            let events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
+            resend_requests.push((ipc::notifier(&events)?, events));
+        }
+    }
+    let mut asked = std::time::Instant::now();
     let own_events = ipc::event_service(&node, ipc::names::MONITOR_EVENTS)?;
     let inbox = ipc::Inbox::new(&own_events)?;
     let guard = inbox.attach()?;
@@ -367,6 +377,17 @@ fn run(
                 announced = std::time::Instant::now();
             }
             _ => {}
+        }
+        if progress.next_round == first_round
+            && !resend_requests.is_empty()
+            && asked.elapsed() >= join::ANNOUNCE_PERIOD
+        {
+            asked = std::time::Instant::now();
+            for ((notifier, _), got) in resend_requests.iter().zip(&have) {
+                if got.is_none() {
+                    ipc::request_resend(notifier);
+                }
+            }
         }
         match world.wait(&inbox, &guard) {
             Ok(_) => {}

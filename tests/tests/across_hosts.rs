@@ -229,7 +229,11 @@ fn remote_agent(iso: &Isolated, swarm: &str) -> (u32, PathBuf) {
 }
 
 fn remote_agent_on(iso: &Isolated, hosts: &Hosts, swarm: &str) -> (u32, PathBuf) {
-    let log = iso.scratch.join(&format!("agent-{swarm}.log"));
+    // A successor gets a log of its own.
+    let log = (1..)
+        .map(|i| iso.scratch.join(&format!("agent-{swarm}-{i}.log")))
+        .find(|l| !l.exists())
+        .expect("a free log name");
     let mut cmd = Command::new(bin("lbcs-agent"));
     cmd.args(["--run", &iso.run_id, "--swarm", swarm, "--domain", "b"]);
     (iso.spawn(logged(hosts.on(1, cmd), &log)), log)
@@ -271,6 +275,39 @@ fn reference(iso: &Isolated, extra: &[&str]) -> (PathBuf, Option<i32>) {
     (out, o.status.code())
 }
 
+/// Waits for the world of the run writing `out`: it must end as `reference` did, with the same
+/// logs byte for byte, after `restarts` restarts. Returns the processes' `logs` as text, for
+/// the messages of later checks.
+fn world_ends_as_reference(
+    iso: &Isolated,
+    world_pid: u32,
+    out: &Path,
+    reference: &(PathBuf, Option<i32>),
+    restarts: u64,
+    logs: &[&Path],
+) -> String {
+    let status = iso.wait(world_pid, Duration::from_secs(120));
+    let shown = logs.iter().map(|l| show(l)).collect::<Vec<_>>().join("\n");
+    assert_eq!(status.code(), reference.1, "world exit\n{shown}");
+    for f in LOGS {
+        assert!(
+            read(&reference.0, f) == read(out, f),
+            "{f} differs from reference\n{shown}"
+        );
+    }
+    let s = summary(out);
+    assert_eq!(s["restarts"], restarts, "{s}\n{shown}");
+    assert_eq!(s["steps"], summary(&reference.0)["steps"], "{s}");
+    shown
+}
+
+/// The remote agent `pid` and both links end by themselves once the run has stopped.
+fn remote_side_ends(iso: &Isolated, pid: u32, links: &Links, shown: &str) {
+    let agent = iso.wait(pid, Duration::from_secs(10));
+    assert!(agent.success(), "remote agent: {agent:?}\n{shown}");
+    links.wait(iso);
+}
+
 #[test]
 fn a_run_split_over_two_domains_is_bit_identical_to_reference() {
     isolated("hosts-split", |iso| {
@@ -309,32 +346,14 @@ fn a_run_split_over_two_network_namespaces_is_bit_identical_to_reference() {
 /// every log byte-identical to `reference`.
 fn split_run_equals_reference(iso: &Isolated, hosts: &Hosts, endpoints: [&str; 2]) {
     let flags = ["--t-end", "10"];
-    let (reference, reference_code) = reference(iso, &flags);
+    let reference = reference(iso, &flags);
     let links = start_links_at(iso, hosts, endpoints, &[]);
     let out = iso.scratch.join("run");
     let (world_pid, world_log) = world_in_a_on(iso, hosts, &out, &flags);
     let (agent_pid, agent_log) = remote_agent_on(iso, hosts, "blue");
-
-    let status = iso.wait(world_pid, Duration::from_secs(120));
-    let logs = || {
-        [&world_log, &agent_log, &links.logs[0], &links.logs[1]]
-            .map(|l| show(l))
-            .join("\n")
-    };
-    assert_eq!(status.code(), reference_code, "world exit\n{}", logs());
-    for f in LOGS {
-        assert!(
-            read(&reference, f) == read(&out, f),
-            "{f} differs from reference\n{}",
-            logs()
-        );
-    }
-    let s = summary(&out);
-    assert_eq!(s["restarts"], 0, "{s}");
-    assert_eq!(s["steps"], summary(&reference)["steps"], "{s}");
-    let agent = iso.wait(agent_pid, Duration::from_secs(10));
-    assert!(agent.success(), "remote agent: {agent:?}\n{}", logs());
-    links.wait(iso);
+    let logs = [&world_log, &agent_log, &links.logs[0], &links.logs[1]].map(|l| l.as_path());
+    let shown = world_ends_as_reference(iso, world_pid, &out, &reference, 0, &logs);
+    remote_side_ends(iso, agent_pid, &links, &shown);
 }
 
 /// The link creates the run's services in its domain before the tunnel starts, so the
@@ -457,6 +476,11 @@ fn a_link_started_for_other_settings_says_so() {
 
 /// Kills `pid` with SIGKILL once the run writing `out` has logged 50 steps.
 fn kill_once_under_way(out: &Path, world_log: &Path, pid: u32) {
+    signal_once_under_way(out, world_log, pid, libc::SIGKILL);
+}
+
+/// Sends `signal` to `pid` once the run writing `out` has logged 50 steps.
+fn signal_once_under_way(out: &Path, world_log: &Path, pid: u32, signal: i32) {
     let until = Instant::now() + Duration::from_secs(60);
     while std::fs::read_to_string(out.join("lyapunov.csv")).map_or(0, |t| t.lines().count()) < 50 {
         assert!(
@@ -468,7 +492,7 @@ fn kill_once_under_way(out: &Path, world_log: &Path, pid: u32) {
     }
     // SAFETY: kill has no memory-safety preconditions.
     unsafe {
-        libc::kill(pid as i32, libc::SIGKILL);
+        libc::kill(pid as i32, signal);
     }
 }
 
@@ -477,7 +501,8 @@ fn a_killed_remote_agent_is_found_by_the_stall_deadline() {
     isolated("hosts-kill", |iso| {
         let links = start_links(iso, &[]);
         let out = iso.scratch.join("run");
-        let (world_pid, world_log) = world_in_a(iso, &out, &["--t-end", "200"]);
+        let (world_pid, world_log) =
+            world_in_a(iso, &out, &["--t-end", "200", "--restart", "never"]);
         let (agent_pid, agent_log) = remote_agent(iso, "blue");
         kill_once_under_way(&out, &world_log, agent_pid);
         let killed = Instant::now();
@@ -487,6 +512,7 @@ fn a_killed_remote_agent_is_found_by_the_stall_deadline() {
         assert_eq!(status.code(), Some(3), "{text}\n{}", show(&agent_log));
         assert!(text.contains("agent `blue`"), "{text}");
         assert!(text.contains("on another host"), "{text}");
+        assert!(text.contains("restart = \"never\""), "{text}");
         // The default stall_timeout_ms is 2000; the run stops after it, with the stop ladder.
         assert!(
             stopped_after >= Duration::from_millis(2000),
@@ -503,6 +529,150 @@ fn a_killed_remote_agent_is_found_by_the_stall_deadline() {
         assert_eq!(stall["pid"], agent_pid, "{stall}");
         assert_eq!(summary(&out)["verdict"], "faulted");
         links.wait(iso);
+    });
+}
+
+/// The default policy, `restart = "on-failure"`, across hosts: the world cannot start a process
+/// on another host, so it hands the lost agent's swarm over and waits for a successor started
+/// there with the same command line. The run then ends bit-identical to `reference`.
+#[test]
+fn a_killed_remote_agent_is_replaced_by_a_successor_and_the_run_equals_reference() {
+    isolated("hosts-successor", |iso| {
+        successor_run_equals_reference(iso, &[])
+    });
+}
+
+/// The same with dopri5, whose successor also needs the trial checkpoints handed over.
+#[test]
+fn a_killed_remote_dopri5_agent_is_replaced_by_a_successor_and_the_run_equals_reference() {
+    isolated("hosts-successor-dopri5", |iso| {
+        successor_run_equals_reference(iso, &["--integrator", "dopri5"])
+    });
+}
+
+/// Kills the remote agent `blue` once under way and starts its successor when the world asks
+/// for one; the run's logs must equal `reference`'s. `flags` go to reference, world and links.
+fn successor_run_equals_reference(iso: &Isolated, flags: &[&str]) {
+    let flags = [&["--t-end", "20"], flags].concat();
+    let reference = reference(iso, &flags);
+    let links = start_links(iso, &flags[2..]);
+    let out = iso.scratch.join("run");
+    let (world_pid, world_log) = world_in_a(iso, &out, &flags);
+    let (agent_pid, agent_log) = remote_agent(iso, "blue");
+    kill_once_under_way(&out, &world_log, agent_pid);
+    // What a supervisor on that host would do once the world says it waits.
+    wait_for_line(&world_log, "for its successor");
+    let (successor_pid, successor_log) = remote_agent(iso, "blue");
+    let logs = [
+        &world_log,
+        &agent_log,
+        &successor_log,
+        &links.logs[0],
+        &links.logs[1],
+    ]
+    .map(|l| l.as_path());
+    let shown = world_ends_as_reference(iso, world_pid, &out, &reference, 1, &logs);
+    let events: Vec<serde_json::Value> = read(&out, "events.jsonl")
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let restart = events
+        .iter()
+        .find(|e| e["kind"] == "restart")
+        .unwrap_or_else(|| panic!("no restart event in {events:?}"));
+    assert_eq!(restart["process"], "agent `blue`", "{restart}");
+    assert_eq!(restart["remote"], true, "{restart}");
+    assert_eq!(restart["old_pid"], agent_pid, "{restart}");
+    assert_eq!(restart["pid"], successor_pid, "{restart}");
+    remote_side_ends(iso, successor_pid, &links, &shown);
+    let said = std::fs::read_to_string(&successor_log).unwrap_or_default();
+    assert!(said.contains("takes over"), "{shown}");
+    assert!(
+        !said.contains("WARN") && !said.contains("ERROR"),
+        "the successor warned or failed\n{said}"
+    );
+}
+
+/// A remote agent stopped (SIGSTOP) past the stall deadline is handed over; when it goes on by
+/// itself before a successor comes, the run goes on with it, and ends as `reference` does.
+#[test]
+fn a_stalled_remote_agent_that_goes_on_needs_no_successor() {
+    isolated("hosts-stall-ends", |iso| {
+        let flags = ["--t-end", "20"];
+        let reference = reference(iso, &flags);
+        let links = start_links(iso, &[]);
+        let out = iso.scratch.join("run");
+        let (world_pid, world_log) = world_in_a(iso, &out, &flags);
+        let (agent_pid, agent_log) = remote_agent(iso, "blue");
+        signal_once_under_way(&out, &world_log, agent_pid, libc::SIGSTOP);
+        wait_for_line(&world_log, "for its successor");
+        // SAFETY: kill has no memory-safety preconditions.
+        unsafe {
+            libc::kill(agent_pid as i32, libc::SIGCONT);
+        }
+        let logs = [&world_log, &agent_log, &links.logs[0], &links.logs[1]].map(|l| l.as_path());
+        let shown = world_ends_as_reference(iso, world_pid, &out, &reference, 0, &logs);
+        let events = read(&out, "events.jsonl");
+        assert!(events.contains("\"stall_ended\""), "{events}");
+        remote_side_ends(iso, agent_pid, &links, &shown);
+    });
+}
+
+/// Without a successor the world waits `startup_timeout_ms` (default 5000) after the stall
+/// deadline, then stops with exit 3 and says what to start where.
+#[test]
+fn a_remote_agent_without_a_successor_stops_the_run_after_the_startup_timeout() {
+    isolated("hosts-no-successor", |iso| {
+        let links = start_links(iso, &[]);
+        let out = iso.scratch.join("run");
+        let (world_pid, world_log) = world_in_a(iso, &out, &["--t-end", "200"]);
+        let (agent_pid, agent_log) = remote_agent(iso, "blue");
+        kill_once_under_way(&out, &world_log, agent_pid);
+        let killed = Instant::now();
+        let status = iso.wait(world_pid, Duration::from_secs(40));
+        let stopped_after = killed.elapsed();
+        let text = show(&world_log);
+        assert_eq!(status.code(), Some(3), "{text}\n{}", show(&agent_log));
+        assert!(text.contains("no successor of agent `blue`"), "{text}");
+        assert!(
+            text.contains(&format!("lbcs-agent --run {} --swarm blue", iso.run_id)),
+            "{text}"
+        );
+        assert!(
+            stopped_after >= Duration::from_millis(2000 + 5000),
+            "stopped {stopped_after:?} after the kill: before stall and startup deadlines?\n{text}"
+        );
+        assert_eq!(summary(&out)["verdict"], "faulted");
+        assert_eq!(summary(&out)["restarts"], 0);
+        links.wait(iso);
+    });
+}
+
+/// A local agent and the monitor of a split run, restarted by the world itself: each successor
+/// needs the remote agent's states from before it subscribed, which only a send again brings
+/// across the link.
+#[test]
+fn restarted_local_processes_of_a_split_run_equal_reference() {
+    isolated("hosts-local-restart", |iso| {
+        let reference = reference(iso, &["--t-end", "10"]);
+        let links = start_links(iso, &[]);
+        let out = iso.scratch.join("run");
+        let (world_pid, world_log) = world_in_a(
+            iso,
+            &out,
+            &[
+                "--t-end",
+                "10",
+                "--fault",
+                "kill agent:red at_step=60",
+                "--fault",
+                "kill monitor at_step=120",
+            ],
+        );
+        let (agent_pid, agent_log) = remote_agent(iso, "blue");
+        let logs = [&world_log, &agent_log, &links.logs[0], &links.logs[1]].map(|l| l.as_path());
+        let shown = world_ends_as_reference(iso, world_pid, &out, &reference, 2, &logs);
+        remote_side_ends(iso, agent_pid, &links, &shown);
     });
 }
 

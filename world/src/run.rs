@@ -533,6 +533,7 @@ struct Launcher {
     monitor_args: Vec<String>,
     agent_args: Vec<Vec<String>>,
     names: Vec<String>,
+    run_id: String,
     /// Faults an agent carries out itself (`--fault` of lbcs-agent), by swarm. Only the first
     /// incarnation gets them: a restarted agent must redo its predecessor's work unharmed.
     agent_faults: Vec<Vec<String>>,
@@ -586,8 +587,17 @@ impl Launcher {
                 })
                 .collect(),
             names: r.scenario.swarm.iter().map(|s| s.name.clone()).collect(),
+            run_id: run_id.to_string(),
             agent_faults,
         }
+    }
+
+    /// What to start on another host for swarm k's agent (it joins or takes over alike).
+    fn remote_command_line(&self, k: usize) -> String {
+        format!(
+            "lbcs-agent --run {} --swarm {} --domain <that host's domain>",
+            self.run_id, self.names[k]
+        )
     }
 
     fn label(&self, role: Role) -> String {
@@ -738,10 +748,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
             "run {run_id}: waiting for the agents on other hosts; on each, with `lbcs-world link` running there:"
         );
         for &k in &opts.remote {
-            eprintln!(
-                "  lbcs-agent --run {run_id} --swarm {} --domain <that host's domain>",
-                r.scenario.swarm[k].name
-            );
+            eprintln!("  {}", launcher.remote_command_line(k));
         }
     }
     if !opts.no_spawn {
@@ -971,7 +978,9 @@ fn supervise(
     let mut killed_by_world: Vec<u32> = Vec::new();
     let mut bar_drawn = Instant::now();
     let mut reaped = Instant::now();
-    let ending = loop {
+    // Across hosts: hand-overs that a successor has not taken yet.
+    let mut hand_overs: Vec<PendingHandOver> = Vec::new();
+    let ending = 'supervise: loop {
         let wake = inbox.wait(&guard, plan.next_wait(IDLE_PERIOD))?;
         if wake == Wake::Terminate {
             break interrupted();
@@ -1001,6 +1010,55 @@ fn supervise(
             d.publish_clock()?;
         }
         plan.resume_stopped(events);
+        let mut i = 0;
+        while i < hand_overs.len() {
+            let h = &mut hand_overs[i];
+            match h.follow(d) {
+                HandOverState::Pending => {
+                    h.resend_when_due(d)?;
+                    i += 1;
+                    continue;
+                }
+                HandOverState::Taken(first) if h.remote_deadline.is_some() => {
+                    // The world restarted nothing itself: the successor's arrival is the restart.
+                    d.clock.restarts += 1;
+                    d.publish_clock()?;
+                    let label = launcher.label(Role::Agent(h.k));
+                    events.push(json!({
+                        "wall_ms": crate::run::wall_ms(), "kind": "restart", "process": label,
+                        "old_pid": h.predecessor, "pid": first.pid, "step": step, "restart": h.restart,
+                        "resume_round": first.round.saturating_sub(1), "restart_ms": h.since.elapsed().as_secs_f64() * 1e3,
+                        "remote": true,
+                    }));
+                    tracing::warn!("{label} took over on another host as pid {}", first.pid);
+                }
+                HandOverState::Taken(_) => {}
+                HandOverState::CameBack(state) => {
+                    let label = launcher.label(Role::Agent(h.k));
+                    events.push(json!({
+                        "wall_ms": crate::run::wall_ms(), "kind": "stall_ended", "process": label,
+                        "pid": state.pid, "step": step, "round": state.round, "remote": true,
+                    }));
+                    tracing::warn!("{label} (pid {}) goes on by itself", state.pid);
+                }
+                HandOverState::GaveUp => {
+                    break 'supervise Ending {
+                        reason: StopReason::Faulted,
+                        message: format!(
+                            "error: no successor of {} (pid {} on another host) took over within startup_timeout_ms = {}, so the run stops\n  fix: start `{}` on that host in time (a supervisor there can), or raise startup_timeout_ms",
+                            launcher.label(Role::Agent(h.k)),
+                            h.predecessor
+                                .map_or_else(|| "unknown".to_string(), |p| p.to_string()),
+                            sup.startup_timeout_ms,
+                            launcher.remote_command_line(h.k)
+                        ),
+                    };
+                }
+            }
+            last_change = Instant::now();
+            hand_overs.swap_remove(i);
+        }
+        let awaiting_remote = hand_overs.iter().any(|h| h.remote_deadline.is_some());
         if let Some(p) = progress {
             if p.flags & PROGRESS_ABORT != 0 {
                 break Ending {
@@ -1083,6 +1141,10 @@ fn supervise(
             };
             launcher.start(children, role, resume)?;
             restarts_of.insert(role, done + 1);
+            if let (Role::Agent(k), true) = (role, spread && resume) {
+                hand_overs.retain(|h| h.k != k);
+                hand_overs.push(PendingHandOver::new(d, k, done + 1, None));
+            }
             d.clock.restarts += 1;
             d.publish_clock()?;
             let new_pid = children.pid_of(role).unwrap_or(0);
@@ -1102,7 +1164,8 @@ fn supervise(
             last_change = Instant::now();
             continue;
         }
-        if last_change.elapsed() >= stall {
+        // While a successor on another host is awaited, its deadline is the one that counts.
+        if !awaiting_remote && last_change.elapsed() >= stall {
             let rounds = d.agent_rounds();
             let laggard = stalled_process(&rounds, d.clock.horizon);
             let describe: Vec<String> = rounds
@@ -1133,12 +1196,39 @@ fn supervise(
                     "wall_ms": crate::run::wall_ms(), "kind": "stall", "process": launcher.label(laggard),
                     "pid": last, "step": step, "message": message, "remote": true,
                 }));
+                let who = format!(
+                    "{} (pid {} on another host)",
+                    launcher.label(laggard),
+                    last.map_or_else(|| "unknown".to_string(), |p| p.to_string())
+                );
+                let done = restarts_of.get(&laggard).copied().unwrap_or(0);
+                if sup.restart == RestartPolicy::OnFailure && done < sup.max_restarts {
+                    // The world cannot start a process on another host: it hands the swarm
+                    // over and waits for a successor started there.
+                    restarts_of.insert(laggard, done + 1);
+                    d.hand_over(k)?;
+                    let deadline = Instant::now() + Duration::from_millis(sup.startup_timeout_ms);
+                    hand_overs.retain(|h| h.k != k);
+                    hand_overs.push(PendingHandOver::new(d, k, done + 1, Some(deadline)));
+                    eprintln!(
+                        "{message}\n  {who} holds the run up; waiting up to startup_timeout_ms = {} for its successor. On that host stop it if it still runs, then start:\n  {}",
+                        sup.startup_timeout_ms,
+                        launcher.remote_command_line(k)
+                    );
+                    continue;
+                }
                 break Ending {
                     reason: StopReason::Faulted,
                     message: format!(
-                        "error: {message}\n  agent `{}` (pid {} on another host) holds the run up; this world cannot restart a process on another host, so the run stops",
-                        r.scenario.swarm[k].name,
-                        last.map_or_else(|| "unknown".to_string(), |p| p.to_string())
+                        "error: {message}\n  {who} holds the run up; {}, so the run stops",
+                        if sup.restart == RestartPolicy::Never {
+                            "restart = \"never\"".to_string()
+                        } else {
+                            format!(
+                                "it was replaced max_restarts = {} times already",
+                                sup.max_restarts
+                            )
+                        }
                     ),
                 };
             }
@@ -1172,6 +1262,82 @@ fn supervise(
         ending
     );
     Ok(ending)
+}
+
+/// A lost agent's hand-over that no successor has taken yet, in a run spread over hosts. No
+/// history crosses a link, so the world sends the hand-over again, at a falling rate, until a
+/// state from another process than the predecessor shows that the successor took over.
+struct PendingHandOver {
+    k: usize,
+    /// The predecessor's pid, from its latest state (None if it published none).
+    predecessor: Option<u32>,
+    /// The latest round the predecessor had published.
+    round: u64,
+    /// Set when the agent runs on another host: the world cannot start its successor and
+    /// waits for one until this deadline.
+    remote_deadline: Option<Instant>,
+    restart: u32,
+    since: Instant,
+    next_send: Instant,
+    period: Duration,
+}
+
+enum HandOverState {
+    Pending,
+    /// The successor published its first state of its own.
+    Taken(StateHeader),
+    /// The predecessor on another host was only slow: it published again.
+    CameBack(StateHeader),
+    /// No successor on another host by the deadline (only a remote agent's hand-over has one).
+    GaveUp,
+}
+
+/// Longest pause between two sends of a pending hand-over.
+const HAND_OVER_PERIOD_MAX: Duration = Duration::from_secs(1);
+
+impl PendingHandOver {
+    fn new(d: &Domain, k: usize, restart: u32, remote_deadline: Option<Instant>) -> Self {
+        let now = Instant::now();
+        PendingHandOver {
+            k,
+            predecessor: d.recent[k].back().map(|(h, _)| h.pid),
+            round: d.recent[k].back().map_or(0, |(h, _)| h.round),
+            remote_deadline,
+            restart,
+            since: now,
+            next_send: now + lbcs::join::ANNOUNCE_PERIOD,
+            period: lbcs::join::ANNOUNCE_PERIOD,
+        }
+    }
+
+    /// Where the hand-over stands, from the latest state of the swarm.
+    fn follow(&self, d: &mut Domain) -> HandOverState {
+        d.stash_recent(self.k);
+        let latest = d.recent[self.k].back().map(|(h, _)| *h);
+        match latest {
+            Some(h) if Some(h.pid) != self.predecessor => HandOverState::Taken(h),
+            Some(h) if self.remote_deadline.is_some() && h.round > self.round => {
+                HandOverState::CameBack(h)
+            }
+            _ if self.remote_deadline.is_some_and(|t| Instant::now() >= t) => HandOverState::GaveUp,
+            _ => HandOverState::Pending,
+        }
+    }
+
+    /// Sends the hand-over again when it is due.
+    fn resend_when_due(&mut self, d: &mut Domain) -> Result<(), Failure> {
+        let now = Instant::now();
+        if now >= self.next_send {
+            if self.remote_deadline.is_some() {
+                // A successor on another host joins like any process: it needs the scenario.
+                d.publish_scenario()?;
+            }
+            d.hand_over(self.k)?;
+            self.period = (self.period * 2).min(HAND_OVER_PERIOD_MAX);
+            self.next_send = now + self.period;
+        }
+        Ok(())
+    }
 }
 
 /// Who holds a stalled run up: the agent furthest behind, or the monitor when every agent
