@@ -264,13 +264,7 @@ fn run(cli: &Cli) -> CommandResult {
             .loan_slice_uninit(n)
             .map_err(|e| Failure::runtime(format!("cannot loan a state sample: {e:?}")))?;
         *sample.user_header_mut() = *header;
-        let sample = sample.write_from_fn(|i| Individual {
-            x: pos.xs[i],
-            y: pos.ys[i],
-            vx: vel.xs[i],
-            vy: vel.ys[i],
-        });
-        sample.send().map_err(|e| {
+        ipc::write_state(sample, pos, vel)?.send().map_err(|e| {
             Failure::runtime(format!("cannot publish state {}: {e:?}", header.round))
         })?;
         Ok::<(), Failure>(())

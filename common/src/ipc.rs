@@ -95,13 +95,17 @@ fn publisher_slots() -> usize {
 /// Custom event id with which agent k tells the world's inbox that it has all its ports
 /// ([`JOINED_EVENT`] + k): in a run spread over hosts the world cannot count a remote
 /// agent's ports, which live in another domain.
-pub const JOINED_EVENT: usize = 128;
+pub const JOINED_EVENT: usize = 2;
 
 /// Custom event id with which a process that joined a run in progress asks an agent to send
 /// its latest state again. A link's publisher delivers its history to a new subscriber only
 /// when it next sends, so across hosts a successor would otherwise never get the states that
 /// its peers published before it subscribed (see [`Inbox::take_resend_request`]).
-pub const RESEND_EVENT: usize = 64;
+pub const RESEND_EVENT: usize = 1;
+
+/// Largest event id of the world's inbox (iceoryx2's default): room for [`JOINED_EVENT`] + k
+/// for far more swarms than a run can have nodes for.
+const WORLD_EVENT_ID_MAX: usize = 255;
 
 /// Asks the agent behind `notifier` to send its latest state again (see [`RESEND_EVENT`]).
 pub fn request_resend(notifier: &iceoryx2::port::notifier::Notifier<Svc>) {
@@ -369,8 +373,18 @@ fn listener_slots() -> usize {
 
 /// An inbox: many notifiers, one listener (the process it wakes).
 pub fn event_service(node: &Node<Svc>, name: &str) -> Result<EventService, Failure> {
+    // A listener's drain visits every event id up to the largest (an atomic swap each) at
+    // every wake-up: with iceoryx2's default of 255 that was a fifth of an agent's CPU time in
+    // a K = 4 lockstep (perf). The agents' and the monitor's inboxes take only the plain
+    // notification (id 0) and RESEND_EVENT.
+    let id_max = if name == names::WORLD_EVENTS {
+        WORLD_EVENT_ID_MAX
+    } else {
+        RESEND_EVENT
+    };
     node.service_builder(&service_name(name)?)
         .event()
+        .event_id_max_value(id_max)
         .max_notifiers(64)
         .max_listeners(listener_slots())
         .max_nodes(72)
@@ -675,12 +689,52 @@ pub fn receive_label(
 ) -> Result<Option<StateHeader>, Failure> {
     receive_label_with(sub, k, label, |_, payload| {
         if let Some(into) = into {
-            into.xs.clear();
-            into.ys.clear();
-            into.xs.extend(payload.iter().map(|i| i.x));
-            into.ys.extend(payload.iter().map(|i| i.y));
+            positions_from(payload, into);
         }
     })
+}
+
+/// A loaned state sample before its payload is written, and after.
+pub type StateSampleUninit = iceoryx2::sample_mut_uninit::SampleMutUninit<
+    Svc,
+    [std::mem::MaybeUninit<Individual>],
+    StateHeader,
+>;
+pub type StateSample = iceoryx2::sample_mut::SampleMut<Svc, [Individual], StateHeader>;
+
+/// Writes positions and velocities into a loaned state sample, interleaved, in one pass over
+/// plain slices (an indexed closure left the loop scalar and bounds-checked).
+pub fn write_state(
+    mut sample: StateSampleUninit,
+    pos: &SwarmPositions,
+    vel: &SwarmPositions,
+) -> Result<StateSample, Failure> {
+    let out = sample.payload_mut();
+    let n = out.len();
+    if [pos.xs.len(), pos.ys.len(), vel.xs.len(), vel.ys.len()] != [n; 4] {
+        return Err(Failure::runtime(format!(
+            "a state of {n} individuals cannot take {} positions and {} velocities",
+            pos.xs.len(),
+            vel.xs.len()
+        )));
+    }
+    let inputs = pos.xs.iter().zip(&pos.ys).zip(&vel.xs).zip(&vel.ys);
+    for (o, (((&x, &y), &vx), &vy)) in out.iter_mut().zip(inputs) {
+        o.write(Individual { x, y, vx, vy });
+    }
+    // SAFETY: the loop wrote every one of the n elements: all four inputs have n.
+    Ok(unsafe { sample.assume_init() })
+}
+
+/// Copies the positions out of a state's payload, in one pass: a large state does not fit in
+/// the cache, and a pass per coordinate read it from memory twice.
+pub fn positions_from(payload: &[Individual], into: &mut SwarmPositions) {
+    into.xs.resize(payload.len(), 0.0);
+    into.ys.resize(payload.len(), 0.0);
+    for ((x, y), p) in into.xs.iter_mut().zip(into.ys.iter_mut()).zip(payload) {
+        *x = p.x;
+        *y = p.y;
+    }
 }
 
 /// [`receive_label`] that hands the sample's header and payload to `read` (called at most

@@ -100,6 +100,18 @@ fn quick_bench_writes_sane_results() {
             number(&l["rounds"], "lockstep.rounds");
         }
 
+        let exchange = j["bare_exchange"].as_array().expect("bare_exchange");
+        let ks: Vec<u64> = exchange
+            .iter()
+            .map(|e| e["swarms"].as_u64().unwrap_or(0))
+            .collect();
+        assert_eq!(ks, [2, 4]);
+        for e in exchange {
+            latency(&e["lbcs"], "bare_exchange.lbcs");
+            latency(&e["uds"], "bare_exchange.uds");
+            number(&e["rounds"], "bare_exchange.rounds");
+        }
+
         let payload = j["payload"].as_array().expect("payload");
         let sizes: Vec<u64> = payload
             .iter()
@@ -163,6 +175,8 @@ fn quick_bench_writes_sane_results() {
             "{md}"
         );
         assert!(!md.contains("NaN"), "{md}");
+        assert!(md.contains("| bare exchange, K = 4, "), "{md}");
+        assert!(md.contains("Bounds from below"), "{md}");
 
         // Built with the tunnel, the bench also measures across two domains.
         let across = &j["across_hosts"];

@@ -273,6 +273,18 @@ pub struct PayloadPoint {
     pub speedup: f64,
 }
 
+/// The bare exchange of K processes in lockstep, as in the payload rows but at K = 2 and 4 at the
+/// lockstep runs' size: no world, no monitor, no supervision. No lockstep round of K processes
+/// on the same wake-ups can be shorter, so it bounds the lockstep targets from below.
+#[derive(Debug, Clone, Serialize)]
+pub struct BareExchange {
+    pub swarms: usize,
+    pub individuals_per_swarm: usize,
+    pub rounds: usize,
+    pub lbcs: Latency,
+    pub uds: Latency,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Target {
     pub name: String,
@@ -427,6 +439,23 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
             check(&id, &mut leftovers);
         }
     }
+    let mut exchange = Vec::new();
+    for k in [2, 4] {
+        say(&format!("bare exchange K = {k}"));
+        let n = runs::null_controller_individuals(&scratch.join(format!("exchange-k{k}")), k)?;
+        let rounds = (plan.payload_rounds)(n);
+        let id = domain(format!("exchange-k{k}"));
+        let lbcs = payload::measure(Transport::Lbcs, &id, k, n, rounds, scratch)?;
+        check(&id, &mut leftovers);
+        let uds = payload::measure(Transport::Uds, &id, k, n, rounds, scratch)?;
+        exchange.push(BareExchange {
+            swarms: k,
+            individuals_per_swarm: n,
+            rounds,
+            lbcs,
+            uds,
+        });
+    }
     let pinned = |k: usize| {
         lockstep
             .iter()
@@ -548,6 +577,7 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
             "trips": plan.floor_trips,
         },
         "lockstep": lockstep,
+        "bare_exchange": exchange,
         "payload": points,
         "model": model,
         "paper_end_to_end": paper,
@@ -569,7 +599,7 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         ("floor: iceoryx2 one-way, busy-poll, pinned", &floor_busy),
     ];
     let mut md = markdown(
-        &report, floor, &floors, &lockstep, &points, &model, &paper, &targets,
+        &report, floor, &floors, &lockstep, &exchange, &points, &model, &paper, &targets,
     );
     md.push_str(&across_markdown(&report["across_hosts"], &lockstep));
     let md_path = out.join("bench.md");
@@ -670,6 +700,7 @@ fn markdown(
     floor: f64,
     floors: &[(&str, &Latency)],
     lockstep: &[runs::Lockstep],
+    exchange: &[BareExchange],
     points: &[PayloadPoint],
     model: &[runs::ModelSpeed],
     paper: &runs::EndToEnd,
@@ -708,6 +739,21 @@ fn markdown(
             &l.latency,
             floor,
         ));
+    }
+    for e in exchange {
+        for (transport, l) in [
+            ("lbcs::ipc", &e.lbcs),
+            ("copy baseline over Unix sockets", &e.uds),
+        ] {
+            s.push_str(&lat_row(
+                &format!(
+                    "bare exchange, K = {}, {} individuals/swarm, {transport}, pinned (no world, no monitor)",
+                    e.swarms, e.individuals_per_swarm
+                ),
+                l,
+                floor,
+            ));
+        }
     }
     s.push_str("\n### Round latency against payload, K = 2 (µs)\n\n");
     s.push_str("| individuals/swarm | bytes/state | lbcs median | lbcs p99 | lbcs p99.9 | lbcs max | baseline median | baseline p99 | baseline p99.9 | baseline max | baseline / lbcs |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
@@ -760,6 +806,18 @@ fn markdown(
             t.limit,
             if t.met { "yes" } else { "**no**" }
         ));
+    }
+    if !exchange.is_empty() {
+        s.push_str("\nBounds from below: a lockstep round of K agents does all that their bare exchange does (publish, wake the peers, wait for every peer's state, copy it out) on the same wake-ups, and the world's and the monitor's share on top. Bare exchange over lbcs::ipc against the floor in this run:");
+        for e in exchange {
+            s.push_str(&format!(
+                " K = {}: {:.2}×;",
+                e.swarms,
+                e.lbcs.median_us / floor
+            ));
+        }
+        s.pop();
+        s.push_str(".\n");
     }
     s
 }

@@ -16,7 +16,7 @@ use iceoryx2::prelude::*;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::ipc::{self, StateQos, Wake};
 use lbcs::model::SwarmPositions;
-use lbcs::wire::{Individual, LAYOUT_HASH, StateHeader};
+use lbcs::wire::{LAYOUT_HASH, StateHeader};
 
 use super::stats::{Latency, Recorder, record_file};
 use super::{PeerArgs, Spawned};
@@ -206,13 +206,7 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
             count: n as u32,
             ..StateHeader::default()
         };
-        sample
-            .write_from_fn(|i| Individual {
-                x: pos.xs[i],
-                y: pos.ys[i],
-                vx: vel.xs[i],
-                vy: vel.ys[i],
-            })
+        ipc::write_state(sample, &pos, &vel)?
             .send()
             .map_err(|e| Failure::runtime(format!("bench: send: {e:?}")))?;
         wake_all(&peers);

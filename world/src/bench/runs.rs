@@ -103,6 +103,13 @@ pub(crate) fn null_controller_scenario(
     Ok(file)
 }
 
+/// Individuals per swarm in the K-swarm scenario of the null-controller runs.
+pub(crate) fn null_controller_individuals(dir: &Path, swarms: usize) -> Result<usize, Failure> {
+    let file = null_controller_scenario(dir, swarms)?;
+    let r = lbcs::scenario::load(Some(&file), &lbcs::scenario::Overrides::default())?;
+    Ok(r.start.first().map_or(0, |s| s.len()))
+}
+
 /// `lbcs-world run` of `scenario` with the null controller in every agent it spawns, which
 /// write their round times to `dir/agent-{k}.laps`; the run directory is `dir/run`.
 pub(crate) fn null_controller_run(
