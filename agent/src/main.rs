@@ -689,13 +689,15 @@ impl Integration {
                 ))
             })
         };
-        let positions = |p: &[Individual]| SwarmPositions {
-            xs: p.iter().map(|i| i.x).collect(),
-            ys: p.iter().map(|i| i.y).collect(),
+        let positions = |p: &[Individual]| {
+            let mut s = SwarmPositions::zeros(0);
+            ipc::positions_from(p, &mut s);
+            s
         };
-        let velocities = |p: &[Individual]| SwarmPositions {
-            xs: p.iter().map(|i| i.vx).collect(),
-            ys: p.iter().map(|i| i.vy).collect(),
+        let velocities = |p: &[Individual]| {
+            let mut s = SwarmPositions::zeros(0);
+            ipc::velocities_from(p, &mut s);
+            s
         };
         match self {
             Integration::Fixed {

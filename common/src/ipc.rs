@@ -726,14 +726,27 @@ pub fn write_state(
     Ok(unsafe { sample.assume_init() })
 }
 
-/// Copies the positions out of a state's payload, in one pass: a large state does not fit in
-/// the cache, and a pass per coordinate read it from memory twice.
+/// Copies the positions out of a state's payload (see [`columns_from`]).
 pub fn positions_from(payload: &[Individual], into: &mut SwarmPositions) {
+    columns_from(payload, into, |p| (p.x, p.y));
+}
+
+/// Copies the velocities out of a state's payload (see [`columns_from`]).
+pub fn velocities_from(payload: &[Individual], into: &mut SwarmPositions) {
+    columns_from(payload, into, |p| (p.vx, p.vy));
+}
+
+/// Copies two columns of a state's payload into `into`, in one pass: a large state does not
+/// fit in the cache, and a pass per column read it from memory twice.
+fn columns_from(
+    payload: &[Individual],
+    into: &mut SwarmPositions,
+    pick: impl Fn(&Individual) -> (f64, f64),
+) {
     into.xs.resize(payload.len(), 0.0);
     into.ys.resize(payload.len(), 0.0);
     for ((x, y), p) in into.xs.iter_mut().zip(into.ys.iter_mut()).zip(payload) {
-        *x = p.x;
-        *y = p.y;
+        (*x, *y) = pick(p);
     }
 }
 

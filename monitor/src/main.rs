@@ -255,16 +255,10 @@ fn run(
                         *got = ipc::receive_label_with(&subs[k], k, label, |_, payload| {
                             // Only step starts are logged: other stages need no copy.
                             if step_start {
-                                pos.xs.clear();
-                                pos.ys.clear();
-                                pos.xs.extend(payload.iter().map(|i| i.x));
-                                pos.ys.extend(payload.iter().map(|i| i.y));
+                                ipc::positions_from(payload, pos);
                             }
                             if want_velocities {
-                                vel.xs.clear();
-                                vel.ys.clear();
-                                vel.xs.extend(payload.iter().map(|i| i.vx));
-                                vel.ys.extend(payload.iter().map(|i| i.vy));
+                                ipc::velocities_from(payload, vel);
                             }
                         })?;
                     }
