@@ -409,7 +409,7 @@ fn run(cli: &Cli) -> CommandResult {
     let mut errors = vec![0.0; swarms];
     let mut horizon_notified = u64::MAX;
     let mut waiting_for_peers_since_resume = recovery.is_some();
-    let mut asked = std::time::Instant::now();
+    let mut resend_requests = ipc::ResendRequests::default();
     loop {
         // Wait for permission (the horizon) and for every peer's state labelled `round`.
         loop {
@@ -449,14 +449,14 @@ fn run(cli: &Cli) -> CommandResult {
             }
             // Across hosts a resumed agent's peers may have published their states of its
             // first round before it subscribed: ask them again until they are here.
-            if spread && waiting_for_peers_since_resume && asked.elapsed() >= join::ANNOUNCE_PERIOD
-            {
-                asked = std::time::Instant::now();
-                for (p, got) in peers.iter().zip(&have) {
-                    if got.is_none() {
-                        ipc::request_resend(&p.notifier);
-                    }
-                }
+            if spread && waiting_for_peers_since_resume {
+                resend_requests.ask(
+                    peers
+                        .iter()
+                        .zip(&have)
+                        .filter(|(_, got)| got.is_none())
+                        .map(|(p, _)| &p.notifier),
+                );
             }
         }
         waiting_for_peers_since_resume = false;

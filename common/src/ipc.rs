@@ -107,9 +107,36 @@ pub const RESEND_EVENT: usize = 1;
 /// for far more swarms than a run can have nodes for.
 const WORLD_EVENT_ID_MAX: usize = 255;
 
-/// Asks the agent behind `notifier` to send its latest state again (see [`RESEND_EVENT`]).
-pub fn request_resend(notifier: &iceoryx2::port::notifier::Notifier<Svc>) {
-    let _ = notifier.notify_with_custom_event_id(EventId::new(RESEND_EVENT));
+/// The requests of a process that rejoined a run spread over hosts for its agents' latest
+/// states (see [`RESEND_EVENT`]), at most one per agent every
+/// [`ANNOUNCE_PERIOD`](crate::join::ANNOUNCE_PERIOD).
+#[derive(Debug)]
+pub struct ResendRequests {
+    asked: std::time::Instant,
+}
+
+impl Default for ResendRequests {
+    fn default() -> Self {
+        ResendRequests {
+            asked: std::time::Instant::now(),
+        }
+    }
+}
+
+impl ResendRequests {
+    /// Asks the agents behind `missing` (those whose state is awaited) when the period is up.
+    pub fn ask<'a>(
+        &mut self,
+        missing: impl IntoIterator<Item = &'a iceoryx2::port::notifier::Notifier<Svc>>,
+    ) {
+        if self.asked.elapsed() < crate::join::ANNOUNCE_PERIOD {
+            return;
+        }
+        self.asked = std::time::Instant::now();
+        for notifier in missing {
+            let _ = notifier.notify_with_custom_event_id(EventId::new(RESEND_EVENT));
+        }
+    }
 }
 
 /// Checks a run id given on the command line.

@@ -168,14 +168,14 @@ fn run(
     })?;
     // Across hosts a resumed monitor gets a remote agent's history only once that agent's link
     // sends again: it asks the agents to send their latest state again (see below).
-    let mut resend_requests = Vec::new();
+    let mut agents = Vec::new();
     if resume && ipc::spread_over_hosts() {
         for k in 0..swarms {
             let events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
-            resend_requests.push((ipc::notifier(&events)?, events));
+            agents.push((ipc::notifier(&events)?, events));
         }
     }
-    let mut asked = std::time::Instant::now();
+    let mut resend_requests = ipc::ResendRequests::default();
     let own_events = ipc::event_service(&node, ipc::names::MONITOR_EVENTS)?;
     let inbox = ipc::Inbox::new(&own_events)?;
     let guard = inbox.attach()?;
@@ -372,16 +372,14 @@ fn run(
             }
             _ => {}
         }
-        if progress.next_round == first_round
-            && !resend_requests.is_empty()
-            && asked.elapsed() >= join::ANNOUNCE_PERIOD
-        {
-            asked = std::time::Instant::now();
-            for ((notifier, _), got) in resend_requests.iter().zip(&have) {
-                if got.is_none() {
-                    ipc::request_resend(notifier);
-                }
-            }
+        if progress.next_round == first_round {
+            resend_requests.ask(
+                agents
+                    .iter()
+                    .zip(&have)
+                    .filter(|(_, got)| got.is_none())
+                    .map(|((notifier, _), _)| notifier),
+            );
         }
         match world.wait(&inbox, &guard) {
             Ok(_) => {}

@@ -1110,17 +1110,10 @@ fn supervise(
                 "status": describe_status(status), "killed_by_world": expected,
             }));
             let done = restarts_of.get(&role).copied().unwrap_or(0);
-            let can_restart = sup.restart == RestartPolicy::OnFailure && done < sup.max_restarts;
-            if !can_restart {
+            if let Some(refusal) = restart_refusal(sup, done) {
                 let mut e = lost(role, &label, pid, status, &progress);
-                e.message.push_str(&if sup.restart == RestartPolicy::Never {
-                    "; restart = \"never\", so the run stops".to_string()
-                } else {
-                    format!(
-                        "; it was restarted max_restarts = {} times already, so the run stops",
-                        sup.max_restarts
-                    )
-                });
+                e.message
+                    .push_str(&format!("; {refusal}, so the run stops"));
                 break e;
             }
             let detected = Instant::now();
@@ -1202,7 +1195,8 @@ fn supervise(
                     last.map_or_else(|| "unknown".to_string(), |p| p.to_string())
                 );
                 let done = restarts_of.get(&laggard).copied().unwrap_or(0);
-                if sup.restart == RestartPolicy::OnFailure && done < sup.max_restarts {
+                let refusal = restart_refusal(sup, done);
+                if refusal.is_none() {
                     // The world cannot start a process on another host: it hands the swarm
                     // over and waits for a successor started there.
                     restarts_of.insert(laggard, done + 1);
@@ -1221,14 +1215,7 @@ fn supervise(
                     reason: StopReason::Faulted,
                     message: format!(
                         "error: {message}\n  {who} holds the run up; {}, so the run stops",
-                        if sup.restart == RestartPolicy::Never {
-                            "restart = \"never\"".to_string()
-                        } else {
-                            format!(
-                                "it was replaced max_restarts = {} times already",
-                                sup.max_restarts
-                            )
-                        }
+                        refusal.unwrap_or_default()
                     ),
                 };
             }
@@ -1262,6 +1249,19 @@ fn supervise(
         ending
     );
     Ok(ending)
+}
+
+/// Why the restart policy allows no further restart of a process restarted `done` times
+/// already; None if it allows one.
+fn restart_refusal(sup: &lbcs::scenario::SupervisionSpec, done: u32) -> Option<String> {
+    match sup.restart {
+        RestartPolicy::Never => Some("restart = \"never\"".to_string()),
+        RestartPolicy::OnFailure if done >= sup.max_restarts => Some(format!(
+            "it was restarted max_restarts = {} times already",
+            sup.max_restarts
+        )),
+        RestartPolicy::OnFailure => None,
+    }
 }
 
 /// A lost agent's hand-over that no successor has taken yet, in a run spread over hosts. No
