@@ -410,7 +410,16 @@ fn run(cli: &Cli) -> CommandResult {
     let mut horizon_notified = u64::MAX;
     let mut waiting_for_peers_since_resume = recovery.is_some();
     let mut resend_requests = ipc::ResendRequests::default();
+    // This swarm's own share of the round's evaluation (its intra-swarm pairs, see
+    // `Model::eval_own`), computed before waiting: the peers' states arrive meanwhile, and a
+    // round of lockstep then costs the slower agent's share of the pairs with the other
+    // swarms, not the slower agent's whole evaluation.
+    let mut own_part = None;
     loop {
+        if !done && round < final_round && integration.evaluates(round) && !cli.null_controller {
+            let centre = r.model.centre(k, &positions[k]);
+            own_part = Some(r.model.eval_own(k, &positions[k], centre, &mut grad));
+        }
         // Wait for permission (the horizon) and for every peer's state labelled `round`.
         loop {
             let clock = world.poll()?;
@@ -483,7 +492,12 @@ fn run(cli: &Cli) -> CommandResult {
                     .enumerate()
                     .map(|(l, p)| r.model.centre(l, p)),
             );
-            let eval = r.model.eval_swarm(k, &positions, &centres, &mut grad);
+            let own = own_part
+                .take()
+                .unwrap_or_else(|| r.model.eval_own(k, &positions[k], centres[k], &mut grad));
+            let eval = r
+                .model
+                .finish_swarm(k, &positions, &centres, own, &mut grad);
             r.model.gradient_to_velocity(k, &grad, &mut vel);
             Some(eval)
         } else {

@@ -2,9 +2,11 @@
 //! L = Σ_k T_k (α_k + S_k) and its closed-form gradient.
 //!
 //! The per-swarm evaluation [`Model::eval_swarm`] is the single source of every number the
-//! processes exchange: an agent calls it for its own swarm, `reference` calls it for every
-//! swarm, the monitor calls it to check what it logs. Because all of them run this one
-//! function on the same f64 inputs, a distributed run is bit-identical to the reference.
+//! processes exchange: an agent calls it for its own swarm (in its two parts,
+//! [`Model::eval_own`] before the other swarms' states are in and [`Model::finish_swarm`]
+//! after), `reference` calls it for every swarm, the monitor calls it to check what it logs.
+//! Because all of them run this one function on the same f64 inputs, a distributed run is
+//! bit-identical to the reference.
 //!
 //! Positions are kept as structure-of-arrays ([`SwarmPositions`]) so the pair loops vectorise;
 //! the public API also speaks nalgebra vectors.
@@ -193,6 +195,55 @@ pub struct Contact {
     pub value: f64,
 }
 
+/// What [`Model::eval_own`] found for [`Model::finish_swarm`]: the swarm's centre and its
+/// intra-swarm sum and minimum (its gradient share is in the caller's buffer).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OwnPart {
+    centre: SwarmCentre,
+    inv_q_sum: f64,
+    min_q: f64,
+}
+
+/// Calls `$with(isa, args…)` on the widest instruction set the CPU has, through its
+/// `#[target_feature]` variants from [`isa_variants`].
+macro_rules! on_widest_isa {
+    ($self:ident, $with:ident, $avx512:ident, $avx:ident; $($arg:expr),* $(,)?) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            use lanes::x86::{Avx, Avx512, Sse2};
+            if let Some(isa) = Avx512::detect() {
+                // SAFETY: an `Avx512` token exists only on a CPU with AVX-512F.
+                return unsafe { $self.$avx512(isa, $($arg),*) };
+            }
+            if let Some(isa) = Avx::detect() {
+                // SAFETY: an `Avx` token exists only on a CPU with AVX.
+                return unsafe { $self.$avx(isa, $($arg),*) };
+            }
+            $self.$with(Sse2, $($arg),*)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        $self.$with(lanes::scalar::Scalar, $($arg),*)
+    }};
+}
+
+/// `$with` compiled with AVX-512F and with AVX enabled, so that the lane operations inline
+/// as zmm or ymm instructions (a function without the feature could not inline them).
+macro_rules! isa_variants {
+    ($with:ident, $avx512:ident, $avx:ident, ($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f")]
+        fn $avx512(&self, isa: lanes::x86::Avx512, $($arg: $ty),*) -> $ret {
+            self.$with(isa, $($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx")]
+        fn $avx(&self, isa: lanes::x86::Avx, $($arg: $ty),*) -> $ret {
+            self.$with(isa, $($arg),*)
+        }
+    };
+}
+
 /// The model: swarm parameters and obstacles; evaluation needs only positions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Model {
@@ -242,6 +293,9 @@ impl Model {
     /// The widest instruction set the CPU has is picked at run time; every choice gives the
     /// same bits (see the private `lanes` module), so processes on different x86-64 CPUs
     /// agree exactly.
+    ///
+    /// It is [`Model::eval_own`] followed by [`Model::finish_swarm`]; an agent calls the two
+    /// apart, so that the first overlaps the exchange of the other swarms' states.
     pub fn eval_swarm(
         &self,
         p: usize,
@@ -249,56 +303,70 @@ impl Model {
         centres: &[SwarmCentre],
         grad: &mut SwarmPositions,
     ) -> SwarmEval {
-        #[cfg(target_arch = "x86_64")]
-        {
-            use lanes::x86::{Avx, Avx512, Sse2};
-            if let Some(isa) = Avx512::detect() {
-                // SAFETY: an `Avx512` token exists only on a CPU with AVX-512F.
-                return unsafe { self.eval_swarm_avx512(isa, p, all, centres, grad) };
-            }
-            if let Some(isa) = Avx::detect() {
-                // SAFETY: an `Avx` token exists only on a CPU with AVX.
-                return unsafe { self.eval_swarm_avx(isa, p, all, centres, grad) };
-            }
-            self.eval_swarm_with(Sse2, p, all, centres, grad)
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        self.eval_swarm_with(lanes::scalar::Scalar, p, all, centres, grad)
+        let own = self.eval_own(p, &all[p], centres[p], grad);
+        self.finish_swarm(p, all, centres, own, grad)
     }
 
-    /// [`Model::eval_swarm_with`] compiled with AVX-512F enabled, so that the lane operations
-    /// inline as zmm instructions (a function without the feature could not inline them).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    fn eval_swarm_avx512(
+    /// The part of [`Model::eval_swarm`] that needs swarm `p`'s own positions only: its
+    /// intra-swarm pairs (about a third of the work with two swarms of equal size), written
+    /// into `grad`. `centre` must be [`Model::centre`] of `p` at `pos`.
+    pub fn eval_own(
         &self,
-        isa: lanes::x86::Avx512,
+        p: usize,
+        pos: &SwarmPositions,
+        centre: SwarmCentre,
+        grad: &mut SwarmPositions,
+    ) -> OwnPart {
+        on_widest_isa!(self, eval_own_with, eval_own_avx512, eval_own_avx; p, pos, centre, grad)
+    }
+
+    /// The rest of [`Model::eval_swarm`], after [`Model::eval_own`] of the same `p` at
+    /// `all[p]` into the same `grad`: the pairs with the other swarms, the obstacles and the
+    /// target and cohesion terms, in the order `eval_swarm` adds them, so the two calls give
+    /// its bits exactly. `centres` must hold [`Model::centre`] of every swarm at `all`.
+    pub fn finish_swarm(
+        &self,
         p: usize,
         all: &[SwarmPositions],
         centres: &[SwarmCentre],
+        own: OwnPart,
         grad: &mut SwarmPositions,
     ) -> SwarmEval {
-        self.eval_swarm_with(isa, p, all, centres, grad)
+        on_widest_isa!(
+            self,
+            finish_swarm_with,
+            finish_swarm_avx512,
+            finish_swarm_avx;
+            p,
+            all,
+            centres,
+            own,
+            grad
+        )
     }
 
-    /// [`Model::eval_swarm_with`] compiled with AVX enabled (ymm registers).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    fn eval_swarm_avx(
-        &self,
-        isa: lanes::x86::Avx,
-        p: usize,
-        all: &[SwarmPositions],
-        centres: &[SwarmCentre],
-        grad: &mut SwarmPositions,
-    ) -> SwarmEval {
-        self.eval_swarm_with(isa, p, all, centres, grad)
-    }
+    isa_variants!(
+        eval_own_with,
+        eval_own_avx512,
+        eval_own_avx,
+        (p: usize, pos: &SwarmPositions, centre: SwarmCentre, grad: &mut SwarmPositions) -> OwnPart
+    );
 
-    /// The evaluation itself, on the lanes of `isa`. Everything outside the pair loops is
-    /// scalar code in a fixed order; Rust never contracts `a * b + c` into an FMA nor
-    /// reassociates float sums, so it compiles to the same operations in every build.
-    #[inline(always)]
+    isa_variants!(
+        finish_swarm_with,
+        finish_swarm_avx512,
+        finish_swarm_avx,
+        (
+            p: usize,
+            all: &[SwarmPositions],
+            centres: &[SwarmCentre],
+            own: OwnPart,
+            grad: &mut SwarmPositions
+        ) -> SwarmEval
+    );
+
+    /// Both parts on the lanes of `isa` (the tests compare every instruction set with it).
+    #[cfg(test)]
     fn eval_swarm_with<I: Isa>(
         &self,
         isa: I,
@@ -307,11 +375,25 @@ impl Model {
         centres: &[SwarmCentre],
         grad: &mut SwarmPositions,
     ) -> SwarmEval {
+        let own = self.eval_own_with(isa, p, &all[p], centres[p], grad);
+        self.finish_swarm_with(isa, p, all, centres, own, grad)
+    }
+
+    /// [`Model::eval_own`] on the lanes of `isa`. Everything outside the pair loops is scalar
+    /// code in a fixed order; Rust never contracts `a * b + c` into an FMA nor reassociates
+    /// float sums, so it compiles to the same operations in every build.
+    #[inline(always)]
+    fn eval_own_with<I: Isa>(
+        &self,
+        isa: I,
+        p: usize,
+        pos: &SwarmPositions,
+        centre: SwarmCentre,
+        grad: &mut SwarmPositions,
+    ) -> OwnPart {
         let sp = &self.swarms[p];
         let g = sp.gains;
-        let pos = &all[p];
         let n = pos.len();
-        let centre = centres[p];
         let t_p = centre.t;
         grad.xs.clear();
         grad.xs.resize(n, 0.0);
@@ -332,6 +414,39 @@ impl Model {
         for v in grad.xs.iter_mut().chain(grad.ys.iter_mut()) {
             *v *= -intra_coef;
         }
+        OwnPart {
+            centre,
+            inv_q_sum,
+            min_q,
+        }
+    }
+
+    /// [`Model::finish_swarm`] on the lanes of `isa` (scalar code in a fixed order outside
+    /// the pair loops, as in [`Model::eval_own_with`]).
+    #[inline(always)]
+    fn finish_swarm_with<I: Isa>(
+        &self,
+        isa: I,
+        p: usize,
+        all: &[SwarmPositions],
+        centres: &[SwarmCentre],
+        own: OwnPart,
+        grad: &mut SwarmPositions,
+    ) -> SwarmEval {
+        let sp = &self.swarms[p];
+        let g = sp.gains;
+        let pos = &all[p];
+        let n = pos.len();
+        assert!(
+            grad.len() == n,
+            "finish_swarm needs eval_own of the same swarm first"
+        );
+        let OwnPart {
+            centre,
+            inv_q_sum,
+            min_q,
+        } = own;
+        let t_p = centre.t;
 
         // Inter-swarm pairs, from this swarm's side: the weight λ_p T_p + λ_l T_l.
         let mut inv_w_sum = 0.0;
@@ -1231,13 +1346,15 @@ mod tests {
             if let Some(isa) = Avx::detect() {
                 // SAFETY: the token proves AVX.
                 run("avx", &mut |g| unsafe {
-                    model.eval_swarm_avx(isa, p, all, centres, g)
+                    let own = model.eval_own_avx(isa, p, &all[p], centres[p], g);
+                    model.finish_swarm_avx(isa, p, all, centres, own, g)
                 });
             }
             if let Some(isa) = Avx512::detect() {
                 // SAFETY: the token proves AVX-512F.
                 run("avx512", &mut |g| unsafe {
-                    model.eval_swarm_avx512(isa, p, all, centres, g)
+                    let own = model.eval_own_avx512(isa, p, &all[p], centres[p], g);
+                    model.finish_swarm_avx512(isa, p, all, centres, own, g)
                 });
             }
         }
