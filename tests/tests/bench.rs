@@ -142,6 +142,15 @@ fn quick_bench_writes_sane_results() {
         for m in model {
             let run = number(&m["run_steps_per_s"], "run_steps_per_s");
             let reference = number(&m["reference_steps_per_s"], "reference_steps_per_s");
+            // The faster of the two reference runs, one before and one after the runs.
+            let both: Vec<f64> = m["reference_runs_steps_per_s"]
+                .as_array()
+                .expect("reference_runs_steps_per_s")
+                .iter()
+                .map(|r| number(r, "a reference run"))
+                .collect();
+            assert_eq!(both.len(), 2, "{m}");
+            assert_eq!(reference, both[0].max(both[1]), "{m}");
             let ratio = number(&m["ratio"], "ratio");
             assert!((ratio - run / reference).abs() <= 1e-9 * ratio);
             let pinned = number(&m["run_pinned_steps_per_s"], "run_pinned_steps_per_s");

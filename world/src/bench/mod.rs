@@ -773,13 +773,18 @@ fn markdown(
             p.speedup
         ));
     }
-    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s | run steps/s | run / reference | `run --pin` steps/s | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
+    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s | run / reference | `run --pin` steps/s | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
     for m in model {
         s.push_str(&format!(
-            "| {} | {} | {:.1} | {:.1} | {:.2}× | {:.1} | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
+            "| {} | {} | {:.1} ({}) | {:.1} | {:.2}× | {:.1} | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
             m.individuals,
             m.steps,
             m.reference_steps_per_s,
+            m.reference_runs_steps_per_s
+                .iter()
+                .map(|r| format!("{r:.1}"))
+                .collect::<Vec<_>>()
+                .join(", "),
             m.run_steps_per_s,
             m.ratio,
             m.run_pinned_steps_per_s,
@@ -791,6 +796,10 @@ fn markdown(
             if m.identical { "yes" } else { "NO" }
         ));
     }
+    s.push_str(
+        "\nThe reference runs once before and once after the two runs; the faster of the two is \
+         the one the ratios use.\n",
+    );
     s.push_str(&format!(
         "\nPaper scenario end to end (`lbcs-world run`, spawn to exit): median {:.3} s over {} run(s).\n",
         paper.median_s,

@@ -164,8 +164,11 @@ pub struct ModelSpeed {
     pub run_pinned_steps_per_s: f64,
     /// `lbcs-world run` from spawn to exit (start-up, joining, plots included).
     pub run_wall_s: f64,
-    /// Steps per second of `reference` (its own `wall_s`: the integration and its logs).
+    /// Steps per second of `reference` (its own `wall_s`: the integration and its logs), the
+    /// faster of its two runs, one before and one after the runs.
     pub reference_steps_per_s: f64,
+    /// Both reference runs, before and after.
+    pub reference_runs_steps_per_s: Vec<f64>,
     pub reference_wall_s: f64,
     pub ratio: f64,
     pub ratio_pinned: f64,
@@ -219,28 +222,48 @@ pub fn model_speed(
     std::fs::write(&file, scenario(individuals, steps))
         .map_err(|e| lbcs::error::io_failure("write", &file, e))?;
 
-    let mut reference = world()?;
-    reference
-        .args(["reference", "--json", "-q"])
-        .arg(&file)
-        .arg("--out")
-        .arg(dir.join("reference"));
-    let (t0, cpu0) = (Instant::now(), children_cpu_s());
-    finish(reference, &format!("the reference at N = {individuals}"))?;
-    let reference_wall_s = t0.elapsed().as_secs_f64();
-    let reference_cores = (children_cpu_s() - cpu0) / reference_wall_s;
-    let ref_summary = read_summary(&dir.join("reference"))?;
+    // The reference runs before and after the two runs and the faster of the two counts: on a
+    // machine whose speed drifts from one minute to the next, one reference on one side of
+    // the runs would move the ratio with the drift; the faster one keeps it conservative.
+    let reference = |name: &str| {
+        let out = dir.join(name);
+        let mut cmd = world()?;
+        cmd.args(["reference", "--json", "-q"])
+            .arg(&file)
+            .arg("--out")
+            .arg(&out);
+        let (t0, cpu0) = (Instant::now(), children_cpu_s());
+        finish(cmd, &format!("the reference at N = {individuals}"))?;
+        let wall_s = t0.elapsed().as_secs_f64();
+        let cores = (children_cpu_s() - cpu0) / wall_s;
+        let summary = read_summary(&out)?;
+        if summary.wall_s <= 0.0 {
+            return Err(Failure::runtime(format!(
+                "bench: the reference at N = {individuals} took no measurable time"
+            )));
+        }
+        Ok::<_, Failure>((summary, wall_s, cores))
+    };
+    let before = reference("reference-before")?;
 
     let (t0, cpu0) = (Instant::now(), children_cpu_s());
     let (run_steps_per_s, run_wall_s, run_summary) = timed_run(run_id, &file, &dir, false)?;
     let run_cores = (children_cpu_s() - cpu0) / t0.elapsed().as_secs_f64();
     let (pinned_steps_per_s, _, pinned_summary) = timed_run(run_id, &file, &dir, true)?;
+    let after = reference("reference-after")?;
     let _ = std::fs::remove_dir_all(&dir);
-    if ref_summary.wall_s <= 0.0 {
-        return Err(Failure::runtime(format!(
-            "bench: the reference at N = {individuals} took no measurable time"
-        )));
-    }
+    let reference_runs_steps_per_s: Vec<f64> = [&before, &after]
+        .iter()
+        .map(|(s, _, _)| s.steps as f64 / s.wall_s)
+        .collect();
+    let identical_references =
+        before.0.steps == after.0.steps && before.0.l_final.to_bits() == after.0.l_final.to_bits();
+    let (ref_summary, reference_wall_s, reference_cores) =
+        if reference_runs_steps_per_s[1] > reference_runs_steps_per_s[0] {
+            after
+        } else {
+            before
+        };
     let reference_steps_per_s = ref_summary.steps as f64 / ref_summary.wall_s;
     let same = |s: &Summary| {
         s.steps == ref_summary.steps && s.l_final.to_bits() == ref_summary.l_final.to_bits()
@@ -257,7 +280,8 @@ pub fn model_speed(
         ratio_pinned: pinned_steps_per_s / reference_steps_per_s,
         reference_cores,
         run_cores,
-        identical: same(&run_summary) && same(&pinned_summary),
+        reference_runs_steps_per_s,
+        identical: identical_references && same(&run_summary) && same(&pinned_summary),
     })
 }
 
