@@ -205,7 +205,7 @@ pub struct OwnPart {
 }
 
 /// Calls `$with(isa, args…)` on the widest instruction set the CPU has, through its
-/// `#[target_feature]` variants from [`isa_variants`].
+/// `#[target_feature]` variants from `isa_variants!`.
 macro_rules! on_widest_isa {
     ($self:ident, $with:ident, $avx512:ident, $avx:ident; $($arg:expr),* $(,)?) => {{
         #[cfg(target_arch = "x86_64")]
