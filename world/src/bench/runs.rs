@@ -252,22 +252,22 @@ pub fn model_speed(
     let (pinned_steps_per_s, _, pinned_summary) = timed_run(run_id, &file, &dir, true)?;
     let after = reference("reference-after")?;
     let _ = std::fs::remove_dir_all(&dir);
-    let reference_runs_steps_per_s: Vec<f64> = [&before, &after]
-        .iter()
-        .map(|(s, _, _)| s.steps as f64 / s.wall_s)
-        .collect();
-    let identical_references =
-        before.0.steps == after.0.steps && before.0.l_final.to_bits() == after.0.l_final.to_bits();
+    let steps_per_s = |s: &Summary| s.steps as f64 / s.wall_s;
+    let reference_runs_steps_per_s = vec![steps_per_s(&before.0), steps_per_s(&after.0)];
+    // Every run ends in the first reference's state, bit for bit.
+    let same = |s: &Summary| {
+        s.steps == before.0.steps && s.l_final.to_bits() == before.0.l_final.to_bits()
+    };
+    let identical = [&after.0, &run_summary, &pinned_summary]
+        .into_iter()
+        .all(same);
     let (ref_summary, reference_wall_s, reference_cores) =
         if reference_runs_steps_per_s[1] > reference_runs_steps_per_s[0] {
             after
         } else {
             before
         };
-    let reference_steps_per_s = ref_summary.steps as f64 / ref_summary.wall_s;
-    let same = |s: &Summary| {
-        s.steps == ref_summary.steps && s.l_final.to_bits() == ref_summary.l_final.to_bits()
-    };
+    let reference_steps_per_s = steps_per_s(&ref_summary);
     Ok(ModelSpeed {
         individuals,
         steps,
@@ -281,7 +281,7 @@ pub fn model_speed(
         reference_cores,
         run_cores,
         reference_runs_steps_per_s,
-        identical: identical_references && same(&run_summary) && same(&pinned_summary),
+        identical,
     })
 }
 
