@@ -109,6 +109,7 @@ fn quick_bench_writes_sane_results() {
         for e in exchange {
             latency(&e["lbcs"], "bare_exchange.lbcs");
             latency(&e["uds"], "bare_exchange.uds");
+            latency(&e["futex"], "bare_exchange.futex");
             number(&e["rounds"], "bare_exchange.rounds");
         }
 
@@ -123,6 +124,14 @@ fn quick_bench_writes_sane_results() {
         for p in payload {
             latency(&p["lbcs"], "payload.lbcs");
             latency(&p["uds"], "payload.uds");
+            latency(&p["futex"], "payload.futex");
+            let mean_ratio = p["uds"]["mean_us"].as_f64().unwrap_or(0.0)
+                / p["lbcs"]["mean_us"].as_f64().unwrap_or(1.0);
+            let speedup_mean = number(&p["speedup_mean"], "payload.speedup_mean");
+            assert!(
+                (speedup_mean - mean_ratio).abs() <= 1e-9 * mean_ratio,
+                "speedup_mean {speedup_mean} vs {mean_ratio}"
+            );
             let ratio = p["uds"]["median_us"].as_f64().unwrap_or(0.0)
                 / p["lbcs"]["median_us"].as_f64().unwrap_or(1.0);
             let speedup = number(&p["speedup"], "payload.speedup");
@@ -186,6 +195,11 @@ fn quick_bench_writes_sane_results() {
         assert!(!md.contains("NaN"), "{md}");
         assert!(md.contains("| bare exchange, K = 4, "), "{md}");
         assert!(md.contains("Bounds from below"), "{md}");
+        assert!(
+            md.contains("| payload, K = 2, 8 individuals/swarm |")
+                && md.contains("against the cheapest event-driven exchange"),
+            "{md}"
+        );
 
         // Built with the tunnel, the bench also measures across two domains.
         let across = &j["across_hosts"];

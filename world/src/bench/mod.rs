@@ -6,6 +6,7 @@
 //! (`<run id>-<name>`), and the bench checks afterwards that each domain left nothing behind.
 
 pub(crate) mod floor;
+mod futex;
 mod payload;
 mod plot;
 mod runs;
@@ -36,7 +37,7 @@ pub struct BenchOptions {
 /// The hidden `lbcs-world bench-peer`: the other process of a measurement.
 #[derive(clap::Args, Debug)]
 pub struct PeerArgs {
-    /// floor-event | floor-busy | lbcs | uds
+    /// floor-event | floor-busy | lbcs | uds | futex
     #[arg(long)]
     pub kind: String,
     #[arg(long)]
@@ -91,8 +92,9 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
         "floor-busy" => floor::peer(a, true),
         "lbcs" => payload::lbcs_peer(a),
         "uds" => payload::uds_peer(a),
+        "futex" => futex::peer(a),
         other => Err(Failure::bad_input(format!(
-            "error: flag `--kind`: `{other}` is no bench peer\n  fix: floor-event, floor-busy, lbcs or uds"
+            "error: flag `--kind`: `{other}` is no bench peer\n  fix: floor-event, floor-busy, lbcs, uds or futex"
         ))),
     }
 }
@@ -269,8 +271,12 @@ pub struct PayloadPoint {
     pub rounds: usize,
     pub lbcs: Latency,
     pub uds: Latency,
+    /// The cheapest event-driven exchange of the same states (see `futex`).
+    pub futex: Latency,
     /// Baseline median over lbcs median.
     pub speedup: f64,
+    /// Baseline mean over lbcs mean: the ratio of the rates.
+    pub speedup_mean: f64,
 }
 
 /// The bare exchange of K processes in lockstep, as in the payload rows but at K = 2 and 4 at the
@@ -283,6 +289,7 @@ pub struct BareExchange {
     pub rounds: usize,
     pub lbcs: Latency,
     pub uds: Latency,
+    pub futex: Latency,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -448,12 +455,14 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         let lbcs = payload::measure(Transport::Lbcs, &id, k, n, rounds, scratch)?;
         check(&id, &mut leftovers);
         let uds = payload::measure(Transport::Uds, &id, k, n, rounds, scratch)?;
+        let futex = payload::measure(Transport::Futex, &id, k, n, rounds, scratch)?;
         exchange.push(BareExchange {
             swarms: k,
             individuals_per_swarm: n,
             rounds,
             lbcs,
             uds,
+            futex,
         });
     }
     let pinned = |k: usize| {
@@ -471,14 +480,17 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         let lbcs = payload::measure(Transport::Lbcs, &id, 2, n, rounds, scratch)?;
         check(&id, &mut leftovers);
         let uds = payload::measure(Transport::Uds, &id, 2, n, rounds, scratch)?;
+        let futex = payload::measure(Transport::Futex, &id, 2, n, rounds, scratch)?;
         points.push(PayloadPoint {
             individuals_per_swarm: n,
             bytes_per_state: n * std::mem::size_of::<lbcs::wire::Individual>()
                 + std::mem::size_of::<lbcs::wire::StateHeader>(),
             rounds,
             speedup: uds.median_us / lbcs.median_us,
+            speedup_mean: uds.mean_us / lbcs.mean_us,
             lbcs,
             uds,
+            futex,
         });
     }
 
@@ -683,6 +695,59 @@ fn across_markdown(across: &serde_json::Value, lockstep: &[runs::Lockstep]) -> S
     s
 }
 
+/// Where the round is a wake-up: lbcs and the baseline against the futex exchange, the least
+/// any transport that sleeps can do, by medians and by means.
+fn wake_bound_markdown(exchange: &[BareExchange], points: &[PayloadPoint]) -> String {
+    let mut s = String::from(
+        "\n### Where the round is a wake-up: against the cheapest event-driven exchange (µs)\n\n\
+         The futex exchange runs the same protocol over one shared mapping with a futex word per \
+         peer: no syscall unless a peer has to sleep, one `FUTEX_WAKE` only for a sleeper. No \
+         transport that sleeps rather than spins can do a round with fewer kernel crossings. Its \
+         laps, like everyone's here, mix rounds without a sleep and rounds with one, so medians \
+         depend on how the rounds split; the means are the rates.\n\n\
+         | exchange | lbcs median | lbcs mean | baseline median | baseline mean | futex median | futex mean | baseline / lbcs (medians) | baseline / lbcs (means) | baseline / futex (medians) | baseline / futex (means) |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    let mut row = |name: String, lbcs: &Latency, uds: &Latency, futex: &Latency| {
+        s.push_str(&format!(
+            "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× | {:.2}× | {:.2}× | {:.2}× |\n",
+            lbcs.median_us,
+            lbcs.mean_us,
+            uds.median_us,
+            uds.mean_us,
+            futex.median_us,
+            futex.mean_us,
+            uds.median_us / lbcs.median_us,
+            uds.mean_us / lbcs.mean_us,
+            uds.median_us / futex.median_us,
+            uds.mean_us / futex.mean_us,
+        ));
+    };
+    for p in points.iter().filter(|p| p.individuals_per_swarm <= 512) {
+        row(
+            format!(
+                "payload, K = 2, {} individuals/swarm",
+                p.individuals_per_swarm
+            ),
+            &p.lbcs,
+            &p.uds,
+            &p.futex,
+        );
+    }
+    for e in exchange {
+        row(
+            format!(
+                "bare exchange, K = {}, {} individuals/swarm",
+                e.swarms, e.individuals_per_swarm
+            ),
+            &e.lbcs,
+            &e.uds,
+            &e.futex,
+        );
+    }
+    s
+}
+
 fn lat_row(name: &str, l: &Latency, floor: f64) -> String {
     format!(
         "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× |\n",
@@ -773,6 +838,7 @@ fn markdown(
             p.speedup
         ));
     }
+    s.push_str(&wake_bound_markdown(exchange, points));
     s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s | run / reference | `run --pin` steps/s | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
     for m in model {
         s.push_str(&format!(
@@ -827,6 +893,15 @@ fn markdown(
         }
         s.pop();
         s.push_str(".\n");
+    }
+    if let Some(p) = points.iter().find(|p| p.individuals_per_swarm == 8) {
+        s.push_str(&format!(
+            "\nPayload 8/swarm against the cheapest event-driven exchange: the baseline over the futex exchange is {:.2}× by medians and {:.2}× by means (lbcs: {:.2}× and {:.2}×).\n",
+            p.uds.median_us / p.futex.median_us,
+            p.uds.mean_us / p.futex.mean_us,
+            p.speedup,
+            p.speedup_mean,
+        ));
     }
     s
 }

@@ -29,6 +29,8 @@ const STALL: Duration = Duration::from_secs(10);
 pub enum Transport {
     Lbcs,
     Uds,
+    /// The bound: a futex word per peer in one shared mapping (see `super::futex`).
+    Futex,
 }
 
 impl Transport {
@@ -36,6 +38,7 @@ impl Transport {
         match self {
             Transport::Lbcs => "lbcs",
             Transport::Uds => "uds",
+            Transport::Futex => "futex",
         }
     }
 }
@@ -63,6 +66,10 @@ pub fn measure(
             }
         }
     }
+    let shared = match transport {
+        Transport::Futex => Some(super::futex::create(swarms, n)?),
+        _ => None,
+    };
     let files: Vec<_> = (0..swarms)
         .map(|k| scratch.join(format!("{}-{n}-{k}.laps", transport.kind())))
         .collect();
@@ -93,7 +100,10 @@ pub fn measure(
             args.extend(["--fd".into(), format!("{l}:{target}")]);
             inherit.push((s.into_raw_fd(), target));
         }
-        let spawned = Spawned::peer_with_fds(&args, &inherit);
+        let spawned = match &shared {
+            Some(fd) => Spawned::peer_with_fds(&args, &[(fd.as_raw_fd(), super::futex::SHM_FD)]),
+            None => Spawned::peer_with_fds(&args, &inherit),
+        };
         for (fd, _) in inherit {
             // SAFETY: `fd` came from `into_raw_fd` above and is closed exactly once here.
             drop(unsafe { std::os::fd::OwnedFd::from_raw_fd(fd) });
@@ -113,7 +123,7 @@ pub fn measure(
 }
 
 /// Start positions on a grid 3 apart, one row block per swarm (only their bytes matter).
-fn grid(k: usize, n: usize) -> SwarmPositions {
+pub(super) fn grid(k: usize, n: usize) -> SwarmPositions {
     let side = (n as f64).sqrt().ceil() as usize;
     let mut p = SwarmPositions::zeros(n);
     for i in 0..n {
@@ -123,7 +133,7 @@ fn grid(k: usize, n: usize) -> SwarmPositions {
     p
 }
 
-fn write_laps(path: &Path, laps: &[u64]) -> Result<(), Failure> {
+pub(super) fn write_laps(path: &Path, laps: &[u64]) -> Result<(), Failure> {
     let text: String = laps.iter().map(|ns| format!("{ns}\n")).collect();
     std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
 }

@@ -1,0 +1,227 @@
+//! The cheapest event-driven exchange there is: the payload rows' protocol over one shared
+//! mapping with a futex word per peer. A peer that finds every state it needs already there
+//! makes no syscall at all; one that must wait sleeps in `FUTEX_WAIT`, and a publisher calls
+//! `FUTEX_WAKE` only when someone sleeps on its word. No transport that sleeps instead of
+//! spinning can do a round with fewer kernel crossings, so this bounds what lbcs (or any
+//! event-driven middleware) can gain over the socket baseline where the state is small.
+//!
+//! It is a measuring stick, not a transport: no supervision, no discovery, no interop.
+
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::sync::atomic::{AtomicU32, Ordering::SeqCst};
+use std::time::{Duration, Instant};
+
+use lbcs::error::{CommandResult, Failure, exit};
+use lbcs::model::SwarmPositions;
+
+use super::PeerArgs;
+
+/// Where a peer finds the shared mapping.
+pub const SHM_FD: i32 = 99;
+const STALL: Duration = Duration::from_secs(10);
+
+/// One peer's part of the mapping: its label (the last round it published, plus one) and how
+/// many peers sleep on it, each on its own cache line, then its state in two slots.
+const CONTROL_BYTES: usize = 128;
+
+fn state_bytes(n: usize) -> usize {
+    n * 4 * 8
+}
+
+fn part_bytes(n: usize) -> usize {
+    // Two slots suffice in lockstep: a peer writes round r + 2 only after every peer
+    // published r + 1, which each does only after it has read r.
+    (CONTROL_BYTES + 2 * state_bytes(n)).next_multiple_of(4096)
+}
+
+/// A sealed-from-the-world shared mapping for `swarms` peers of `n` individuals: an anonymous
+/// memfd, so nothing is left in /dev/shm however the bench ends.
+pub fn create(swarms: usize, n: usize) -> Result<OwnedFd, Failure> {
+    // SAFETY: a NUL-terminated name and no flags; the returned descriptor is owned below.
+    let fd = unsafe { libc::memfd_create(c"lbcs-bench-futex".as_ptr(), libc::MFD_CLOEXEC) };
+    if fd < 0 {
+        return Err(Failure::runtime(format!(
+            "bench: memfd_create: {}",
+            std::io::Error::last_os_error()
+        )));
+    }
+    // SAFETY: `fd` is a fresh descriptor of this process, owned by nothing else.
+    let fd = unsafe { OwnedFd::from_raw_fd(fd) };
+    let len = (swarms * part_bytes(n)) as libc::off_t;
+    // SAFETY: `fd` is a valid memfd; zero-filled pages back the new length.
+    if unsafe { libc::ftruncate(fd.as_raw_fd(), len) } != 0 {
+        return Err(Failure::runtime(format!(
+            "bench: ftruncate of the futex mapping: {}",
+            std::io::Error::last_os_error()
+        )));
+    }
+    Ok(fd)
+}
+
+struct Mapping {
+    base: *mut u8,
+    len: usize,
+    n: usize,
+}
+
+impl Mapping {
+    fn open(fd: i32, swarms: usize, n: usize) -> Result<Self, Failure> {
+        let len = swarms * part_bytes(n);
+        // SAFETY: a fresh shared mapping of the whole memfd; unmapped in Drop.
+        let base = unsafe {
+            libc::mmap(
+                std::ptr::null_mut(),
+                len,
+                libc::PROT_READ | libc::PROT_WRITE,
+                libc::MAP_SHARED,
+                fd,
+                0,
+            )
+        };
+        if base == libc::MAP_FAILED {
+            return Err(Failure::runtime(format!(
+                "bench: mmap of the futex mapping: {}",
+                std::io::Error::last_os_error()
+            )));
+        }
+        Ok(Mapping {
+            base: base.cast(),
+            len,
+            n,
+        })
+    }
+
+    fn part(&self, k: usize) -> *mut u8 {
+        // SAFETY: k < swarms, so the part lies inside the mapping.
+        unsafe { self.base.add(k * part_bytes(self.n)) }
+    }
+
+    fn label(&self, k: usize) -> &AtomicU32 {
+        // SAFETY: page-aligned, inside the mapping, and only ever accessed atomically.
+        unsafe { &*self.part(k).cast::<AtomicU32>() }
+    }
+
+    fn sleepers(&self, k: usize) -> &AtomicU32 {
+        // SAFETY: as `label`, on the next cache line.
+        unsafe { &*self.part(k).add(64).cast::<AtomicU32>() }
+    }
+
+    fn slot(&self, k: usize, round: u64) -> *mut f64 {
+        let at = CONTROL_BYTES + (round % 2) as usize * state_bytes(self.n);
+        // SAFETY: inside peer k's part; 8-aligned as CONTROL_BYTES and the slots are.
+        unsafe { self.part(k).add(at).cast::<f64>() }
+    }
+}
+
+impl Drop for Mapping {
+    fn drop(&mut self) {
+        // SAFETY: exactly the mapping made in `open`.
+        unsafe {
+            libc::munmap(self.base.cast(), self.len);
+        }
+    }
+}
+
+fn futex_wait(word: &AtomicU32, seen: u32, timeout: Duration) {
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: a shared (not private) futex wait on a valid aligned word; it returns at once
+    // if the word no longer holds `seen`, on a wake, a signal or the timeout.
+    unsafe {
+        libc::syscall(
+            libc::SYS_futex,
+            word.as_ptr(),
+            libc::FUTEX_WAIT,
+            seen,
+            &ts as *const libc::timespec,
+        );
+    }
+}
+
+fn futex_wake_all(word: &AtomicU32) {
+    // SAFETY: a shared futex wake on a valid aligned word.
+    unsafe {
+        libc::syscall(libc::SYS_futex, word.as_ptr(), libc::FUTEX_WAKE, i32::MAX);
+    }
+}
+
+/// A peer of the futex exchange (`bench-peer --kind futex`).
+pub fn peer(a: &PeerArgs) -> CommandResult {
+    if let Some(cpu) = a.cpu {
+        super::pin_to_cpu(cpu);
+    }
+    let (k, swarms, n) = (a.index, a.swarms, a.individuals);
+    let map = Mapping::open(SHM_FD, swarms, n)?;
+    let pos = super::payload::grid(k, n);
+    let vel = SwarmPositions::zeros(n);
+    let mut theirs: Vec<SwarmPositions> = (0..swarms).map(|_| SwarmPositions::zeros(n)).collect();
+    let publish = |round: u64| {
+        let slot = map.slot(k, round);
+        for i in 0..n {
+            // SAFETY: 4n doubles fit the slot; no peer reads this slot before the label says so.
+            unsafe {
+                slot.add(4 * i).write(pos.xs[i]);
+                slot.add(4 * i + 1).write(pos.ys[i]);
+                slot.add(4 * i + 2).write(vel.xs[i]);
+                slot.add(4 * i + 3).write(vel.ys[i]);
+            }
+        }
+        // SeqCst on both sides (store label, load sleepers; add sleeper, load label): either
+        // the sleeper sees the label or the publisher sees the sleeper. No wake-up is lost.
+        map.label(k).store(round as u32 + 1, SeqCst);
+        if map.sleepers(k).load(SeqCst) > 0 {
+            futex_wake_all(map.label(k));
+        }
+    };
+    let mut wait_for = |round: u64| {
+        let due = round as u32 + 1;
+        let waited = Instant::now();
+        for l in (0..swarms).filter(|&l| l != k) {
+            loop {
+                let seen = map.label(l).load(SeqCst);
+                if seen >= due {
+                    break;
+                }
+                if waited.elapsed() > STALL {
+                    return Err(Failure::runtime(format!(
+                        "bench: futex peer {k} waited in vain for state {round} of {l}"
+                    )));
+                }
+                map.sleepers(l).fetch_add(1, SeqCst);
+                let seen = map.label(l).load(SeqCst);
+                if seen < due {
+                    futex_wait(map.label(l), seen, Duration::from_secs(1));
+                }
+                map.sleepers(l).fetch_sub(1, SeqCst);
+            }
+            let slot = map.slot(l, round);
+            let into = &mut theirs[l];
+            into.xs.clear();
+            into.ys.clear();
+            for i in 0..n {
+                // SAFETY: the label says peer l finished writing this slot for `round`.
+                unsafe {
+                    into.xs.push(slot.add(4 * i).read());
+                    into.ys.push(slot.add(4 * i + 1).read());
+                }
+            }
+        }
+        Ok::<(), Failure>(())
+    };
+    let mut laps = Vec::with_capacity(a.rounds);
+    let mut last = Instant::now();
+    for round in 0..=a.rounds as u64 {
+        let now = Instant::now();
+        if round > 0 {
+            laps.push(now.duration_since(last).as_nanos() as u64);
+        }
+        last = now;
+        publish(round);
+        wait_for(round)?;
+    }
+    std::hint::black_box(&theirs);
+    super::payload::write_laps(&a.out_file()?, &laps)?;
+    Ok(exit::OK)
+}
