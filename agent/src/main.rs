@@ -5,12 +5,11 @@
 use std::time::Duration;
 
 use clap::Parser;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, TrialEnd};
-use lbcs::ipc::{self, StateQos, Svc};
+use lbcs::ipc::{self, StateQos};
 use lbcs::join;
 use lbcs::model::{SwarmEval, SwarmPositions};
 use lbcs::scenario::{FaultAction, Integrator};
@@ -151,7 +150,7 @@ fn run(cli: &Cli) -> CommandResult {
             .create()
             .map_err(|e| Failure::runtime(format!("cannot subscribe to swarm {l}: {e:?}")))?;
         let events = ipc::event_service(&node, &ipc::names::agent_events(l))?;
-        let notifier = ipc::notifier(&events)?;
+        let notifier = ipc::notifier(&events, ipc::Bell::Agent(l))?;
         peers.push(Peer {
             index: l,
             sub,
@@ -193,9 +192,9 @@ fn run(cli: &Cli) -> CommandResult {
             ))
         })?;
     let monitor_events = ipc::event_service(&node, ipc::names::MONITOR_EVENTS)?;
-    let monitor = ipc::notifier(&monitor_events)?;
+    let monitor = ipc::notifier(&monitor_events, ipc::Bell::Monitor)?;
     let own_events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
-    let inbox = ipc::Inbox::new(&own_events)?;
+    let inbox = ipc::Inbox::new(&own_events, ipc::Bell::Agent(k))?;
     let guard = inbox.attach()?;
     let recovery = if resume {
         let svc = ipc::recovery_service(&node, k, qos)?;
@@ -306,7 +305,7 @@ fn run(cli: &Cli) -> CommandResult {
     };
     let wake_peers = |peers: &[Peer]| {
         for p in peers {
-            let _ = p.notifier.notify();
+            p.notifier.notify();
         }
     };
 
@@ -380,7 +379,7 @@ fn run(cli: &Cli) -> CommandResult {
             last_sent = Some(*header);
         }
         wake_peers(&peers);
-        let _ = monitor.notify();
+        monitor.notify();
         tracing::info!("agent `{name}` resumes at round {round}");
     } else {
         let label = integration.start_label();
@@ -399,7 +398,7 @@ fn run(cli: &Cli) -> CommandResult {
             positions[k] = start;
         }
         wake_peers(&peers);
-        let _ = monitor.notify();
+        monitor.notify();
     }
 
     // Reused every round: no allocation on the per-round path.
@@ -443,7 +442,7 @@ fn run(cli: &Cli) -> CommandResult {
             }
             if !allowed && horizon_notified != round {
                 // Blocked on the horizon: make sure the monitor knows there is work.
-                let _ = monitor.notify();
+                monitor.notify();
                 horizon_notified = round;
             }
             world.wait(&inbox, &guard)?;
@@ -454,7 +453,7 @@ fn run(cli: &Cli) -> CommandResult {
             {
                 send_state(header, &positions[k], &vel)?;
                 wake_peers(&peers);
-                let _ = monitor.notify();
+                monitor.notify();
             }
             // Across hosts a resumed agent's peers may have published their states of its
             // first round before it subscribed: ask them again until they are here.
@@ -537,7 +536,7 @@ fn run(cli: &Cli) -> CommandResult {
         round += 1;
         let Some(label) = label else {
             done = true;
-            let _ = monitor.notify();
+            monitor.notify();
             continue;
         };
         if let Some(f) = take_fault(&mut faults, &label) {
@@ -557,7 +556,7 @@ fn run(cli: &Cli) -> CommandResult {
             || round >= world.clock.horizon
             || round == final_round
         {
-            let _ = monitor.notify();
+            monitor.notify();
         }
     }
 }
@@ -1000,7 +999,7 @@ impl RoundTimes {
 struct Peer {
     index: usize,
     sub: ipc::StateSubscriber,
-    notifier: Notifier<Svc>,
+    notifier: ipc::Notifier,
     _svc: ipc::StateService,
     _events: ipc::EventService,
 }

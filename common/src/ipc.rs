@@ -9,6 +9,8 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::waitset::WaitSetRunResult;
 
+pub use crate::doorbell::Bell;
+use crate::doorbell::{self, Doorbell, Sleep};
 use crate::error::Failure;
 use crate::model::SwarmPositions;
 use crate::wire::{Clock, Individual, Progress, StateHeader, TrialHeader, fnv1a};
@@ -125,16 +127,13 @@ impl Default for ResendRequests {
 
 impl ResendRequests {
     /// Asks the agents behind `missing` (those whose state is awaited) when the period is up.
-    pub fn ask<'a>(
-        &mut self,
-        missing: impl IntoIterator<Item = &'a iceoryx2::port::notifier::Notifier<Svc>>,
-    ) {
+    pub fn ask<'a>(&mut self, missing: impl IntoIterator<Item = &'a Notifier>) {
         if self.asked.elapsed() < crate::join::ANNOUNCE_PERIOD {
             return;
         }
         self.asked = std::time::Instant::now();
         for notifier in missing {
-            let _ = notifier.notify_with_custom_event_id(EventId::new(RESEND_EVENT));
+            notifier.notify_with_id(RESEND_EVENT);
         }
     }
 }
@@ -489,10 +488,14 @@ pub enum Wake {
 }
 
 /// One process's inbox: a listener on its event service inside a WaitSet, so that signals
-/// are told apart (termination versus mere interruption).
+/// are told apart (termination versus mere interruption), or its doorbell where the run has
+/// doorbells (see [`crate::doorbell`]).
 pub struct Inbox {
     listener: iceoryx2::port::listener::Listener<Svc>,
     waitset: WaitSet<Svc>,
+    bell: Option<&'static Doorbell>,
+    /// The doorbell's rings when the last wait returned: what its caller has looked at.
+    seen: std::cell::Cell<u32>,
     /// Agents that announced themselves ([`JOINED_EVENT`] + k) since the last look.
     announced: std::cell::RefCell<Vec<usize>>,
     /// Someone asked for the latest state again ([`RESEND_EVENT`]) since the last look.
@@ -506,7 +509,11 @@ impl std::fmt::Debug for Inbox {
 }
 
 impl Inbox {
-    pub fn new(service: &EventService) -> Result<Self, Failure> {
+    /// The inbox of `bell`'s owner on its event service.
+    pub fn new(service: &EventService, bell: Bell) -> Result<Self, Failure> {
+        // Sleeping on a doorbell, only the handler's EINTR reports a termination request.
+        catch_termination_signals();
+        let bell = bell_of(bell)?;
         let listener = service
             .listener_builder()
             .create()
@@ -517,6 +524,8 @@ impl Inbox {
         Ok(Inbox {
             listener,
             waitset,
+            bell,
+            seen: std::cell::Cell::new(bell.map_or(0, Doorbell::rings)),
             announced: Default::default(),
             resend_requested: Default::default(),
         })
@@ -546,6 +555,9 @@ impl Inbox {
         guard: &WaitSetGuard<'_, '_, Svc>,
         timeout: Duration,
     ) -> Result<Wake, Failure> {
+        if let Some(bell) = self.bell {
+            return self.wait_on_bell(bell, timeout);
+        }
         // Pending notifications first: no syscall into the reactor when work is waiting. A
         // process that always finds some would then never see a termination request, which
         // only the WaitSet reports: look for one here as well.
@@ -574,6 +586,36 @@ impl Inbox {
             WaitSetRunResult::Interrupt => Wake::Event,
             _ if woke => Wake::Event,
             _ => Wake::Timeout,
+        })
+    }
+
+    fn wait_on_bell(&self, bell: &Doorbell, timeout: Duration) -> Result<Wake, Failure> {
+        let terminating = iceoryx2_bb_posix::signal::SignalHandler::termination_requested;
+        let seen = self.seen.get();
+        let mut rings = bell.rings();
+        let slept = if rings != seen {
+            // Rung since the caller last looked: no sleep.
+            Sleep::Rung
+        } else if terminating() {
+            return Ok(Wake::Terminate);
+        } else {
+            let slept = bell.wait(seen, timeout);
+            rings = bell.rings();
+            slept
+        };
+        // Whatever rang before this read was published before it, so the caller sees it.
+        self.seen.set(rings);
+        if bell.take_with_id() || slept == Sleep::TimedOut {
+            // Notifications with an id come through the listener; at a timeout it is read in
+            // any case, so that nothing sent to it could wait longer than that.
+            self.drain()?;
+        }
+        if terminating() {
+            return Ok(Wake::Terminate);
+        }
+        Ok(match slept {
+            Sleep::TimedOut if rings == seen => Wake::Timeout,
+            _ => Wake::Event,
         })
     }
 
@@ -634,14 +676,63 @@ impl iceoryx2_bb_posix::file_descriptor::FileDescriptorBased for WatchedFd {
 
 impl iceoryx2_bb_posix::file_descriptor_set::SynchronousMultiplexing for WatchedFd {}
 
-/// A notifier for another process's inbox.
-pub fn notifier(
-    service: &EventService,
-) -> Result<iceoryx2::port::notifier::Notifier<Svc>, Failure> {
-    service
+/// A notifier for the inbox of `to` (its event service): it rings the inbox's doorbell if the
+/// run has doorbells, else it notifies through iceoryx2 (see [`crate::doorbell`]).
+pub fn notifier(service: &EventService, to: Bell) -> Result<Notifier, Failure> {
+    let port = service
         .notifier_builder()
         .create()
-        .map_err(|e| Failure::runtime(format!("cannot create notifier: {e:?}")))
+        .map_err(|e| Failure::runtime(format!("cannot create notifier: {e:?}")))?;
+    Ok(Notifier {
+        port,
+        bell: bell_of(to)?,
+    })
+}
+
+/// The doorbell of an inbox, if its run has doorbells; never across hosts, where the tunnel
+/// carries iceoryx2's notifications only.
+fn bell_of(bell: Bell) -> Result<Option<&'static Doorbell>, Failure> {
+    if spread_over_hosts() {
+        return Ok(None);
+    }
+    doorbell::of(bell)
+}
+
+/// Wakes another process's inbox.
+pub struct Notifier {
+    port: iceoryx2::port::notifier::Notifier<Svc>,
+    bell: Option<&'static Doorbell>,
+}
+
+impl std::fmt::Debug for Notifier {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.bell.is_some() {
+            "Notifier(doorbell)"
+        } else {
+            "Notifier(iceoryx2)"
+        })
+    }
+}
+
+impl Notifier {
+    /// "Look again": the inbox's owner re-reads what it waits for.
+    pub fn notify(&self) {
+        match self.bell {
+            Some(bell) => bell.ring(),
+            None => {
+                // A failed notification (its listener is gone) is noticed by the supervision.
+                let _ = self.port.notify();
+            }
+        }
+    }
+
+    /// A notification with event id `id` ([`RESEND_EVENT`], [`JOINED_EVENT`] + k).
+    pub fn notify_with_id(&self, id: usize) {
+        let _ = self.port.notify_with_custom_event_id(EventId::new(id));
+        if let Some(bell) = self.bell {
+            bell.ring_with_id();
+        }
+    }
 }
 
 pub type StateSubscriber = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>;

@@ -63,7 +63,7 @@ pub struct WorldLink {
     pub cfg: Config,
     pub run_id: String,
     clock_sub: iceoryx2::port::subscriber::Subscriber<Svc, Clock, ()>,
-    world_notifier: iceoryx2::port::notifier::Notifier<Svc>,
+    world_notifier: ipc::Notifier,
     /// Latest clock sample seen.
     pub clock: Clock,
     /// When the latest clock sample arrived, and how long the world may stay silent
@@ -128,14 +128,14 @@ pub fn join(
         .create()
         .map_err(|e| Failure::runtime(format!("cannot subscribe to the clock: {e:?}")))?;
     let world_events = ipc::event_service(node, ipc::names::WORLD_EVENTS)?;
-    let world_notifier = ipc::notifier(&world_events)?;
+    let world_notifier = ipc::notifier(&world_events, ipc::Bell::None)?;
 
     // History reaches a new subscriber when the publisher next updates its connections; the
     // world does so whenever it is notified while processes join.
     let mut text: Option<String> = None;
     let mut clock: Option<Clock> = None;
     loop {
-        let _ = world_notifier.notify();
+        world_notifier.notify();
         if text.is_none()
             && let Some(s) = scenario_sub
                 .receive()
@@ -213,14 +213,12 @@ impl WorldLink {
     }
 
     pub fn notify_world(&self) {
-        let _ = self.world_notifier.notify();
+        self.world_notifier.notify();
     }
 
     /// Tells the world that agent k has all its ports (see [`ipc::JOINED_EVENT`]).
     pub fn announce(&self, k: usize) {
-        let _ = self
-            .world_notifier
-            .notify_with_custom_event_id(EventId::new(ipc::JOINED_EVENT + k));
+        self.world_notifier.notify_with_id(ipc::JOINED_EVENT + k);
     }
 
     /// Waits on `inbox` until a notification, a signal or the liveness period, and checks the

@@ -3,6 +3,7 @@
 //! ([`rundir`]), and the errors and exit codes ([`error`]).
 
 pub mod cli;
+pub mod doorbell;
 pub mod error;
 pub mod integrate;
 pub mod ipc;

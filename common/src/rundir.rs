@@ -909,6 +909,10 @@ pub struct Meta {
     /// outside tools); absent for a reference run, which has none.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub iceoryx2_prefix: Option<String>,
+    /// How a distributed run's agents and monitor are woken: `doorbells` (every process
+    /// spawned by the world on one host, see `doorbell`) or `iceoryx2 events`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wake_ups: Option<String>,
 }
 
 impl Meta {
@@ -926,6 +930,7 @@ impl Meta {
             swarms: resolved.model.swarm_count(),
             individuals: resolved.model.individual_count(),
             iceoryx2_prefix: None,
+            wake_ups: None,
         }
     }
 }

@@ -172,12 +172,12 @@ fn run(
     if resume && ipc::spread_over_hosts() {
         for k in 0..swarms {
             let events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
-            agents.push((ipc::notifier(&events)?, events));
+            agents.push((ipc::notifier(&events, ipc::Bell::Agent(k))?, events));
         }
     }
     let mut resend_requests = ipc::ResendRequests::default();
     let own_events = ipc::event_service(&node, ipc::names::MONITOR_EVENTS)?;
-    let inbox = ipc::Inbox::new(&own_events)?;
+    let inbox = ipc::Inbox::new(&own_events, ipc::Bell::Monitor)?;
     let guard = inbox.attach()?;
 
     let method = r.scenario.time.integrator;

@@ -44,6 +44,10 @@ fn reference(
     out
 }
 
+fn meta(out: &Path) -> serde_json::Value {
+    serde_json::from_str(&read(out, "meta.json")).expect("meta.json is JSON")
+}
+
 fn distributed(
     iso: &Isolated,
     name: &str,
@@ -129,6 +133,8 @@ fn bit_identical(test: &str, scenario: Option<&Path>, common: &[&str], variants:
                 let s = summary(&out);
                 assert_eq!(s["verdict"], expected, "{flags:?}: {s}");
                 assert_eq!(s["mode"], "run");
+                // Spawned on one host: the agents and the monitor are woken by doorbells.
+                assert_eq!(meta(&out)["wake_ups"], "doorbells", "{flags:?}");
                 for key in ["steps", "accepted_steps", "rejected_steps"] {
                     assert_eq!(s[key], summary(&reference)[key], "{key} {flags:?}");
                 }
@@ -312,6 +318,14 @@ fn no_spawn_runs_with_processes_started_by_hand() {
         assert!(
             commands[2][0].ends_with("lbcs-agent") && commands[2].contains(&"blue".to_string())
         );
+        // A doorbell page named in the environment but not there is bad input, and stops
+        // nothing else.
+        let mut bogus = command(&commands[1]);
+        bogus.env("LBCS_DOORBELLS_FD", "55");
+        let bogus = output(bogus);
+        let err = String::from_utf8_lossy(&bogus.stderr);
+        assert_eq!(bogus.status.code(), Some(2), "{err}");
+        assert!(err.contains("`LBCS_DOORBELLS_FD`") && !err.contains("panicked"), "{err}");
         let pids: Vec<u32> = commands.iter().map(|c| iso.spawn(command(c))).collect();
         assert_eq!(
             iso.wait(world_pid, Duration::from_secs(60)).code(),
@@ -322,6 +336,8 @@ fn no_spawn_runs_with_processes_started_by_hand() {
             assert_eq!(iso.wait(pid, Duration::from_secs(10)).code(), Some(0));
         }
         assert_identical(&reference, &out);
+        // Processes started by hand have no doorbell page: iceoryx2's events wake them.
+        assert_eq!(meta(&out)["wake_ups"], "iceoryx2 events");
     });
 }
 

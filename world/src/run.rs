@@ -11,10 +11,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use indicatif::{ProgressBar, ProgressStyle};
+use lbcs::doorbell;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate;
 use lbcs::ipc::{self, StateQos, Svc, Wake};
@@ -94,6 +94,8 @@ fn signal_name(sig: i32) -> &'static str {
 pub struct Children {
     procs: Vec<ChildProc>,
     pgid: Option<i32>,
+    /// The run's doorbell page, handed to every child (see lbcs::doorbell).
+    doorbells_fd: Option<i32>,
 }
 
 impl Children {
@@ -108,13 +110,25 @@ impl Children {
         cmd.args(args);
         cmd.process_group(self.pgid.unwrap_or(0));
         let parent = std::process::id() as i32;
-        // SAFETY: only async-signal-safe calls (prctl, getppid, _exit) run between fork and exec.
+        let bells = self.doorbells_fd;
+        match bells {
+            Some(_) => cmd.env(doorbell::ENV, doorbell::INHERITED_FD.to_string()),
+            None => cmd.env_remove(doorbell::ENV),
+        };
+        // SAFETY: only async-signal-safe calls (prctl, getppid, _exit, dup2) run between fork
+        // and exec.
         unsafe {
             cmd.pre_exec(move || {
                 // Orphan guard: the kernel kills the child when the world dies, however it dies.
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
                 if libc::getppid() != parent {
                     libc::_exit(exit::RUNTIME_FAULT);
+                }
+                // dup2 clears close-on-exec on the copy: the child inherits the page.
+                if let Some(fd) = bells
+                    && libc::dup2(fd, doorbell::INHERITED_FD) < 0
+                {
+                    return Err(std::io::Error::last_os_error());
                 }
                 Ok(())
             });
@@ -226,7 +240,7 @@ struct Domain {
     /// dopri5: every swarm's trial checkpoints, handed over like the states.
     trials: Vec<TrialLink>,
     progress_service: ipc::ProgressService,
-    wake: Vec<Notifier<Svc>>,
+    wake: Vec<ipc::Notifier>,
     _services: Vec<ipc::EventService>,
     _clock_service: ipc::ClockService,
     _scenario_service: ipc::ScenarioService,
@@ -294,7 +308,7 @@ impl Domain {
     fn publish_clock(&mut self) -> Result<(), Failure> {
         self.send_clock()?;
         for n in &self.wake {
-            let _ = n.notify();
+            n.notify();
         }
         Ok(())
     }
@@ -319,7 +333,7 @@ impl Domain {
     fn publish_horizon(&mut self, swarms: usize) -> Result<(), Failure> {
         self.send_clock()?;
         for n in &self.wake[..swarms] {
-            let _ = n.notify();
+            n.notify();
         }
         Ok(())
     }
@@ -461,14 +475,16 @@ fn create_domain(
         recovery.push(rs);
     }
     let world_events = ipc::event_service(&node, ipc::names::WORLD_EVENTS)?;
-    let inbox = ipc::Inbox::new(&world_events)?;
+    let inbox = ipc::Inbox::new(&world_events, ipc::Bell::None)?;
     let mut services = vec![world_events];
     let mut wake = Vec::new();
-    let mut inbox_names: Vec<String> = (0..swarms).map(ipc::names::agent_events).collect();
-    inbox_names.push(ipc::names::MONITOR_EVENTS.to_string());
-    for name in inbox_names {
+    let mut inboxes: Vec<(String, ipc::Bell)> = (0..swarms)
+        .map(|k| (ipc::names::agent_events(k), ipc::Bell::Agent(k)))
+        .collect();
+    inboxes.push((ipc::names::MONITOR_EVENTS.to_string(), ipc::Bell::Monitor));
+    for (name, bell) in inboxes {
         let svc = ipc::event_service(&node, &name)?;
-        wake.push(ipc::notifier(&svc)?);
+        wake.push(ipc::notifier(&svc, bell)?);
         services.push(svc);
     }
     let method = r.scenario.time.integrator;
@@ -710,8 +726,23 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
         ipc::set_spread_over_hosts();
     }
     let prefix = ipc::prefix_for(&run_id, domain);
+    // One host and every process spawned here: they share a doorbell page, which must be in
+    // place before the first notifier (see lbcs::doorbell).
+    let bells = match opts.no_spawn || ipc::spread_over_hosts() || !opts.remote.is_empty() {
+        true => None,
+        false => Some(doorbell::Doorbells::create()?),
+    };
+    let bells_fd = bells.as_ref().map(doorbell::Doorbells::fd);
+    doorbell::install(bells)?;
     let meta = Meta {
         iceoryx2_prefix: Some(prefix.clone()),
+        wake_ups: Some(
+            match bells_fd {
+                Some(_) => "doorbells",
+                None => "iceoryx2 events",
+            }
+            .into(),
+        ),
         ..Meta::new(&run_id, "run", r)
     };
     write_json(&out.join("meta.json"), &meta)?;
@@ -732,7 +763,10 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     .inspect_err(|f| tracing::warn!("{}", f.message))
     .ok();
     let launcher = Launcher::new(r, &run_id, out, opts);
-    let mut children = Children::default();
+    let mut children = Children {
+        doorbells_fd: bells_fd,
+        ..Children::default()
+    };
     let local: Vec<usize> = (0..swarms).filter(|k| !opts.remote.contains(k)).collect();
     if opts.no_spawn {
         eprintln!(
@@ -959,7 +993,7 @@ fn supervise(
             return Ok(interrupted());
         }
         for n in &d.wake {
-            let _ = n.notify();
+            n.notify();
         }
     }
 

@@ -114,9 +114,9 @@ fn measure_in(
         .map_err(|e| port_err("pong subscriber", e))?;
     let main_events = ipc::event_service(&node, MAIN_EVENTS)?;
     let peer_events = ipc::event_service(&node, PEER_EVENTS)?;
-    let inbox = ipc::Inbox::new(&main_events)?;
+    let inbox = ipc::Inbox::new(&main_events, ipc::Bell::None)?;
     let guard = inbox.attach()?;
-    let to_peer = ipc::notifier(&peer_events)?;
+    let to_peer = ipc::notifier(&peer_events, ipc::Bell::None)?;
 
     let warm = super::stats::warmup(trips);
     let total = trips + warm;
@@ -166,7 +166,7 @@ fn measure_in(
             ping.send_copy(i)
                 .map_err(|e| Failure::runtime(format!("bench: ping failed: {e:?}")))?;
             if !busy {
-                let _ = to_peer.notify();
+                to_peer.notify();
             }
             let answer = if busy {
                 spin_receive(&pong)?
@@ -197,7 +197,7 @@ fn measure_in(
 /// Pings [`PROBE`] until the peer across the tunnel echoes it: then both directions carry.
 fn probe(
     ping: &iceoryx2::port::publisher::Publisher<Svc, u64, ()>,
-    to_peer: &iceoryx2::port::notifier::Notifier<Svc>,
+    to_peer: &ipc::Notifier,
     pong: &iceoryx2::port::subscriber::Subscriber<Svc, u64, ()>,
     inbox: &ipc::Inbox,
     guard: &WaitSetGuard<'_, '_, Svc>,
@@ -207,7 +207,7 @@ fn probe(
     loop {
         ping.send_copy(PROBE)
             .map_err(|e| Failure::runtime(format!("bench: ping failed: {e:?}")))?;
-        let _ = to_peer.notify();
+        to_peer.notify();
         if inbox.wait(guard, Duration::from_millis(50))? == Wake::Terminate {
             return Err(interrupted());
         }
@@ -313,10 +313,10 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
         .map_err(|e| port_err("pong publisher", e))?;
     let main_events = ipc::event_service(&node, MAIN_EVENTS)?;
     let peer_events = ipc::event_service(&node, PEER_EVENTS)?;
-    let inbox = ipc::Inbox::new(&peer_events)?;
+    let inbox = ipc::Inbox::new(&peer_events, ipc::Bell::None)?;
     let guard = inbox.attach()?;
-    let to_main = ipc::notifier(&main_events)?;
-    let _ = to_main.notify();
+    let to_main = ipc::notifier(&main_events, ipc::Bell::None)?;
+    to_main.notify();
     let mut answered = 0;
     let mut last = Instant::now();
     let mut waits = Recheck::new(IDLE);
@@ -334,7 +334,7 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
         {
             pong.send_copy(*s.payload())
                 .map_err(|e| Failure::runtime(format!("bench: pong failed: {e:?}")))?;
-            let _ = to_main.notify();
+            to_main.notify();
             if *s.payload() != PROBE {
                 answered += 1;
             }

@@ -122,7 +122,14 @@ impl Spawned {
     }
 
     /// Starts `cmd` with each `(fd, target)` of `fds` at `target`.
+    /// A descriptor placed at [`lbcs::doorbell::INHERITED_FD`] is the run's doorbell page, and
+    /// the process is told so.
     pub(crate) fn spawn(mut cmd: Command, fds: &[(i32, i32)]) -> Result<Self, Failure> {
+        use lbcs::doorbell::{ENV, INHERITED_FD};
+        match fds.iter().any(|&(_, at)| at == INHERITED_FD) {
+            true => cmd.env(ENV, INHERITED_FD.to_string()),
+            false => cmd.env_remove(ENV),
+        };
         let fds = fds.to_vec();
         // SAFETY: only async-signal-safe calls (prctl, dup2) run between fork and exec.
         unsafe {

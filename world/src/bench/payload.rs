@@ -66,9 +66,15 @@ pub fn measure(
             }
         }
     }
+    // Shared by the peers: the futex exchange's mapping, lbcs's doorbells (as a world gives
+    // its agents).
     let shared = match transport {
-        Transport::Futex => Some(super::futex::create(swarms, n)?),
-        _ => None,
+        Transport::Futex => Some((super::futex::create(swarms, n)?, super::futex::SHM_FD)),
+        Transport::Lbcs => Some((
+            lbcs::doorbell::Doorbells::create()?.into_fd(),
+            lbcs::doorbell::INHERITED_FD,
+        )),
+        Transport::Uds => None,
     };
     let files: Vec<_> = (0..swarms)
         .map(|k| scratch.join(format!("{}-{n}-{k}.laps", transport.kind())))
@@ -101,7 +107,7 @@ pub fn measure(
             inherit.push((s.into_raw_fd(), target));
         }
         let spawned = match &shared {
-            Some(fd) => Spawned::peer_with_fds(&args, &[(fd.as_raw_fd(), super::futex::SHM_FD)]),
+            Some((fd, at)) => Spawned::peer_with_fds(&args, &[(fd.as_raw_fd(), *at)]),
             None => Spawned::peer_with_fds(&args, &inherit),
         };
         for (fd, _) in inherit {
@@ -160,7 +166,7 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
         rounds_per_step: 4,
     };
     let own_events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
-    let inbox = ipc::Inbox::new(&own_events)?;
+    let inbox = ipc::Inbox::new(&own_events, ipc::Bell::Agent(k))?;
     let guard = inbox.attach()?;
     let mut peers = Vec::new();
     for l in (0..swarms).filter(|&l| l != k) {
@@ -171,7 +177,7 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
             .create()
             .map_err(|e| Failure::runtime(format!("bench: subscribe to {l}: {e:?}")))?;
         let events = ipc::event_service(&node, &ipc::names::agent_events(l))?;
-        let notifier = ipc::notifier(&events)?;
+        let notifier = ipc::notifier(&events, ipc::Bell::Agent(l))?;
         peers.push((l, svc, sub, notifier, events));
     }
     let own = ipc::state_service(&node, k, qos)?;
@@ -181,9 +187,9 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
         .allocation_strategy(AllocationStrategy::Static)
         .create()
         .map_err(|e| Failure::runtime(format!("bench: publisher: {e:?}")))?;
-    let wake_all = |peers: &[(usize, _, _, iceoryx2::port::notifier::Notifier<ipc::Svc>, _)]| {
+    let wake_all = |peers: &[(usize, _, _, ipc::Notifier, _)]| {
         for p in peers {
-            let _ = p.3.notify();
+            p.3.notify();
         }
     };
     wake_all(&peers);

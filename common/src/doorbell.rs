@@ -1,0 +1,416 @@
+//! Doorbells: the cheap wake-up of the agents' and the monitor's inboxes in a run on one host.
+//!
+//! An iceoryx2 notification is a datagram on a Unix socket, sent whether or not its listener
+//! sleeps, and a wait is an `epoll_wait` plus the drain of the socket. Where a lockstep round
+//! is nothing but a wake-up (small states, four agents on two cores) those syscalls are the
+//! round: the bench's futex exchange, which makes none unless someone has to sleep, was 2.7×
+//! faster than lbcs at K = 4 and 1.75× faster than the socket baseline at 8 individuals.
+//!
+//! So a world that spawns its processes on one host gives them a doorbell page: one counter
+//! per inbox in an anonymous shared mapping (a memfd, so nothing can be left in /dev/shm),
+//! inherited at [`INHERITED_FD`] and named by [`ENV`]. Ringing is an atomic increment, plus a
+//! `FUTEX_WAKE` only if the inbox's owner sleeps; waiting is a `FUTEX_WAIT` on the counter.
+//! The iceoryx2 event services stay: notifications with an event id (announcements, resend
+//! requests) still go through them, and the doorbell only says "look". A run spread over
+//! hosts, one started with `--no-spawn`, and every process started by hand use iceoryx2's
+//! events alone, as before: whether a run has doorbells is decided once, by its world, for
+//! all of its processes.
+
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU32, Ordering::SeqCst};
+use std::time::Duration;
+
+use crate::error::Failure;
+
+/// The environment variable that tells a spawned process where its run's doorbells are.
+pub const ENV: &str = "LBCS_DOORBELLS_FD";
+/// The descriptor at which a spawned process finds the doorbell page.
+pub const INHERITED_FD: i32 = 197;
+
+/// The monitor's inbox, then one per agent.
+const SLOTS: usize = 1 + 255;
+const SLOT_BYTES: usize = 64;
+const PAGE_BYTES: usize = SLOTS * SLOT_BYTES;
+
+/// Whose inbox a doorbell belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Bell {
+    /// No doorbell: the world's inbox (it also waits for its children's exits), and every
+    /// inbox outside a run's lockstep (the bench's floor).
+    None,
+    Monitor,
+    Agent(usize),
+}
+
+/// One inbox's doorbell, on a cache line of its own.
+#[derive(Debug)]
+#[repr(C)]
+pub struct Doorbell {
+    /// Rings so far; the owner sleeps on it.
+    rings: AtomicU32,
+    /// Whether the owner is about to sleep or sleeps (ringers then wake it).
+    sleeping: AtomicU32,
+    /// Whether a notification with an event id went through the iceoryx2 service as well.
+    with_id: AtomicU32,
+}
+
+impl Doorbell {
+    /// Rings: the owner looks at everything it waits for (again).
+    pub fn ring(&self) {
+        // SeqCst pairs with `wait`: either the owner's re-read of `rings` sees this ring, or
+        // this load sees it sleeping and wakes it. No ring is lost.
+        self.rings.fetch_add(1, SeqCst);
+        if self.sleeping.load(SeqCst) != 0 {
+            futex_wake(&self.rings);
+        }
+    }
+
+    /// Says that a notification with an event id is waiting in the iceoryx2 listener, then
+    /// rings. Send the notification first.
+    pub fn ring_with_id(&self) {
+        self.with_id.store(1, SeqCst);
+        self.ring();
+    }
+
+    pub fn rings(&self) -> u32 {
+        self.rings.load(SeqCst)
+    }
+
+    /// Whether a notification with an event id came since the last call.
+    pub fn take_with_id(&self) -> bool {
+        self.with_id.swap(0, SeqCst) != 0
+    }
+
+    /// Sleeps until the doorbell has rung more than `seen` times, a signal arrives or the
+    /// timeout passes.
+    pub fn wait(&self, seen: u32, timeout: Duration) -> Sleep {
+        self.sleeping.store(1, SeqCst);
+        let outcome = if self.rings.load(SeqCst) != seen {
+            Sleep::Rung
+        } else {
+            futex_wait(&self.rings, seen, timeout)
+        };
+        self.sleeping.store(0, SeqCst);
+        outcome
+    }
+}
+
+/// How a [`Doorbell::wait`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sleep {
+    /// Rung (or woken for no reason: look anyway).
+    Rung,
+    TimedOut,
+    /// A signal arrived.
+    Interrupted,
+}
+
+fn futex_wait(word: &AtomicU32, seen: u32, timeout: Duration) -> Sleep {
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: a shared futex wait on a valid, aligned word of a shared mapping; it returns at
+    // once if the word no longer holds `seen`. With a timeout, a signal whose handler runs
+    // ends it with EINTR even under SA_RESTART (the kernel's restart block is not taken).
+    let rc = unsafe {
+        libc::syscall(
+            libc::SYS_futex,
+            word.as_ptr(),
+            libc::FUTEX_WAIT,
+            seen,
+            &ts as *const libc::timespec,
+        )
+    };
+    if rc == 0 {
+        return Sleep::Rung;
+    }
+    match std::io::Error::last_os_error().raw_os_error() {
+        Some(libc::ETIMEDOUT) => Sleep::TimedOut,
+        Some(libc::EINTR) => Sleep::Interrupted,
+        // EAGAIN: it rang between the check and the sleep.
+        _ => Sleep::Rung,
+    }
+}
+
+fn futex_wake(word: &AtomicU32) {
+    // SAFETY: a shared futex wake on a valid, aligned word of a shared mapping.
+    unsafe {
+        libc::syscall(libc::SYS_futex, word.as_ptr(), libc::FUTEX_WAKE, 1);
+    }
+}
+
+/// A run's doorbell page, mapped into this process.
+#[derive(Debug)]
+pub struct Doorbells {
+    base: *const u8,
+    fd: OwnedFd,
+}
+
+// SAFETY: the page holds only atomics, shared by design; the mapping lives as long as the
+// process (it is never unmapped).
+unsafe impl Send for Doorbells {}
+unsafe impl Sync for Doorbells {}
+
+impl Doorbells {
+    /// A fresh page for a run whose processes this one spawns.
+    pub fn create() -> Result<Self, Failure> {
+        // SAFETY: a NUL-terminated name; the descriptor is owned right below.
+        let fd = unsafe { libc::memfd_create(c"lbcs-doorbells".as_ptr(), libc::MFD_CLOEXEC) };
+        if fd < 0 {
+            return Err(os_failure("memfd_create"));
+        }
+        // SAFETY: `fd` is a fresh descriptor owned by nothing else.
+        let fd = unsafe { OwnedFd::from_raw_fd(fd) };
+        // SAFETY: a valid memfd; the new length reads as zeros.
+        if unsafe { libc::ftruncate(fd.as_raw_fd(), PAGE_BYTES as libc::off_t) } != 0 {
+            return Err(os_failure("ftruncate"));
+        }
+        Self::map(fd)
+    }
+
+    fn map(fd: OwnedFd) -> Result<Self, Failure> {
+        // SAFETY: fstat into a zeroed struct of the right type.
+        let mut st: libc::stat = unsafe { std::mem::zeroed() };
+        if unsafe { libc::fstat(fd.as_raw_fd(), &mut st) } != 0 {
+            return Err(os_failure("fstat"));
+        }
+        if (st.st_size as usize) < PAGE_BYTES {
+            return Err(Failure::runtime(format!(
+                "the doorbell page at descriptor {} holds {} bytes, not {PAGE_BYTES}: start every process of a run from the same build",
+                fd.as_raw_fd(),
+                st.st_size
+            )));
+        }
+        // SAFETY: a shared read-write mapping of the whole page, kept for the process's life.
+        let base = unsafe {
+            libc::mmap(
+                std::ptr::null_mut(),
+                PAGE_BYTES,
+                libc::PROT_READ | libc::PROT_WRITE,
+                libc::MAP_SHARED,
+                fd.as_raw_fd(),
+                0,
+            )
+        };
+        if base == libc::MAP_FAILED {
+            return Err(os_failure("mmap"));
+        }
+        Ok(Doorbells {
+            base: base.cast(),
+            fd,
+        })
+    }
+
+    /// The descriptor to hand to a spawned process (at [`INHERITED_FD`], with [`ENV`] set).
+    pub fn fd(&self) -> i32 {
+        self.fd.as_raw_fd()
+    }
+
+    /// The page's descriptor alone, for a process that hands the page on but rings no bell.
+    pub fn into_fd(self) -> OwnedFd {
+        // SAFETY: exactly the mapping made in `map`; nothing refers to it any more.
+        unsafe {
+            libc::munmap(self.base.cast_mut().cast(), PAGE_BYTES);
+        }
+        self.fd
+    }
+
+    pub fn get(&self, bell: Bell) -> Option<&Doorbell> {
+        let slot = match bell {
+            Bell::None => return None,
+            Bell::Monitor => 0,
+            Bell::Agent(k) if 1 + k < SLOTS => 1 + k,
+            Bell::Agent(_) => return None,
+        };
+        // SAFETY: the slot lies inside the mapping, is 64-byte aligned, and its bytes are only
+        // ever accessed as these atomics.
+        Some(unsafe { &*self.base.add(slot * SLOT_BYTES).cast::<Doorbell>() })
+    }
+}
+
+fn os_failure(what: &str) -> Failure {
+    Failure::runtime(format!(
+        "doorbells: {what}: {}",
+        std::io::Error::last_os_error()
+    ))
+}
+
+static RUN_BELLS: OnceLock<Option<Doorbells>> = OnceLock::new();
+
+/// Sets this process's doorbells once, before any inbox or notifier asks for them: the world
+/// of a run (its fresh page, or none), the bench for its peers.
+pub fn install(bells: Option<Doorbells>) -> Result<(), Failure> {
+    RUN_BELLS
+        .set(bells)
+        .map_err(|_| Failure::runtime("doorbells: installed twice or after first use"))
+}
+
+/// The run's doorbells: those installed, else the page a parent handed over by [`ENV`].
+pub fn run_bells() -> Result<Option<&'static Doorbells>, Failure> {
+    if let Some(b) = RUN_BELLS.get() {
+        return Ok(b.as_ref());
+    }
+    let inherited = match std::env::var(ENV) {
+        Ok(v) => {
+            let fd: i32 = v.trim().parse().map_err(|_| {
+                Failure::bad_input(format!(
+                    "error: environment variable `{ENV}` = `{v}`: no file descriptor\n  fix: only `lbcs-world run` sets {ENV}; unset it for a process started by hand"
+                ))
+            })?;
+            let hint = format!(
+                "\n  fix: only `lbcs-world run` sets {ENV}; unset it for a process started by hand"
+            );
+            // SAFETY: F_GETFD only asks whether the descriptor is open.
+            if unsafe { libc::fcntl(fd, libc::F_GETFD) } < 0 {
+                return Err(Failure::bad_input(format!(
+                    "error: environment variable `{ENV}` = `{v}`: no such open file descriptor{hint}"
+                )));
+            }
+            // SAFETY: the parent placed the page at this open descriptor for this process;
+            // from here on this process owns it. (A process that spawns others sets or
+            // removes ENV for each child itself.)
+            let fd = unsafe { OwnedFd::from_raw_fd(fd) };
+            Some(Doorbells::map(fd).map_err(|f| {
+                Failure::bad_input(format!(
+                    "error: environment variable `{ENV}` = `{v}`: {}{hint}",
+                    f.message
+                ))
+            })?)
+        }
+        Err(_) => None,
+    };
+    let _ = RUN_BELLS.set(inherited);
+    Ok(RUN_BELLS.get().and_then(|b| b.as_ref()))
+}
+
+/// The doorbell of `bell` in this run, if the run has doorbells.
+pub fn of(bell: Bell) -> Result<Option<&'static Doorbell>, Failure> {
+    Ok(run_bells()?.and_then(|b| b.get(bell)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Instant;
+
+    fn page() -> Doorbells {
+        Doorbells::create().expect("a doorbell page")
+    }
+
+    #[test]
+    fn a_ring_before_the_wait_ends_it_at_once() {
+        let bells = page();
+        let bell = bells.get(Bell::Agent(3)).expect("agent 3 has a doorbell");
+        let seen = bell.rings();
+        bell.ring();
+        let t = Instant::now();
+        assert_eq!(bell.wait(seen, Duration::from_secs(30)), Sleep::Rung);
+        assert!(t.elapsed() < Duration::from_secs(10));
+        assert_eq!(bell.rings(), seen.wrapping_add(1));
+    }
+
+    #[test]
+    fn an_unrung_wait_times_out() {
+        let bells = page();
+        let bell = bells
+            .get(Bell::Monitor)
+            .expect("the monitor has a doorbell");
+        let t = Instant::now();
+        assert_eq!(
+            bell.wait(bell.rings(), Duration::from_millis(30)),
+            Sleep::TimedOut
+        );
+        assert!(t.elapsed() >= Duration::from_millis(30));
+        assert_eq!(bell.sleeping.load(SeqCst), 0, "not asleep any more");
+    }
+
+    #[test]
+    fn a_ring_from_another_thread_wakes_the_sleeper_and_only_its_owner() {
+        let bells = page();
+        let (bell, other) = (
+            bells.get(Bell::Agent(0)).expect("agent 0"),
+            bells.get(Bell::Agent(1)).expect("agent 1"),
+        );
+        let seen = bell.rings();
+        let other_seen = other.rings();
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                // Rings only once the owner sleeps, so the wake-up path is the one tested.
+                while bell.sleeping.load(SeqCst) == 0 {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                bell.ring();
+            });
+            let t = Instant::now();
+            assert_eq!(bell.wait(seen, Duration::from_secs(30)), Sleep::Rung);
+            assert!(t.elapsed() < Duration::from_secs(10));
+        });
+        assert_eq!(
+            other.rings(),
+            other_seen,
+            "another inbox's bell did not ring"
+        );
+    }
+
+    #[test]
+    fn a_ring_with_an_id_is_told_once() {
+        let bells = page();
+        let bell = bells.get(Bell::Agent(2)).expect("agent 2");
+        assert!(!bell.take_with_id());
+        bell.ring_with_id();
+        assert!(bell.take_with_id());
+        assert!(!bell.take_with_id());
+    }
+
+    #[test]
+    fn a_handled_signal_ends_the_sleep_even_with_sa_restart() {
+        extern "C" fn ignore(_: libc::c_int) {}
+        // SAFETY: installs a handler that does nothing, for a signal nothing else here uses.
+        unsafe {
+            let mut act: libc::sigaction = std::mem::zeroed();
+            act.sa_sigaction = ignore as extern "C" fn(libc::c_int) as usize;
+            act.sa_flags = libc::SA_RESTART;
+            libc::sigaction(libc::SIGUSR2, &act, std::ptr::null_mut());
+        }
+        let bells = page();
+        let bell = bells.get(Bell::Agent(4)).expect("agent 4");
+        // SAFETY: pthread_self has no preconditions.
+        let sleeper = unsafe { libc::pthread_self() };
+        let done = std::sync::atomic::AtomicBool::new(false);
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                // Again and again: a signal just before the sleeper enters the kernel is
+                // handled without ending anything.
+                while !done.load(SeqCst) {
+                    if bell.sleeping.load(SeqCst) != 0 {
+                        // SAFETY: the sleeping thread exists until this scope ends.
+                        unsafe { libc::pthread_kill(sleeper, libc::SIGUSR2) };
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            });
+            let slept = bell.wait(bell.rings(), Duration::from_secs(30));
+            done.store(true, SeqCst);
+            assert_eq!(slept, Sleep::Interrupted);
+        });
+    }
+
+    #[test]
+    fn every_inbox_has_its_own_line_and_the_world_none() {
+        let bells = page();
+        assert!(bells.get(Bell::None).is_none());
+        assert!(
+            bells.get(Bell::Agent(SLOTS - 1)).is_none(),
+            "beyond the page"
+        );
+        let at = |b: Bell| bells.get(b).map(|d| d as *const Doorbell as usize);
+        let monitor = at(Bell::Monitor).expect("monitor");
+        let agent0 = at(Bell::Agent(0)).expect("agent 0");
+        let last = at(Bell::Agent(SLOTS - 2)).expect("the last agent");
+        assert_eq!(agent0 - monitor, SLOT_BYTES);
+        assert_eq!(monitor % SLOT_BYTES, 0);
+        assert!(last + std::mem::size_of::<Doorbell>() <= monitor + PAGE_BYTES);
+    }
+}
