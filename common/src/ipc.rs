@@ -837,11 +837,50 @@ pub fn write_state(
         )));
     }
     let inputs = pos.xs.iter().zip(&pos.ys).zip(&vel.xs).zip(&vel.ys);
-    for (o, (((&x, &y), &vx), &vy)) in out.iter_mut().zip(inputs) {
+    let base = out.as_ptr();
+    for (i, (o, (((&x, &y), &vx), &vy))) in out.iter_mut().zip(inputs).enumerate() {
+        if i % PER_LINE == 0 && i + PREFETCH_AHEAD < n {
+            // SAFETY: the index is inside the payload.
+            prefetch_for_write(unsafe { base.add(i + PREFETCH_AHEAD) }.cast());
+        }
         o.write(Individual { x, y, vx, vy });
     }
     // SAFETY: the loop wrote every one of the n elements: all four inputs have n.
     Ok(unsafe { sample.assume_init() })
+}
+
+/// How far ahead of the copy loops the cache lines of a state are asked for: 256 individuals,
+/// 8 KiB. A state the size of the cache is written into lines that the peer read last, and
+/// each store must first take its line back; with the hardware alone those requests wait in
+/// the store buffer and restart at every 4 KiB page. Asked for this far ahead, the bare
+/// round at 65,536 individuals per swarm went from 500–560 µs to 290–300 µs (alternating
+/// runs of the bench's peers; 64 ahead gained half of that, 512 no more).
+const PREFETCH_AHEAD: usize = 256;
+/// Individuals per 64-byte cache line: one request per line.
+const PER_LINE: usize = 64 / std::mem::size_of::<Individual>();
+
+/// Asks for the cache line at `p` for writing (PREFETCHW; a no-op hint where there is none).
+#[inline(always)]
+fn prefetch_for_write(p: *const Individual) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults and does not change memory.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_ET0 }>(p.cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
+/// Asks for the cache line at `p` for reading.
+#[inline(always)]
+fn prefetch_for_read(p: *const Individual) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch never faults and does not change memory.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p.cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }
 
 /// Copies the positions out of a state's payload (see [`columns_from`]).
@@ -861,9 +900,14 @@ fn columns_from(
     into: &mut SwarmPositions,
     pick: impl Fn(&Individual) -> (f64, f64),
 ) {
-    into.xs.resize(payload.len(), 0.0);
-    into.ys.resize(payload.len(), 0.0);
-    for ((x, y), p) in into.xs.iter_mut().zip(into.ys.iter_mut()).zip(payload) {
+    let n = payload.len();
+    into.xs.resize(n, 0.0);
+    into.ys.resize(n, 0.0);
+    let columns = into.xs.iter_mut().zip(into.ys.iter_mut());
+    for (i, ((x, y), p)) in columns.zip(payload).enumerate() {
+        if i % PER_LINE == 0 && i + PREFETCH_AHEAD < n {
+            prefetch_for_read(&payload[i + PREFETCH_AHEAD]);
+        }
         (*x, *y) = pick(p);
     }
 }

@@ -89,12 +89,15 @@ fn quick_bench_writes_sane_results() {
             .iter()
             .map(|l| l["swarms"].as_u64().unwrap_or(0))
             .collect();
-        assert_eq!(ks, [2, 2, 4, 4]);
-        let pinned: Vec<bool> = lockstep
-            .iter()
-            .map(|l| l["pinned"].as_bool().expect("pinned"))
-            .collect();
-        assert_eq!(pinned, [false, true, false, true]);
+        assert_eq!(ks, [2, 2, 2, 4, 4, 4]);
+        let flag = |name: &str| -> Vec<bool> {
+            lockstep
+                .iter()
+                .map(|l| l[name].as_bool().expect(name))
+                .collect()
+        };
+        assert_eq!(flag("pinned"), [false, true, true, false, true, true]);
+        assert_eq!(flag("doorbells"), [true, true, false, true, true, false]);
         for l in lockstep {
             latency(&l["latency"], "lockstep");
             number(&l["rounds"], "lockstep.rounds");
@@ -195,6 +198,11 @@ fn quick_bench_writes_sane_results() {
         assert!(!md.contains("NaN"), "{md}");
         assert!(md.contains("| bare exchange, K = 4, "), "{md}");
         assert!(md.contains("Bounds from below"), "{md}");
+        assert!(
+            md.contains("Doorbells against iceoryx2's events")
+                && md.contains("`run --pin --no-doorbells`"),
+            "{md}"
+        );
         assert!(
             md.contains("| payload, K = 2, 8 individuals/swarm |")
                 && md.contains("against the cheapest event-driven exchange"),

@@ -325,7 +325,10 @@ fn no_spawn_runs_with_processes_started_by_hand() {
         let bogus = output(bogus);
         let err = String::from_utf8_lossy(&bogus.stderr);
         assert_eq!(bogus.status.code(), Some(2), "{err}");
-        assert!(err.contains("`LBCS_DOORBELLS_FD`") && !err.contains("panicked"), "{err}");
+        assert!(
+            err.contains("`LBCS_DOORBELLS_FD`") && !err.contains("panicked"),
+            "{err}"
+        );
         let pids: Vec<u32> = commands.iter().map(|c| iso.spawn(command(c))).collect();
         assert_eq!(
             iso.wait(world_pid, Duration::from_secs(60)).code(),

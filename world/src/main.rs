@@ -50,6 +50,12 @@ enum Command {
         /// each other then run side by side instead of taking turns on one core.
         #[arg(long)]
         pin: bool,
+        /// Wake the agents and the monitor through iceoryx2's event services, as a run with
+        /// --no-spawn or across hosts does, instead of the doorbell page the world hands the
+        /// processes it spawns (for comparison, or for outside tools that listen to every
+        /// wake-up).
+        #[arg(long)]
+        no_doorbells: bool,
         /// This host's iceoryx2 domain, for a run spread over several hosts joined by
         /// `lbcs-world link` (every process of such a run names its host's domain).
         #[arg(long)]
@@ -185,6 +191,7 @@ fn dispatch(command: Command) -> CommandResult {
             no_spawn,
             run_id,
             pin,
+            no_doorbells,
             domain,
             remote,
             mut agent_args,
@@ -213,6 +220,7 @@ fn dispatch(command: Command) -> CommandResult {
                 out: args.out_dir(&r),
                 run_id,
                 no_spawn,
+                doorbells: !no_doorbells,
                 domain,
                 remote,
                 agent_args,

@@ -47,6 +47,9 @@ pub struct RunOptions {
     pub out: PathBuf,
     pub run_id: Option<String>,
     pub no_spawn: bool,
+    /// Whether the processes this world spawns on one host share a doorbell page (see
+    /// lbcs::doorbell); `--no-doorbells` turns it off.
+    pub doorbells: bool,
     /// This world's iceoryx2 domain in a run spread over hosts (`--domain`).
     pub domain: Option<String>,
     /// Swarms whose agents run on other hosts (`--remote`): never spawned, never restarted.
@@ -728,7 +731,11 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     let prefix = ipc::prefix_for(&run_id, domain);
     // One host and every process spawned here: they share a doorbell page, which must be in
     // place before the first notifier (see lbcs::doorbell).
-    let bells = match opts.no_spawn || ipc::spread_over_hosts() || !opts.remote.is_empty() {
+    let bells = match !opts.doorbells
+        || opts.no_spawn
+        || ipc::spread_over_hosts()
+        || !opts.remote.is_empty()
+    {
         true => None,
         false => Some(doorbell::Doorbells::create()?),
     };

@@ -439,14 +439,20 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
 
     let mut lockstep = Vec::new();
     for k in [2, 4] {
-        for pinned in [false, true] {
-            let tag = if pinned { "-pinned" } else { "" };
+        // Pinned also with iceoryx2's events instead of the doorbells: what they gain.
+        for (pinned, doorbells) in [(false, true), (true, true), (true, false)] {
+            let tag = match (pinned, doorbells) {
+                (false, _) => "",
+                (true, true) => "-pinned",
+                (true, false) => "-pinned-events",
+            };
             say(&format!("lockstep K = {k}{tag}"));
             let id = domain(format!("lockstep-k{k}{tag}"));
             lockstep.push(runs::lockstep(
                 &id,
                 k,
                 pinned,
+                doorbells,
                 plan.lockstep_t_end,
                 scratch,
             )?);
@@ -475,7 +481,7 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
     let pinned = |k: usize| {
         lockstep
             .iter()
-            .find(|l| l.swarms == k && l.pinned)
+            .find(|l| l.swarms == k && l.pinned && l.doorbells)
             .map_or(f64::NAN, |l| l.latency.median_us)
     };
 
@@ -693,7 +699,10 @@ fn across_markdown(across: &serde_json::Value, lockstep: &[runs::Lockstep]) -> S
         "lbcs lockstep round, K = 2, null controller, agent `blue` in the other domain",
         &round,
     ));
-    if let Some(one_host) = lockstep.iter().find(|l| l.swarms == 2 && !l.pinned) {
+    if let Some(one_host) = lockstep
+        .iter()
+        .find(|l| l.swarms == 2 && !l.pinned && l.doorbells)
+    {
         s.push_str(&row(
             "lbcs lockstep round, K = 2, null controller, one host (as above)",
             &one_host.latency,
@@ -802,7 +811,12 @@ fn markdown(
         s.push_str(&lat_row(name, l, floor));
     }
     for l in lockstep {
-        let placement = if l.pinned { "`run --pin`" } else { "unpinned" };
+        let placement = match (l.pinned, l.doorbells) {
+            (false, true) => "unpinned",
+            (true, true) => "`run --pin`",
+            (true, false) => "`run --pin --no-doorbells` (woken by iceoryx2 events)",
+            (false, false) => "unpinned, `--no-doorbells`",
+        };
         s.push_str(&lat_row(
             &format!(
                 "lbcs lockstep round, K = {}, null controller, window {}, {placement}",
@@ -900,6 +914,28 @@ fn markdown(
         }
         s.pop();
         s.push_str(".\n");
+    }
+    let pinned_with = |k: usize, doorbells: bool| {
+        lockstep
+            .iter()
+            .find(|l| l.swarms == k && l.pinned && l.doorbells == doorbells)
+            .map(|l| l.latency.median_us)
+    };
+    let gains: Vec<String> = [2, 4]
+        .into_iter()
+        .filter_map(|k| {
+            let (with, without) = (pinned_with(k, true)?, pinned_with(k, false)?);
+            Some(format!(
+                "K = {k}: {with:.2} against {without:.2} µs ({:.2}× faster)",
+                without / with
+            ))
+        })
+        .collect();
+    if !gains.is_empty() {
+        s.push_str(&format!(
+            "\nDoorbells against iceoryx2's events (`run --pin` with and without `--no-doorbells`, medians): {}.\n",
+            gains.join("; ")
+        ));
     }
     if let Some(p) = points.iter().find(|p| p.individuals_per_swarm == 8) {
         s.push_str(&format!(

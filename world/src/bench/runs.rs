@@ -58,6 +58,9 @@ pub struct Lockstep {
     pub swarms: usize,
     /// Agents pinned one per CPU (`lbcs-world run --pin`).
     pub pinned: bool,
+    /// Agents and monitor woken by the doorbell page (else `run --no-doorbells`: by
+    /// iceoryx2's events, as across hosts).
+    pub doorbells: bool,
     pub window: u64,
     pub rounds: u64,
     pub latency: Latency,
@@ -69,6 +72,7 @@ pub fn lockstep(
     run_id: &str,
     swarms: usize,
     pinned: bool,
+    doorbells: bool,
     t_end: f64,
     scratch: &Path,
 ) -> Result<Lockstep, Failure> {
@@ -78,8 +82,11 @@ pub fn lockstep(
     if pinned {
         cmd.arg("--pin");
     }
+    if !doorbells {
+        cmd.arg("--no-doorbells");
+    }
     finish(cmd, &format!("the K = {swarms} null-controller run"))?;
-    let result = null_controller_result(&dir, swarms, pinned);
+    let result = null_controller_result(&dir, swarms, pinned, doorbells);
     let _ = std::fs::remove_dir_all(&dir);
     result
 }
@@ -135,6 +142,7 @@ pub(crate) fn null_controller_result(
     dir: &Path,
     swarms: usize,
     pinned: bool,
+    doorbells: bool,
 ) -> Result<Lockstep, Failure> {
     let summary = read_summary(&dir.join("run"))?;
     let mut rec = Recorder::new();
@@ -145,6 +153,7 @@ pub(crate) fn null_controller_result(
     Ok(Lockstep {
         swarms,
         pinned,
+        doorbells,
         window: 16,
         rounds: summary.rounds,
         latency: rec

@@ -103,7 +103,7 @@ fn round(run_id: &str, t_end: f64, scratch: &Path) -> Result<Lockstep, Failure> 
             tail(&agent_log)
         )));
     }
-    let result = runs::null_controller_result(&dir, 2, false);
+    let result = runs::null_controller_result(&dir, 2, false, false);
     let _ = std::fs::remove_dir_all(&dir);
     result
 }
