@@ -166,6 +166,14 @@ fn quick_bench_writes_sane_results() {
             let ratio = number(&m["ratio"], "ratio");
             assert!((ratio - run / reference).abs() <= 1e-9 * ratio);
             let pinned = number(&m["run_pinned_steps_per_s"], "run_pinned_steps_per_s");
+            let both: Vec<f64> = m["run_pinned_runs_steps_per_s"]
+                .as_array()
+                .expect("run_pinned_runs_steps_per_s")
+                .iter()
+                .map(|r| number(r, "a pinned run"))
+                .collect();
+            assert_eq!(both.len(), 2, "{m}");
+            assert_eq!(pinned, both[0].max(both[1]), "{m}");
             let ratio_pinned = number(&m["ratio_pinned"], "ratio_pinned");
             assert!((ratio_pinned - pinned / reference).abs() <= 1e-9 * ratio_pinned);
             number(&m["run_wall_s"], "run_wall_s");

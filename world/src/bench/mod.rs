@@ -860,10 +860,10 @@ fn markdown(
         ));
     }
     s.push_str(&wake_bound_markdown(exchange, points));
-    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s | run / reference | `run --pin` steps/s | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
+    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s | run / reference | `run --pin` steps/s (both) | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
     for m in model {
         s.push_str(&format!(
-            "| {} | {} | {:.1} ({}) | {:.1} | {:.2}× | {:.1} | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
+            "| {} | {} | {:.1} ({}) | {:.1} | {:.2}× | {:.1} ({}) | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
             m.individuals,
             m.steps,
             m.reference_steps_per_s,
@@ -875,6 +875,11 @@ fn markdown(
             m.run_steps_per_s,
             m.ratio,
             m.run_pinned_steps_per_s,
+            m.run_pinned_runs_steps_per_s
+                .iter()
+                .map(|r| format!("{r:.1}"))
+                .collect::<Vec<_>>()
+                .join(", "),
             m.ratio_pinned,
             m.run_wall_s,
             m.reference_wall_s,
@@ -884,8 +889,8 @@ fn markdown(
         ));
     }
     s.push_str(
-        "\nThe reference runs once before and once after the two runs; the faster of the two is \
-         the one the ratios use.\n",
+        "\nThe reference runs once before and once after the runs, and `run --pin` once before and \
+         once after the unpinned run; for each the faster of the two is the one the ratios use.\n",
     );
     s.push_str(&format!(
         "\nPaper scenario end to end (`lbcs-world run`, spawn to exit): median {:.3} s over {} run(s).\n",

@@ -169,8 +169,11 @@ pub struct ModelSpeed {
     /// Steps per second of `run` while it integrates: rounds of the slowest agent, first
     /// round (start-up skew) excluded.
     pub run_steps_per_s: f64,
-    /// The same with `run --pin`.
+    /// The same with `run --pin`, the faster of its two runs (one before and one after the
+    /// unpinned run), as the reference's.
     pub run_pinned_steps_per_s: f64,
+    /// Both `run --pin` runs.
+    pub run_pinned_runs_steps_per_s: Vec<f64>,
     /// `lbcs-world run` from spawn to exit (start-up, joining, plots included).
     pub run_wall_s: f64,
     /// Steps per second of `reference` (its own `wall_s`: the integration and its logs), the
@@ -254,12 +257,15 @@ pub fn model_speed(
         Ok::<_, Failure>((summary, wall_s, cores))
     };
     let before = reference("reference-before")?;
-
+    // `run --pin`, the target's, also twice around the unpinned run, the faster counting:
+    // a best of two on both sides of the ratio.
+    let (pinned_first, _, pinned_first_summary) = timed_run(run_id, &file, &dir, true)?;
     let (t0, cpu0) = (Instant::now(), children_cpu_s());
     let (run_steps_per_s, run_wall_s, run_summary) = timed_run(run_id, &file, &dir, false)?;
     let run_cores = (children_cpu_s() - cpu0) / t0.elapsed().as_secs_f64();
-    let (pinned_steps_per_s, _, pinned_summary) = timed_run(run_id, &file, &dir, true)?;
+    let (pinned_second, _, pinned_summary) = timed_run(run_id, &file, &dir, true)?;
     let after = reference("reference-after")?;
+    let pinned_steps_per_s = pinned_first.max(pinned_second);
     let _ = std::fs::remove_dir_all(&dir);
     let steps_per_s = |s: &Summary| s.steps as f64 / s.wall_s;
     let reference_runs_steps_per_s = vec![steps_per_s(&before.0), steps_per_s(&after.0)];
@@ -267,9 +273,14 @@ pub fn model_speed(
     let same = |s: &Summary| {
         s.steps == before.0.steps && s.l_final.to_bits() == before.0.l_final.to_bits()
     };
-    let identical = [&after.0, &run_summary, &pinned_summary]
-        .into_iter()
-        .all(same);
+    let identical = [
+        &after.0,
+        &run_summary,
+        &pinned_first_summary,
+        &pinned_summary,
+    ]
+    .into_iter()
+    .all(same);
     let (ref_summary, reference_wall_s, reference_cores) =
         if reference_runs_steps_per_s[1] > reference_runs_steps_per_s[0] {
             after
@@ -282,6 +293,7 @@ pub fn model_speed(
         steps,
         run_steps_per_s,
         run_pinned_steps_per_s: pinned_steps_per_s,
+        run_pinned_runs_steps_per_s: vec![pinned_first, pinned_second],
         run_wall_s,
         reference_steps_per_s,
         reference_wall_s,
