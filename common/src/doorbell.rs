@@ -3,8 +3,9 @@
 //! An iceoryx2 notification is a datagram on a Unix socket, sent whether or not its listener
 //! sleeps, and a wait is an `epoll_wait` plus the drain of the socket. Where a lockstep round
 //! is nothing but a wake-up (small states, four agents on two cores) those syscalls are the
-//! round: the bench's futex exchange, which makes none unless someone has to sleep, was 2.7×
-//! faster than lbcs at K = 4 and 1.75× faster than the socket baseline at 8 individuals.
+//! round: the bench's futex exchange, which makes none unless someone has to sleep, was
+//! 2.6–2.8× faster than lbcs over iceoryx2's events at K = 4, and at 8 individuals 1.75×
+//! faster than the socket baseline, which lbcs only matched (means, one run).
 //!
 //! So a world that spawns its processes on one host gives them a doorbell page: one counter
 //! per inbox in an anonymous shared mapping (a memfd, so nothing can be left in /dev/shm),
@@ -12,9 +13,9 @@
 //! `FUTEX_WAKE` only if the inbox's owner sleeps; waiting is a `FUTEX_WAIT` on the counter.
 //! The iceoryx2 event services stay: notifications with an event id (announcements, resend
 //! requests) still go through them, and the doorbell only says "look". A run spread over
-//! hosts, one started with `--no-spawn`, and every process started by hand use iceoryx2's
-//! events alone, as before: whether a run has doorbells is decided once, by its world, for
-//! all of its processes.
+//! hosts, one started with `--no-spawn` or `--no-doorbells`, and every process started by hand
+//! use iceoryx2's events alone, as before: whether a run has doorbells is decided once, by its
+//! world, for all of its processes.
 
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::sync::OnceLock;
@@ -62,7 +63,8 @@ impl Doorbell {
         // this load sees it sleeping and wakes it. No ring is lost.
         self.rings.fetch_add(1, SeqCst);
         if self.sleeping.load(SeqCst) != 0 {
-            futex_wake(&self.rings);
+            // Only the owner sleeps on its doorbell.
+            futex_wake(&self.rings, 1);
         }
     }
 
@@ -106,7 +108,8 @@ pub enum Sleep {
     Interrupted,
 }
 
-fn futex_wait(word: &AtomicU32, seen: u32, timeout: Duration) -> Sleep {
+/// Sleeps on a futex word of a shared mapping while it holds `seen`, up to `timeout`.
+pub fn futex_wait(word: &AtomicU32, seen: u32, timeout: Duration) -> Sleep {
     let ts = libc::timespec {
         tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
         tv_nsec: timeout.subsec_nanos() as libc::c_long,
@@ -134,10 +137,11 @@ fn futex_wait(word: &AtomicU32, seen: u32, timeout: Duration) -> Sleep {
     }
 }
 
-fn futex_wake(word: &AtomicU32) {
+/// Wakes up to `sleepers` processes sleeping on a futex word of a shared mapping.
+pub fn futex_wake(word: &AtomicU32, sleepers: i32) {
     // SAFETY: a shared futex wake on a valid, aligned word of a shared mapping.
     unsafe {
-        libc::syscall(libc::SYS_futex, word.as_ptr(), libc::FUTEX_WAKE, 1);
+        libc::syscall(libc::SYS_futex, word.as_ptr(), libc::FUTEX_WAKE, sleepers);
     }
 }
 

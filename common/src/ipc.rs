@@ -841,7 +841,7 @@ pub fn write_state(
     for (i, (o, (((&x, &y), &vx), &vy))) in out.iter_mut().zip(inputs).enumerate() {
         if i % PER_LINE == 0 && i + PREFETCH_AHEAD < n {
             // SAFETY: the index is inside the payload.
-            prefetch_for_write(unsafe { base.add(i + PREFETCH_AHEAD) }.cast());
+            prefetch::<FOR_WRITE>(unsafe { base.add(i + PREFETCH_AHEAD) }.cast());
         }
         o.write(Individual { x, y, vx, vy });
     }
@@ -859,25 +859,21 @@ const PREFETCH_AHEAD: usize = 256;
 /// Individuals per 64-byte cache line: one request per line.
 const PER_LINE: usize = 64 / std::mem::size_of::<Individual>();
 
-/// Asks for the cache line at `p` for writing (PREFETCHW; a no-op hint where there is none).
-#[inline(always)]
-fn prefetch_for_write(p: *const Individual) {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: a prefetch never faults and does not change memory.
-    unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_ET0 }>(p.cast());
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = p;
-}
+/// Prefetch hints (x86's `_MM_HINT_ET0`, PREFETCHW, and `_MM_HINT_T0`).
+const FOR_WRITE: i32 = 7;
+const FOR_READ: i32 = 3;
+#[cfg(target_arch = "x86_64")]
+const _: () = assert!(
+    FOR_WRITE == std::arch::x86_64::_MM_HINT_ET0 && FOR_READ == std::arch::x86_64::_MM_HINT_T0
+);
 
-/// Asks for the cache line at `p` for reading.
+/// Asks for the cache line at `p` (a hint only; none where the architecture has none).
 #[inline(always)]
-fn prefetch_for_read(p: *const Individual) {
+fn prefetch<const HINT: i32>(p: *const Individual) {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: a prefetch never faults and does not change memory.
     unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p.cast());
+        std::arch::x86_64::_mm_prefetch::<HINT>(p.cast());
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
@@ -906,7 +902,7 @@ fn columns_from(
     let columns = into.xs.iter_mut().zip(into.ys.iter_mut());
     for (i, ((x, y), p)) in columns.zip(payload).enumerate() {
         if i % PER_LINE == 0 && i + PREFETCH_AHEAD < n {
-            prefetch_for_read(&payload[i + PREFETCH_AHEAD]);
+            prefetch::<FOR_READ>(&payload[i + PREFETCH_AHEAD]);
         }
         (*x, *y) = pick(p);
     }

@@ -34,6 +34,18 @@ fn latency(v: &Value, what: &str) {
     assert!(get("samples") >= 10.0, "{what}: too few samples: {v}");
 }
 
+/// The larger of the two numbers (steps per second of two runs) under `key`.
+fn faster_of_two(m: &Value, key: &str) -> f64 {
+    let both: Vec<f64> = m[key]
+        .as_array()
+        .unwrap_or_else(|| panic!("{key} is missing: {m}"))
+        .iter()
+        .map(|r| number(r, key))
+        .collect();
+    assert_eq!(both.len(), 2, "{key}: {m}");
+    both[0].max(both[1])
+}
+
 #[test]
 fn quick_bench_writes_sane_results() {
     isolated("bench", |iso| {
@@ -155,25 +167,11 @@ fn quick_bench_writes_sane_results() {
             let run = number(&m["run_steps_per_s"], "run_steps_per_s");
             let reference = number(&m["reference_steps_per_s"], "reference_steps_per_s");
             // The faster of the two reference runs, one before and one after the runs.
-            let both: Vec<f64> = m["reference_runs_steps_per_s"]
-                .as_array()
-                .expect("reference_runs_steps_per_s")
-                .iter()
-                .map(|r| number(r, "a reference run"))
-                .collect();
-            assert_eq!(both.len(), 2, "{m}");
-            assert_eq!(reference, both[0].max(both[1]), "{m}");
+            assert_eq!(reference, faster_of_two(m, "reference_runs_steps_per_s"));
             let ratio = number(&m["ratio"], "ratio");
             assert!((ratio - run / reference).abs() <= 1e-9 * ratio);
             let pinned = number(&m["run_pinned_steps_per_s"], "run_pinned_steps_per_s");
-            let both: Vec<f64> = m["run_pinned_runs_steps_per_s"]
-                .as_array()
-                .expect("run_pinned_runs_steps_per_s")
-                .iter()
-                .map(|r| number(r, "a pinned run"))
-                .collect();
-            assert_eq!(both.len(), 2, "{m}");
-            assert_eq!(pinned, both[0].max(both[1]), "{m}");
+            assert_eq!(pinned, faster_of_two(m, "run_pinned_runs_steps_per_s"));
             let ratio_pinned = number(&m["ratio_pinned"], "ratio_pinned");
             assert!((ratio_pinned - pinned / reference).abs() <= 1e-9 * ratio_pinned);
             number(&m["run_wall_s"], "run_wall_s");

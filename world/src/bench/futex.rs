@@ -11,6 +11,7 @@ use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::sync::atomic::{AtomicU32, Ordering::SeqCst};
 use std::time::{Duration, Instant};
 
+use lbcs::doorbell::{futex_wait, futex_wake};
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::model::SwarmPositions;
 
@@ -122,31 +123,6 @@ impl Drop for Mapping {
     }
 }
 
-fn futex_wait(word: &AtomicU32, seen: u32, timeout: Duration) {
-    let ts = libc::timespec {
-        tv_sec: timeout.as_secs() as libc::time_t,
-        tv_nsec: timeout.subsec_nanos() as libc::c_long,
-    };
-    // SAFETY: a shared (not private) futex wait on a valid aligned word; it returns at once
-    // if the word no longer holds `seen`, on a wake, a signal or the timeout.
-    unsafe {
-        libc::syscall(
-            libc::SYS_futex,
-            word.as_ptr(),
-            libc::FUTEX_WAIT,
-            seen,
-            &ts as *const libc::timespec,
-        );
-    }
-}
-
-fn futex_wake_all(word: &AtomicU32) {
-    // SAFETY: a shared futex wake on a valid aligned word.
-    unsafe {
-        libc::syscall(libc::SYS_futex, word.as_ptr(), libc::FUTEX_WAKE, i32::MAX);
-    }
-}
-
 /// A peer of the futex exchange (`bench-peer --kind futex`).
 pub fn peer(a: &PeerArgs) -> CommandResult {
     if let Some(cpu) = a.cpu {
@@ -172,7 +148,7 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
         // the sleeper sees the label or the publisher sees the sleeper. No wake-up is lost.
         map.label(k).store(round as u32 + 1, SeqCst);
         if map.sleepers(k).load(SeqCst) > 0 {
-            futex_wake_all(map.label(k));
+            futex_wake(map.label(k), i32::MAX);
         }
     };
     let mut wait_for = |round: u64| {
@@ -210,17 +186,10 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
         }
         Ok::<(), Failure>(())
     };
-    let mut laps = Vec::with_capacity(a.rounds);
-    let mut last = Instant::now();
-    for round in 0..=a.rounds as u64 {
-        let now = Instant::now();
-        if round > 0 {
-            laps.push(now.duration_since(last).as_nanos() as u64);
-        }
-        last = now;
+    let laps = super::payload::time_rounds(a.rounds, |round| {
         publish(round);
-        wait_for(round)?;
-    }
+        wait_for(round)
+    })?;
     std::hint::black_box(&theirs);
     super::payload::write_laps(&a.out_file()?, &laps)?;
     Ok(exit::OK)

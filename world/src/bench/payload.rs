@@ -139,6 +139,25 @@ pub(super) fn grid(k: usize, n: usize) -> SwarmPositions {
     p
 }
 
+/// Runs rounds 0 to `rounds` of a peer; the laps in ns, each the time from the start of one
+/// round to the start of the next (from publication to publication).
+pub(super) fn time_rounds(
+    rounds: usize,
+    mut round: impl FnMut(u64) -> Result<(), Failure>,
+) -> Result<Vec<u64>, Failure> {
+    let mut laps = Vec::with_capacity(rounds);
+    let mut last = Instant::now();
+    for r in 0..=rounds as u64 {
+        let now = Instant::now();
+        if r > 0 {
+            laps.push(now.duration_since(last).as_nanos() as u64);
+        }
+        last = now;
+        round(r)?;
+    }
+    Ok(laps)
+}
+
 pub(super) fn write_laps(path: &Path, laps: &[u64]) -> Result<(), Failure> {
     let text: String = laps.iter().map(|ns| format!("{ns}\n")).collect();
     std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
@@ -254,17 +273,10 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
             }
         }
     };
-    let mut laps = Vec::with_capacity(a.rounds);
-    let mut last = Instant::now();
-    for round in 0..=a.rounds as u64 {
-        let now = Instant::now();
-        if round > 0 {
-            laps.push(now.duration_since(last).as_nanos() as u64);
-        }
-        last = now;
+    let laps = time_rounds(a.rounds, |round| {
         publish(round)?;
-        wait_for(round, false)?;
-    }
+        wait_for(round, false)
+    })?;
     write_laps(&a.out_file()?, &laps)?;
     // One more label says "I have every state I need": a peer leaves only when all others
     // said so (or already left), so no one's last state vanishes with its publisher unread.
@@ -298,14 +310,7 @@ pub fn uds_peer(a: &PeerArgs) -> CommandResult {
         .iter()
         .map(|_| (SwarmPositions::zeros(n), SwarmPositions::zeros(n)))
         .collect();
-    let mut laps = Vec::with_capacity(a.rounds);
-    let mut last = Instant::now();
-    for round in 0..=a.rounds as u64 {
-        let now = Instant::now();
-        if round > 0 {
-            laps.push(now.duration_since(last).as_nanos() as u64);
-        }
-        last = now;
+    let laps = time_rounds(a.rounds, |round| {
         serialise(&mut out, round, k, &pos, &vel);
         exchange(&mut socks, &out, &mut inbufs)?;
         for (buf, (p, v)) in inbufs.iter().zip(theirs.iter_mut()) {
@@ -316,7 +321,8 @@ pub fn uds_peer(a: &PeerArgs) -> CommandResult {
                 )));
             }
         }
-    }
+        Ok(())
+    })?;
     write_laps(&a.out_file()?, &laps)?;
     Ok(exit::OK)
 }
