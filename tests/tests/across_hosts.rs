@@ -687,6 +687,11 @@ fn a_remote_agent_stops_when_the_world_is_gone() {
         let (agent_pid, agent_log) = remote_agent(iso, "blue");
         kill_once_under_way(&out, &world_log, world_pid);
         iso.wait(world_pid, Duration::from_secs(5));
+        // SIGKILL left the world's entry in the run registry; whoever lists the runs removes
+        // it, as `lbcs-monitor watch` does.
+        assert!(lbcs::runs::list().iter().all(|r| r.world_pid != world_pid));
+        let entry = lbcs::runs::registry_dir().join(format!("{}.json", iso.run_id));
+        assert!(!entry.exists(), "{} is left", entry.display());
         let status = iso.wait(agent_pid, Duration::from_secs(20));
         let text = show(&agent_log);
         assert_eq!(status.code(), Some(3), "{text}");
