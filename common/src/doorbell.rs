@@ -81,7 +81,8 @@ impl Doorbell {
 
     /// Whether a notification with an event id came since the last call.
     pub fn take_with_id(&self) -> bool {
-        self.with_id.swap(0, SeqCst) != 0
+        // Read first: a swap at every wake-up would take the line from the ringers each time.
+        self.with_id.load(SeqCst) != 0 && self.with_id.swap(0, SeqCst) != 0
     }
 
     /// Sleeps until the doorbell has rung more than `seen` times, a signal arrives or the
@@ -148,7 +149,7 @@ pub fn futex_wake(word: &AtomicU32, sleepers: i32) {
 /// A run's doorbell page, mapped into this process.
 #[derive(Debug)]
 pub struct Doorbells {
-    base: *const u8,
+    base: *mut u8,
     fd: OwnedFd,
 }
 
@@ -160,18 +161,13 @@ unsafe impl Sync for Doorbells {}
 impl Doorbells {
     /// A fresh page for a run whose processes this one spawns.
     pub fn create() -> Result<Self, Failure> {
-        // SAFETY: a NUL-terminated name; the descriptor is owned right below.
-        let fd = unsafe { libc::memfd_create(c"lbcs-doorbells".as_ptr(), libc::MFD_CLOEXEC) };
-        if fd < 0 {
-            return Err(os_failure("memfd_create"));
-        }
-        // SAFETY: `fd` is a fresh descriptor owned by nothing else.
-        let fd = unsafe { OwnedFd::from_raw_fd(fd) };
-        // SAFETY: a valid memfd; the new length reads as zeros.
-        if unsafe { libc::ftruncate(fd.as_raw_fd(), PAGE_BYTES as libc::off_t) } != 0 {
-            return Err(os_failure("ftruncate"));
-        }
-        Self::map(fd)
+        Self::map(Self::new_page()?)
+    }
+
+    /// A fresh page's descriptor alone, for a process that hands the page on but rings no
+    /// bell (the bench for its peers).
+    pub fn new_page() -> Result<OwnedFd, Failure> {
+        memfd(c"lbcs-doorbells", PAGE_BYTES)
     }
 
     fn map(fd: OwnedFd) -> Result<Self, Failure> {
@@ -187,38 +183,14 @@ impl Doorbells {
                 st.st_size
             )));
         }
-        // SAFETY: a shared read-write mapping of the whole page, kept for the process's life.
-        let base = unsafe {
-            libc::mmap(
-                std::ptr::null_mut(),
-                PAGE_BYTES,
-                libc::PROT_READ | libc::PROT_WRITE,
-                libc::MAP_SHARED,
-                fd.as_raw_fd(),
-                0,
-            )
-        };
-        if base == libc::MAP_FAILED {
-            return Err(os_failure("mmap"));
-        }
-        Ok(Doorbells {
-            base: base.cast(),
-            fd,
-        })
+        // Kept for the process's life.
+        let base = map_shared(fd.as_raw_fd(), PAGE_BYTES)?;
+        Ok(Doorbells { base, fd })
     }
 
     /// The descriptor to hand to a spawned process (at [`INHERITED_FD`], with [`ENV`] set).
     pub fn fd(&self) -> i32 {
         self.fd.as_raw_fd()
-    }
-
-    /// The page's descriptor alone, for a process that hands the page on but rings no bell.
-    pub fn into_fd(self) -> OwnedFd {
-        // SAFETY: exactly the mapping made in `map`; nothing refers to it any more.
-        unsafe {
-            libc::munmap(self.base.cast_mut().cast(), PAGE_BYTES);
-        }
-        self.fd
     }
 
     pub fn get(&self, bell: Bell) -> Option<&Doorbell> {
@@ -232,6 +204,50 @@ impl Doorbells {
         // ever accessed as these atomics.
         Some(unsafe { &*self.base.add(slot * SLOT_BYTES).cast::<Doorbell>() })
     }
+}
+
+/// An anonymous shared memory file of `len` zero bytes (close-on-exec): it has no name in
+/// /dev/shm, so nothing is left behind however its processes end.
+pub fn memfd(name: &std::ffi::CStr, len: usize) -> Result<OwnedFd, Failure> {
+    let failed = |what: &str| {
+        Failure::runtime(format!(
+            "memfd `{}`: {what}: {}",
+            name.to_string_lossy(),
+            std::io::Error::last_os_error()
+        ))
+    };
+    // SAFETY: a NUL-terminated name; the descriptor is owned right below.
+    let fd = unsafe { libc::memfd_create(name.as_ptr(), libc::MFD_CLOEXEC) };
+    if fd < 0 {
+        return Err(failed("memfd_create"));
+    }
+    // SAFETY: `fd` is a fresh descriptor owned by nothing else.
+    let fd = unsafe { OwnedFd::from_raw_fd(fd) };
+    // SAFETY: a valid memfd; the new length reads as zeros.
+    if unsafe { libc::ftruncate(fd.as_raw_fd(), len as libc::off_t) } != 0 {
+        return Err(failed("ftruncate"));
+    }
+    Ok(fd)
+}
+
+/// Maps the first `len` bytes of `fd` shared and read-write; the caller unmaps it, or keeps it
+/// for the process's life.
+pub fn map_shared(fd: i32, len: usize) -> Result<*mut u8, Failure> {
+    // SAFETY: a fresh mapping; it aliases nothing of this process.
+    let base = unsafe {
+        libc::mmap(
+            std::ptr::null_mut(),
+            len,
+            libc::PROT_READ | libc::PROT_WRITE,
+            libc::MAP_SHARED,
+            fd,
+            0,
+        )
+    };
+    if base == libc::MAP_FAILED {
+        return Err(os_failure("mmap"));
+    }
+    Ok(base.cast())
 }
 
 fn os_failure(what: &str) -> Failure {

@@ -140,20 +140,16 @@ fn quick_bench_writes_sane_results() {
             latency(&p["lbcs"], "payload.lbcs");
             latency(&p["uds"], "payload.uds");
             latency(&p["futex"], "payload.futex");
-            let mean_ratio = p["uds"]["mean_us"].as_f64().unwrap_or(0.0)
-                / p["lbcs"]["mean_us"].as_f64().unwrap_or(1.0);
-            let speedup_mean = number(&p["speedup_mean"], "payload.speedup_mean");
-            assert!(
-                (speedup_mean - mean_ratio).abs() <= 1e-9 * mean_ratio,
-                "speedup_mean {speedup_mean} vs {mean_ratio}"
-            );
-            let ratio = p["uds"]["median_us"].as_f64().unwrap_or(0.0)
-                / p["lbcs"]["median_us"].as_f64().unwrap_or(1.0);
-            let speedup = number(&p["speedup"], "payload.speedup");
-            assert!(
-                (speedup - ratio).abs() <= 1e-9 * ratio,
-                "speedup {speedup} vs {ratio}"
-            );
+            // Baseline over lbcs, by medians and by means.
+            for (key, stat) in [("speedup", "median_us"), ("speedup_mean", "mean_us")] {
+                let ratio = p["uds"][stat].as_f64().unwrap_or(0.0)
+                    / p["lbcs"][stat].as_f64().unwrap_or(1.0);
+                let speedup = number(&p[key], key);
+                assert!(
+                    (speedup - ratio).abs() <= 1e-9 * ratio,
+                    "{key} {speedup} vs {ratio}"
+                );
+            }
         }
 
         let model = j["model"].as_array().expect("model");

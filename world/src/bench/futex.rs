@@ -7,11 +7,11 @@
 //!
 //! It is a measuring stick, not a transport: no supervision, no discovery, no interop.
 
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::os::fd::OwnedFd;
 use std::sync::atomic::{AtomicU32, Ordering::SeqCst};
 use std::time::{Duration, Instant};
 
-use lbcs::doorbell::{futex_wait, futex_wake};
+use lbcs::doorbell::{futex_wait, futex_wake, map_shared, memfd};
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::model::SwarmPositions;
 
@@ -35,28 +35,9 @@ fn part_bytes(n: usize) -> usize {
     (CONTROL_BYTES + 2 * state_bytes(n)).next_multiple_of(4096)
 }
 
-/// A sealed-from-the-world shared mapping for `swarms` peers of `n` individuals: an anonymous
-/// memfd, so nothing is left in /dev/shm however the bench ends.
+/// The peers' shared mapping for `swarms` peers of `n` individuals (see `doorbell::memfd`).
 pub fn create(swarms: usize, n: usize) -> Result<OwnedFd, Failure> {
-    // SAFETY: a NUL-terminated name and no flags; the returned descriptor is owned below.
-    let fd = unsafe { libc::memfd_create(c"lbcs-bench-futex".as_ptr(), libc::MFD_CLOEXEC) };
-    if fd < 0 {
-        return Err(Failure::runtime(format!(
-            "bench: memfd_create: {}",
-            std::io::Error::last_os_error()
-        )));
-    }
-    // SAFETY: `fd` is a fresh descriptor of this process, owned by nothing else.
-    let fd = unsafe { OwnedFd::from_raw_fd(fd) };
-    let len = (swarms * part_bytes(n)) as libc::off_t;
-    // SAFETY: `fd` is a valid memfd; zero-filled pages back the new length.
-    if unsafe { libc::ftruncate(fd.as_raw_fd(), len) } != 0 {
-        return Err(Failure::runtime(format!(
-            "bench: ftruncate of the futex mapping: {}",
-            std::io::Error::last_os_error()
-        )));
-    }
-    Ok(fd)
+    memfd(c"lbcs-bench-futex", swarms * part_bytes(n))
 }
 
 struct Mapping {
@@ -68,28 +49,9 @@ struct Mapping {
 impl Mapping {
     fn open(fd: i32, swarms: usize, n: usize) -> Result<Self, Failure> {
         let len = swarms * part_bytes(n);
-        // SAFETY: a fresh shared mapping of the whole memfd; unmapped in Drop.
-        let base = unsafe {
-            libc::mmap(
-                std::ptr::null_mut(),
-                len,
-                libc::PROT_READ | libc::PROT_WRITE,
-                libc::MAP_SHARED,
-                fd,
-                0,
-            )
-        };
-        if base == libc::MAP_FAILED {
-            return Err(Failure::runtime(format!(
-                "bench: mmap of the futex mapping: {}",
-                std::io::Error::last_os_error()
-            )));
-        }
-        Ok(Mapping {
-            base: base.cast(),
-            len,
-            n,
-        })
+        // Unmapped in Drop.
+        let base = map_shared(fd, len)?;
+        Ok(Mapping { base, len, n })
     }
 
     fn part(&self, k: usize) -> *mut u8 {

@@ -71,7 +71,7 @@ pub fn measure(
     let shared = match transport {
         Transport::Futex => Some((super::futex::create(swarms, n)?, super::futex::SHM_FD)),
         Transport::Lbcs => Some((
-            lbcs::doorbell::Doorbells::create()?.into_fd(),
+            lbcs::doorbell::Doorbells::new_page()?,
             lbcs::doorbell::INHERITED_FD,
         )),
         Transport::Uds => None,
