@@ -500,6 +500,8 @@ pub struct Inbox {
     announced: std::cell::RefCell<Vec<usize>>,
     /// Someone asked for the latest state again ([`RESEND_EVENT`]) since the last look.
     resend_requested: std::cell::Cell<bool>,
+    /// Waits that went to sleep in the kernel (see [`Inbox::sleeps`]).
+    sleeps: std::cell::Cell<u64>,
 }
 
 impl std::fmt::Debug for Inbox {
@@ -528,6 +530,7 @@ impl Inbox {
             seen: std::cell::Cell::new(bell.map_or(0, Doorbell::rings)),
             announced: Default::default(),
             resend_requested: Default::default(),
+            sleeps: Default::default(),
         })
     }
 
@@ -568,6 +571,7 @@ impl Inbox {
             return Ok(Wake::Event);
         }
         let mut woke = false;
+        self.sleeps.set(self.sleeps.get() + 1);
         let result = self
             .waitset
             .wait_and_process_once_with_timeout(
@@ -599,6 +603,7 @@ impl Inbox {
         } else if terminating() {
             return Ok(Wake::Terminate);
         } else {
+            self.sleeps.set(self.sleeps.get() + 1);
             let slept = bell.wait(seen, timeout);
             rings = bell.rings();
             slept
@@ -617,6 +622,12 @@ impl Inbox {
             Sleep::TimedOut if rings == seen => Wake::Timeout,
             _ => Wake::Event,
         })
+    }
+
+    /// How many waits so far went to sleep in the kernel rather than finding a notification
+    /// pending: the bench tells the rounds that slept from those that did not by it.
+    pub fn sleeps(&self) -> u64 {
+        self.sleeps.get()
     }
 
     /// The swarms whose agents announced themselves since the last call (see

@@ -34,6 +34,42 @@ fn latency(v: &Value, what: &str) {
     assert!(get("samples") >= 10.0, "{what}: too few samples: {v}");
 }
 
+/// How a transport's rounds split between those that slept and those that did not (`splits`
+/// of an exchange): shares in [0, 1], a median for each kind there was, and the median of two
+/// successive laps within the laps' range.
+fn split(exchange: &Value, transport: &str, what: &str) {
+    let v = &exchange["splits"][transport];
+    let l = &exchange[transport];
+    let what = format!("{what}.splits.{transport}");
+    assert_eq!(v["rounds"], l["samples"], "{what}: every lap is split: {v}");
+    let share = |k: &str| {
+        let x = v[k].as_f64().unwrap_or(f64::NAN);
+        assert!((0.0..=1.0).contains(&x), "{what}.{k} = {x}");
+        x
+    };
+    let slept = share("slept_share");
+    share("alternation");
+    for (kind, present) in [
+        ("slept_median_us", slept > 0.0),
+        ("awake_median_us", slept < 1.0),
+    ] {
+        if present {
+            number(&v[kind], &format!("{what}.{kind}"));
+        } else {
+            assert!(v[kind].is_null(), "{what}.{kind}: none of that kind: {v}");
+        }
+    }
+    let pairs = number(&v["pair_median_us"], &format!("{what}.pair_median_us"));
+    let (min, max) = (
+        number(&l["min_us"], "min_us"),
+        number(&l["max_us"], "max_us"),
+    );
+    assert!(
+        min <= pairs && pairs <= max,
+        "{what}: {pairs} outside [{min}, {max}]"
+    );
+}
+
 /// The larger of the two numbers (steps per second of two runs) under `key`.
 fn faster_of_two(m: &Value, key: &str) -> f64 {
     let both: Vec<f64> = m[key]
@@ -126,6 +162,9 @@ fn quick_bench_writes_sane_results() {
             latency(&e["uds"], "bare_exchange.uds");
             latency(&e["futex"], "bare_exchange.futex");
             number(&e["rounds"], "bare_exchange.rounds");
+            for t in ["lbcs", "uds", "futex"] {
+                split(e, t, "bare_exchange");
+            }
         }
 
         let payload = j["payload"].as_array().expect("payload");
@@ -140,6 +179,9 @@ fn quick_bench_writes_sane_results() {
             latency(&p["lbcs"], "payload.lbcs");
             latency(&p["uds"], "payload.uds");
             latency(&p["futex"], "payload.futex");
+            for t in ["lbcs", "uds", "futex"] {
+                split(p, t, "payload");
+            }
             // Baseline over lbcs, by medians and by means.
             for (key, stat) in [("speedup", "median_us"), ("speedup_mean", "mean_us")] {
                 let ratio = p["uds"][stat].as_f64().unwrap_or(0.0)
@@ -200,6 +242,12 @@ fn quick_bench_writes_sane_results() {
         assert!(!md.contains("NaN"), "{md}");
         assert!(md.contains("| bare exchange, K = 4, "), "{md}");
         assert!(md.contains("Bounds from below"), "{md}");
+        assert!(
+            md.contains("### How the rounds split")
+                && md.contains("| payload, K = 2, 8/swarm | futex |")
+                && md.contains("Payload 8/swarm by medians: lbcs's median"),
+            "{md}"
+        );
         assert!(
             md.contains("Doorbells against iceoryx2's events")
                 && md.contains("`run --pin --no-doorbells`"),

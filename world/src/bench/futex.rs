@@ -113,9 +113,11 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
             futex_wake(map.label(k), i32::MAX);
         }
     };
+    // True if it had to sleep.
     let mut wait_for = |round: u64| {
         let due = round as u32 + 1;
         let waited = Instant::now();
+        let mut slept = false;
         for l in (0..swarms).filter(|&l| l != k) {
             loop {
                 let seen = map.label(l).load(SeqCst);
@@ -130,6 +132,7 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
                 map.sleepers(l).fetch_add(1, SeqCst);
                 let seen = map.label(l).load(SeqCst);
                 if seen < due {
+                    slept = true;
                     futex_wait(map.label(l), seen, Duration::from_secs(1));
                 }
                 map.sleepers(l).fetch_sub(1, SeqCst);
@@ -146,7 +149,7 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
                 }
             }
         }
-        Ok::<(), Failure>(())
+        Ok::<bool, Failure>(slept)
     };
     let laps = super::payload::time_rounds(a.rounds, |round| {
         publish(round);

@@ -24,7 +24,7 @@ use serde::Serialize;
 use serde_json::json;
 
 use payload::Transport;
-use stats::Latency;
+use stats::{LapSplit, Latency};
 
 #[derive(Debug, Clone)]
 pub struct BenchOptions {
@@ -284,6 +284,15 @@ pub struct PayloadPoint {
     pub speedup: f64,
     /// Baseline mean over lbcs mean: the ratio of the rates.
     pub speedup_mean: f64,
+    pub splits: Splits,
+}
+
+/// How each transport's rounds split between those that slept and those that did not.
+#[derive(Debug, Clone, Serialize)]
+pub struct Splits {
+    pub lbcs: LapSplit,
+    pub uds: LapSplit,
+    pub futex: LapSplit,
 }
 
 /// The bare exchange of K processes in lockstep, as in the payload rows but at K = 2 and 4 at the
@@ -297,6 +306,7 @@ pub struct BareExchange {
     pub lbcs: Latency,
     pub uds: Latency,
     pub futex: Latency,
+    pub splits: Splits,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -465,10 +475,10 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         let n = runs::null_controller_individuals(&scratch.join(format!("exchange-k{k}")), k)?;
         let rounds = (plan.payload_rounds)(n);
         let id = domain(format!("exchange-k{k}"));
-        let lbcs = payload::measure(Transport::Lbcs, &id, k, n, rounds, scratch)?;
+        let (lbcs, lbcs_split) = payload::measure(Transport::Lbcs, &id, k, n, rounds, scratch)?;
         check(&id, &mut leftovers);
-        let uds = payload::measure(Transport::Uds, &id, k, n, rounds, scratch)?;
-        let futex = payload::measure(Transport::Futex, &id, k, n, rounds, scratch)?;
+        let (uds, uds_split) = payload::measure(Transport::Uds, &id, k, n, rounds, scratch)?;
+        let (futex, futex_split) = payload::measure(Transport::Futex, &id, k, n, rounds, scratch)?;
         exchange.push(BareExchange {
             swarms: k,
             individuals_per_swarm: n,
@@ -476,6 +486,11 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
             lbcs,
             uds,
             futex,
+            splits: Splits {
+                lbcs: lbcs_split,
+                uds: uds_split,
+                futex: futex_split,
+            },
         });
     }
     let pinned = |k: usize| {
@@ -490,10 +505,10 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         say(&format!("payload {n} per swarm"));
         let rounds = (plan.payload_rounds)(n);
         let id = domain(format!("payload-{n}"));
-        let lbcs = payload::measure(Transport::Lbcs, &id, 2, n, rounds, scratch)?;
+        let (lbcs, lbcs_split) = payload::measure(Transport::Lbcs, &id, 2, n, rounds, scratch)?;
         check(&id, &mut leftovers);
-        let uds = payload::measure(Transport::Uds, &id, 2, n, rounds, scratch)?;
-        let futex = payload::measure(Transport::Futex, &id, 2, n, rounds, scratch)?;
+        let (uds, uds_split) = payload::measure(Transport::Uds, &id, 2, n, rounds, scratch)?;
+        let (futex, futex_split) = payload::measure(Transport::Futex, &id, 2, n, rounds, scratch)?;
         points.push(PayloadPoint {
             individuals_per_swarm: n,
             bytes_per_state: n * std::mem::size_of::<lbcs::wire::Individual>()
@@ -504,6 +519,11 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
             lbcs,
             uds,
             futex,
+            splits: Splits {
+                lbcs: lbcs_split,
+                uds: uds_split,
+                futex: futex_split,
+            },
         });
     }
 
@@ -764,6 +784,82 @@ fn wake_bound_markdown(exchange: &[BareExchange], points: &[PayloadPoint]) -> St
     s
 }
 
+/// How the rounds split between those that slept and those that found the state there.
+fn split_markdown(exchange: &[BareExchange], points: &[PayloadPoint]) -> String {
+    let mut s = String::from(
+        "\n### How the rounds split: rounds that slept, rounds that found the state there\n\n\
+         Each peer notes for every round whether it went to sleep in the kernel (a futex or \
+         WaitSet wait, a `poll`) before the peer's state came. Where the rounds alternate, each \
+         median is the median of one kind, the one with a few more rounds; two successive laps \
+         hold one wake-up each, and their median does not depend on the split.\n\n\
+         | exchange | transport | rounds that slept | successive rounds alternating | median lap | median lap, slept | median lap, no sleep | median of two successive laps |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|\n",
+    );
+    let us = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |v| format!("{v:.2}"));
+    let mut rows = |name: String, latencies: [&Latency; 3], splits: &Splits| {
+        let named = [
+            ("lbcs", &splits.lbcs),
+            ("baseline", &splits.uds),
+            ("futex", &splits.futex),
+        ];
+        for ((transport, split), latency) in named.into_iter().zip(latencies) {
+            s.push_str(&format!(
+                "| {name} | {transport} | {:.1} % | {:.1} % | {:.2} | {} | {} | {:.2} |\n",
+                100.0 * split.slept_share,
+                100.0 * split.alternation,
+                latency.median_us,
+                us(split.slept_median_us),
+                us(split.awake_median_us),
+                split.pair_median_us,
+            ));
+        }
+    };
+    for p in points.iter().filter(|p| p.individuals_per_swarm <= 512) {
+        rows(
+            format!("payload, K = 2, {}/swarm", p.individuals_per_swarm),
+            [&p.lbcs, &p.uds, &p.futex],
+            &p.splits,
+        );
+    }
+    for e in exchange {
+        rows(
+            format!(
+                "bare exchange, K = {}, {}/swarm",
+                e.swarms, e.individuals_per_swarm
+            ),
+            [&e.lbcs, &e.uds, &e.futex],
+            &e.splits,
+        );
+    }
+    s
+}
+
+/// What decides the 8-individual target's medians in this run.
+fn small_payload_note(p: &PayloadPoint) -> String {
+    let us = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |v| format!("{v:.2} µs"));
+    let medians = |name: &str, latency: &Latency, split: &LapSplit| {
+        format!(
+            "{name}'s median, {:.2} µs, against {} for its rounds without a sleep and {} for \
+             those that slept ({:.1} % of its rounds, alternating in {:.1} % of successive ones)",
+            latency.median_us,
+            us(split.awake_median_us),
+            us(split.slept_median_us),
+            100.0 * split.slept_share,
+            100.0 * split.alternation,
+        )
+    };
+    let (l, u, f) = (&p.splits.lbcs, &p.splits.uds, &p.splits.futex);
+    format!(
+        "\nPayload {}/swarm by medians: {}; {}. By the median of two successive laps (one \
+         wake-up each): baseline / lbcs {:.2}×, baseline / futex exchange {:.2}×.\n",
+        p.individuals_per_swarm,
+        medians("lbcs", &p.lbcs, l),
+        medians("the baseline", &p.uds, u),
+        u.pair_median_us / l.pair_median_us,
+        u.pair_median_us / f.pair_median_us,
+    )
+}
+
 fn lat_row(name: &str, l: &Latency, floor: f64) -> String {
     format!(
         "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× |\n",
@@ -860,6 +956,7 @@ fn markdown(
         ));
     }
     s.push_str(&wake_bound_markdown(exchange, points));
+    s.push_str(&split_markdown(exchange, points));
     s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s | run / reference | `run --pin` steps/s (both) | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
     for m in model {
         s.push_str(&format!(
@@ -907,6 +1004,9 @@ fn markdown(
             t.limit,
             if t.met { "yes" } else { "**no**" }
         ));
+    }
+    if let Some(p) = points.iter().find(|p| p.individuals_per_swarm == 8) {
+        s.push_str(&small_payload_note(p));
     }
     if !exchange.is_empty() {
         s.push_str("\nBounds from below: a lockstep round of K agents does all that their bare exchange does (publish, wake the peers, wait for every peer's state, copy it out) on the same wake-ups, and the world's and the monitor's share on top. Bare exchange over lbcs::ipc against the floor in this run:");

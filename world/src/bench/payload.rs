@@ -18,7 +18,7 @@ use lbcs::ipc::{self, StateQos, Wake};
 use lbcs::model::SwarmPositions;
 use lbcs::wire::{LAYOUT_HASH, StateHeader};
 
-use super::stats::{Latency, Recorder, record_file};
+use super::stats::{Lap, LapSplit, Latency, Recorder, SplitRecorder, read_laps};
 use super::{PeerArgs, Spawned};
 
 /// Window of the state services' QoS, as in a default run.
@@ -44,7 +44,7 @@ impl Transport {
 }
 
 /// Runs `swarms` peers exchanging `n` individuals each for `rounds` rounds; returns the laps
-/// of all peers after warm-up.
+/// of all peers after warm-up, and how they split between rounds with and without a sleep.
 pub fn measure(
     transport: Transport,
     run_id: &str,
@@ -52,7 +52,7 @@ pub fn measure(
     n: usize,
     rounds: usize,
     scratch: &Path,
-) -> Result<Latency, Failure> {
+) -> Result<(Latency, LapSplit), Failure> {
     let mut peers = Vec::new();
     // The baseline's sockets: one connected pair per two peers, made here and inherited.
     let mut pairs: Vec<Vec<(usize, UnixStream)>> = (0..swarms).map(|_| Vec::new()).collect();
@@ -120,12 +120,20 @@ pub fn measure(
         p.wait_ok()?;
     }
     let mut rec = Recorder::new();
+    let mut split = SplitRecorder::new();
     for f in &files {
-        record_file(&mut rec, f).map_err(Failure::runtime)?;
+        let laps = read_laps(f).map_err(Failure::runtime)?;
         let _ = std::fs::remove_file(f);
+        for lap in &laps {
+            rec.record(lap.ns);
+        }
+        split.record(&laps).map_err(Failure::runtime)?;
     }
-    rec.summary()
-        .ok_or_else(|| Failure::runtime("bench: no payload samples"))
+    let none = || Failure::runtime("bench: no payload samples");
+    Ok((
+        rec.summary().ok_or_else(none)?,
+        split.summary().ok_or_else(none)?,
+    ))
 }
 
 /// Start positions on a grid 3 apart, one row block per swarm (only their bytes matter).
@@ -139,27 +147,36 @@ pub(super) fn grid(k: usize, n: usize) -> SwarmPositions {
     p
 }
 
-/// Runs rounds 0 to `rounds` of a peer; the laps in ns, each the time from the start of one
-/// round to the start of the next (from publication to publication).
+/// Runs rounds 0 to `rounds` of a peer, each returning whether it slept; the laps, each the
+/// time from the start of one round to the start of the next (from publication to
+/// publication) and whether that round slept.
 pub(super) fn time_rounds(
     rounds: usize,
-    mut round: impl FnMut(u64) -> Result<(), Failure>,
-) -> Result<Vec<u64>, Failure> {
+    mut round: impl FnMut(u64) -> Result<bool, Failure>,
+) -> Result<Vec<Lap>, Failure> {
     let mut laps = Vec::with_capacity(rounds);
     let mut last = Instant::now();
+    let mut slept = false;
     for r in 0..=rounds as u64 {
         let now = Instant::now();
         if r > 0 {
-            laps.push(now.duration_since(last).as_nanos() as u64);
+            laps.push(Lap {
+                ns: now.duration_since(last).as_nanos() as u64,
+                slept: Some(slept),
+            });
         }
         last = now;
-        round(r)?;
+        slept = round(r)?;
     }
     Ok(laps)
 }
 
-pub(super) fn write_laps(path: &Path, laps: &[u64]) -> Result<(), Failure> {
-    let text: String = laps.iter().map(|ns| format!("{ns}\n")).collect();
+/// One lap per line: nanoseconds, and 1 if its round slept, else 0 (see `stats::read_laps`).
+pub(super) fn write_laps(path: &Path, laps: &[Lap]) -> Result<(), Failure> {
+    let text: String = laps
+        .iter()
+        .map(|l| format!("{} {}\n", l.ns, u8::from(l.slept == Some(true))))
+        .collect();
     std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
 }
 
@@ -274,8 +291,10 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
         }
     };
     let laps = time_rounds(a.rounds, |round| {
+        let sleeps = inbox.sleeps();
         publish(round)?;
-        wait_for(round, false)
+        wait_for(round, false)?;
+        Ok(inbox.sleeps() != sleeps)
     })?;
     write_laps(&a.out_file()?, &laps)?;
     // One more label says "I have every state I need": a peer leaves only when all others
@@ -312,7 +331,7 @@ pub fn uds_peer(a: &PeerArgs) -> CommandResult {
         .collect();
     let laps = time_rounds(a.rounds, |round| {
         serialise(&mut out, round, k, &pos, &vel);
-        exchange(&mut socks, &out, &mut inbufs)?;
+        let slept = exchange(&mut socks, &out, &mut inbufs)?;
         for (buf, (p, v)) in inbufs.iter().zip(theirs.iter_mut()) {
             let got = deserialise(buf, p, v)?;
             if got != round {
@@ -321,7 +340,7 @@ pub fn uds_peer(a: &PeerArgs) -> CommandResult {
                 )));
             }
         }
-        Ok(())
+        Ok(slept)
     })?;
     write_laps(&a.out_file()?, &laps)?;
     Ok(exit::OK)
@@ -371,12 +390,14 @@ fn deserialise(
 }
 
 /// Writes `out` to every peer and reads one whole message from each, interleaved with poll(2)
-/// so that two peers sending large states at once never block each other.
+/// so that two peers sending large states at once never block each other; true if it had to
+/// sleep in poll.
 fn exchange(
     socks: &mut [(usize, UnixStream)],
     out: &[u8],
     inbufs: &mut [Vec<u8>],
-) -> Result<(), Failure> {
+) -> Result<bool, Failure> {
+    let mut slept = false;
     let mut sent = vec![0usize; socks.len()];
     let mut got = vec![0usize; socks.len()];
     let deadline = Instant::now() + STALL;
@@ -412,7 +433,7 @@ fn exchange(
         let done = sent.iter().all(|&s| s == out.len())
             && got.iter().zip(inbufs.iter()).all(|(&g, b)| g == b.len());
         if done {
-            return Ok(());
+            return Ok(slept);
         }
         if progress {
             continue;
@@ -438,6 +459,7 @@ fn exchange(
                 revents: 0,
             })
             .collect();
+        slept = true;
         // SAFETY: `fds` is a valid array of `fds.len()` pollfd structs for the whole call.
         let rc = unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, 1000) };
         if rc < 0 {
