@@ -9,8 +9,9 @@
 //!
 //! So a world that spawns its processes on one host gives them a doorbell page: one counter
 //! per inbox in an anonymous shared mapping (a memfd, so nothing can be left in /dev/shm),
-//! inherited at [`INHERITED_FD`] and named by [`ENV`]. Ringing is an atomic increment, plus a
-//! `FUTEX_WAKE` only if the inbox's owner sleeps; waiting is a `FUTEX_WAIT` on the counter.
+//! inherited at [`INHERITED_FD`] and named by [`ENV`]. Ringing is one atomic step on the
+//! counter, plus a `FUTEX_WAKE` only for the first ring after the inbox's owner went to sleep;
+//! waiting is a `FUTEX_WAIT` on the counter.
 //! The iceoryx2 event services stay: notifications with an event id (announcements, resend
 //! requests) still go through them, and the doorbell only says "look". A run spread over
 //! hosts, one started with `--no-spawn` or `--no-doorbells`, and every process started by hand
@@ -48,23 +49,34 @@ pub enum Bell {
 #[derive(Debug)]
 #[repr(C)]
 pub struct Doorbell {
-    /// Rings so far; the owner sleeps on it.
-    rings: AtomicU32,
-    /// Whether the owner is about to sleep or sleeps (ringers then wake it).
-    sleeping: AtomicU32,
+    /// The owner sleeps on this word: the rings so far times two, plus [`SLEEPING`] while the
+    /// owner is about to sleep or sleeps and no ring has come since.
+    word: AtomicU32,
     /// Whether a notification with an event id went through the iceoryx2 service as well.
     with_id: AtomicU32,
 }
 
+/// The bit of a doorbell's word that says its owner sleeps; the rings count above it.
+const SLEEPING: u32 = 1;
+const ONE_RING: u32 = 2;
+
 impl Doorbell {
     /// Rings: the owner looks at everything it waits for (again).
     pub fn ring(&self) {
-        // SeqCst pairs with `wait`: either the owner's re-read of `rings` sees this ring, or
-        // this load sees it sleeping and wakes it. No ring is lost.
-        self.rings.fetch_add(1, SeqCst);
-        if self.sleeping.load(SeqCst) != 0 {
+        // One atomic step counts the ring, reads whether the owner sleeps and disarms it: only
+        // the first ring after the owner went to sleep makes a syscall. Rings until it sleeps
+        // again find it waking already (a second FUTEX_WAKE came once a round in a lockstep
+        // of two, while the sleeper's CPU was still waking up). The owner's sleep compares
+        // the whole word, so a ring between its arming and its sleep ends the sleep at once.
+        let before = self
+            .word
+            .fetch_update(SeqCst, SeqCst, |w| {
+                Some(w.wrapping_add(ONE_RING) & !SLEEPING)
+            })
+            .unwrap_or_else(|w| w);
+        if before & SLEEPING != 0 {
             // Only the owner sleeps on its doorbell.
-            futex_wake(&self.rings, 1);
+            futex_wake(&self.word, 1);
         }
     }
 
@@ -76,7 +88,13 @@ impl Doorbell {
     }
 
     pub fn rings(&self) -> u32 {
-        self.rings.load(SeqCst)
+        self.word.load(SeqCst) / ONE_RING
+    }
+
+    /// Whether the owner is armed to sleep (or sleeps) and no ring came since.
+    #[cfg(test)]
+    fn sleeping(&self) -> bool {
+        self.word.load(SeqCst) & SLEEPING != 0
     }
 
     /// Whether a notification with an event id came since the last call.
@@ -85,16 +103,22 @@ impl Doorbell {
         self.with_id.load(SeqCst) != 0 && self.with_id.swap(0, SeqCst) != 0
     }
 
-    /// Sleeps until the doorbell has rung more than `seen` times, a signal arrives or the
-    /// timeout passes.
+    /// Sleeps until the doorbell has rung more than `seen` times (as [`Doorbell::rings`]
+    /// counts them), a signal arrives or the timeout passes. Only the owner waits.
     pub fn wait(&self, seen: u32, timeout: Duration) -> Sleep {
-        self.sleeping.store(1, SeqCst);
-        let outcome = if self.rings.load(SeqCst) != seen {
-            Sleep::Rung
-        } else {
-            futex_wait(&self.rings, seen, timeout)
-        };
-        self.sleeping.store(0, SeqCst);
+        // Arms only if no ring came since `seen`: the word then says so to the next ringer.
+        let unrung = seen.wrapping_mul(ONE_RING) & !SLEEPING;
+        let armed = unrung | SLEEPING;
+        if self
+            .word
+            .compare_exchange(unrung, armed, SeqCst, SeqCst)
+            .is_err()
+        {
+            return Sleep::Rung;
+        }
+        let outcome = futex_wait(&self.word, armed, timeout);
+        // Awake: a ringer that finds the bit still set (a timeout, a signal) need not wake.
+        self.word.fetch_and(!SLEEPING, SeqCst);
         outcome
     }
 }
@@ -343,7 +367,7 @@ mod tests {
             Sleep::TimedOut
         );
         assert!(t.elapsed() >= Duration::from_millis(30));
-        assert_eq!(bell.sleeping.load(SeqCst), 0, "not asleep any more");
+        assert!(!bell.sleeping(), "not asleep any more");
     }
 
     #[test]
@@ -358,7 +382,7 @@ mod tests {
         std::thread::scope(|s| {
             s.spawn(|| {
                 // Rings only once the owner sleeps, so the wake-up path is the one tested.
-                while bell.sleeping.load(SeqCst) == 0 {
+                while !bell.sleeping() {
                     std::thread::sleep(Duration::from_millis(1));
                 }
                 bell.ring();
@@ -372,6 +396,54 @@ mod tests {
             other_seen,
             "another inbox's bell did not ring"
         );
+    }
+
+    #[test]
+    fn the_ring_that_wakes_the_owner_disarms_it_for_the_rings_after() {
+        let bells = page();
+        let bell = bells.get(Bell::Agent(5)).expect("agent 5");
+        let seen = bell.rings();
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                while !bell.sleeping() {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                bell.ring();
+                // Disarmed by the ring itself, before the owner is even awake: the rings
+                // after it find no sleeper and make no syscall.
+                assert!(!bell.sleeping());
+                bell.ring();
+            });
+            assert_eq!(bell.wait(seen, Duration::from_secs(30)), Sleep::Rung);
+        });
+        assert_eq!(bell.rings(), seen.wrapping_add(2));
+    }
+
+    #[test]
+    fn two_owners_ringing_each_other_in_lockstep_never_lose_a_wake_up() {
+        let bells = page();
+        let (a, b) = (
+            bells.get(Bell::Agent(6)).expect("agent 6"),
+            bells.get(Bell::Agent(7)).expect("agent 7"),
+        );
+        // Each ring is a round; a lost wake-up would show as a wait that times out. The counts
+        // start before either thread rings.
+        let lockstep = |own: &Doorbell, start: u32, other: &Doorbell| {
+            for round in 1..=20_000u32 {
+                other.ring();
+                let mut seen = own.rings();
+                while seen.wrapping_sub(start) < round {
+                    let slept = own.wait(seen, Duration::from_secs(5));
+                    assert_ne!(slept, Sleep::TimedOut, "round {round}: a wake-up was lost");
+                    seen = own.rings();
+                }
+            }
+        };
+        let (start_a, start_b) = (a.rings(), b.rings());
+        std::thread::scope(|s| {
+            s.spawn(|| lockstep(a, start_a, b));
+            s.spawn(|| lockstep(b, start_b, a));
+        });
     }
 
     #[test]
@@ -404,7 +476,7 @@ mod tests {
                 // Again and again: a signal just before the sleeper enters the kernel is
                 // handled without ending anything.
                 while !done.load(SeqCst) {
-                    if bell.sleeping.load(SeqCst) != 0 {
+                    if bell.sleeping() {
                         // SAFETY: the sleeping thread exists until this scope ends.
                         unsafe { libc::pthread_kill(sleeper, libc::SIGUSR2) };
                     }

@@ -1,7 +1,7 @@
 //! The cheapest event-driven exchange there is: the payload rows' protocol over one shared
 //! mapping with a futex word per peer. A peer that finds every state it needs already there
 //! makes no syscall at all; one that must wait sleeps in `FUTEX_WAIT`, and a publisher calls
-//! `FUTEX_WAKE` only when someone sleeps on its word. No transport that sleeps instead of
+//! `FUTEX_WAKE` only for the first publication after someone went to sleep on its word. No transport that sleeps instead of
 //! spinning can do a round with fewer kernel crossings, so this bounds what lbcs (or any
 //! event-driven middleware) can gain over the socket baseline where the state is small.
 //!
@@ -21,9 +21,12 @@ use super::PeerArgs;
 pub const SHM_FD: i32 = 99;
 const STALL: Duration = Duration::from_secs(10);
 
-/// One peer's part of the mapping: its label (the last round it published, plus one) and how
-/// many peers sleep on it, each on its own cache line, then its state in two slots.
-const CONTROL_BYTES: usize = 128;
+/// One peer's part of the mapping: its label word on a cache line of its own, then its state
+/// in two slots. The word holds the last round published plus one, times two, plus
+/// [`SLEEPER`] while someone sleeps on it (or is about to) and nothing was published since.
+const CONTROL_BYTES: usize = 64;
+const SLEEPER: u32 = 1;
+const ONE_ROUND: u32 = 2;
 
 fn state_bytes(n: usize) -> usize {
     n * 4 * 8
@@ -64,11 +67,6 @@ impl Mapping {
         unsafe { &*self.part(k).cast::<AtomicU32>() }
     }
 
-    fn sleepers(&self, k: usize) -> &AtomicU32 {
-        // SAFETY: as `label`, on the next cache line.
-        unsafe { &*self.part(k).add(64).cast::<AtomicU32>() }
-    }
-
     fn slot(&self, k: usize, round: u64) -> *mut f64 {
         let at = CONTROL_BYTES + (round % 2) as usize * state_bytes(self.n);
         // SAFETY: inside peer k's part; 8-aligned as CONTROL_BYTES and the slots are.
@@ -106,10 +104,12 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
                 slot.add(4 * i + 3).write(vel.ys[i]);
             }
         }
-        // SeqCst on both sides (store label, load sleepers; add sleeper, load label): either
-        // the sleeper sees the label or the publisher sees the sleeper. No wake-up is lost.
-        map.label(k).store(round as u32 + 1, SeqCst);
-        if map.sleepers(k).load(SeqCst) > 0 {
+        // One swap publishes the label, clears the sleeper bit and reads it: either a
+        // sleeper's arming saw the label, or this swap sees the sleeper and wakes it (its
+        // sleep compares the whole word). Only the first publication after a peer went to
+        // sleep makes a syscall. No wake-up is lost.
+        let before = map.label(k).swap((round as u32 + 1) * ONE_ROUND, SeqCst);
+        if before & SLEEPER != 0 {
             futex_wake(map.label(k), i32::MAX);
         }
     };
@@ -119,23 +119,17 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
         let waited = Instant::now();
         let mut slept = false;
         for l in (0..swarms).filter(|&l| l != k) {
-            loop {
-                let seen = map.label(l).load(SeqCst);
-                if seen >= due {
-                    break;
-                }
+            while map.label(l).load(SeqCst) / ONE_ROUND < due {
                 if waited.elapsed() > STALL {
                     return Err(Failure::runtime(format!(
                         "bench: futex peer {k} waited in vain for state {round} of {l}"
                     )));
                 }
-                map.sleepers(l).fetch_add(1, SeqCst);
-                let seen = map.label(l).load(SeqCst);
-                if seen < due {
+                let armed = map.label(l).fetch_or(SLEEPER, SeqCst) | SLEEPER;
+                if armed / ONE_ROUND < due {
                     slept = true;
-                    futex_wait(map.label(l), seen, Duration::from_secs(1));
+                    futex_wait(map.label(l), armed, Duration::from_secs(1));
                 }
-                map.sleepers(l).fetch_sub(1, SeqCst);
             }
             let slot = map.slot(l, round);
             let into = &mut theirs[l];
