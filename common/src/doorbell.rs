@@ -343,6 +343,13 @@ mod tests {
         Doorbells::create().expect("a doorbell page")
     }
 
+    /// Returns once the owner of `bell` is armed to sleep (or sleeps).
+    fn until_asleep(bell: &Doorbell) {
+        while !bell.sleeping() {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
     #[test]
     fn a_ring_before_the_wait_ends_it_at_once() {
         let bells = page();
@@ -382,9 +389,7 @@ mod tests {
         std::thread::scope(|s| {
             s.spawn(|| {
                 // Rings only once the owner sleeps, so the wake-up path is the one tested.
-                while !bell.sleeping() {
-                    std::thread::sleep(Duration::from_millis(1));
-                }
+                until_asleep(bell);
                 bell.ring();
             });
             let t = Instant::now();
@@ -405,9 +410,7 @@ mod tests {
         let seen = bell.rings();
         std::thread::scope(|s| {
             s.spawn(|| {
-                while !bell.sleeping() {
-                    std::thread::sleep(Duration::from_millis(1));
-                }
+                until_asleep(bell);
                 bell.ring();
                 // Disarmed by the ring itself, before the owner is even awake: the rings
                 // after it find no sleeper and make no syscall.
