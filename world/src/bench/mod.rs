@@ -789,9 +789,10 @@ fn split_markdown(exchange: &[BareExchange], points: &[PayloadPoint]) -> String 
     let mut s = String::from(
         "\n### How the rounds split: rounds that slept, rounds that found the state there\n\n\
          Each peer notes for every round whether it went to sleep in the kernel (a futex or \
-         WaitSet wait, a `poll`) before the peer's state came. Where the rounds alternate, each \
-         median is the median of one kind, the one with a few more rounds; two successive laps \
-         hold one wake-up each, and their median does not depend on the split.\n\n\
+         WaitSet wait, a `poll`) before the peer's state came. Where the rounds alternate, about \
+         half are of each kind, and a median falls in the upper tail of the kind with a few \
+         more rounds; two successive laps hold one wake-up each, and their median does not \
+         depend on the split.\n\n\
          | exchange | transport | rounds that slept | successive rounds alternating | median lap | median lap, slept | median lap, no sleep | median of two successive laps |\n\
          |---|---|---:|---:|---:|---:|---:|---:|\n",
     );
