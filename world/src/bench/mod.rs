@@ -276,15 +276,49 @@ pub struct PayloadPoint {
     pub individuals_per_swarm: usize,
     pub bytes_per_state: usize,
     pub rounds: usize,
-    pub lbcs: Latency,
-    pub uds: Latency,
-    /// The cheapest event-driven exchange of the same states (see `futex`).
-    pub futex: Latency,
+    #[serde(flatten)]
+    pub over: Transports,
     /// Baseline median over lbcs median.
     pub speedup: f64,
     /// Baseline mean over lbcs mean: the ratio of the rates.
     pub speedup_mean: f64,
+}
+
+/// One exchange measured over each transport, with how its rounds split.
+#[derive(Debug, Clone, Serialize)]
+pub struct Transports {
+    pub lbcs: Latency,
+    pub uds: Latency,
+    /// The cheapest event-driven exchange of the same states (see `futex`).
+    pub futex: Latency,
     pub splits: Splits,
+}
+
+impl Transports {
+    /// Runs the exchange of `swarms` peers of `n` individuals over lbcs, the socket baseline
+    /// and the futex exchange, in domain `run_id`.
+    fn measure(
+        run_id: &str,
+        swarms: usize,
+        n: usize,
+        rounds: usize,
+        scratch: &Path,
+    ) -> Result<Self, Failure> {
+        let over = |t| payload::measure(t, run_id, swarms, n, rounds, scratch);
+        let (lbcs, lbcs_split) = over(Transport::Lbcs)?;
+        let (uds, uds_split) = over(Transport::Uds)?;
+        let (futex, futex_split) = over(Transport::Futex)?;
+        Ok(Transports {
+            lbcs,
+            uds,
+            futex,
+            splits: Splits {
+                lbcs: lbcs_split,
+                uds: uds_split,
+                futex: futex_split,
+            },
+        })
+    }
 }
 
 /// How each transport's rounds split between those that slept and those that did not.
@@ -303,10 +337,8 @@ pub struct BareExchange {
     pub swarms: usize,
     pub individuals_per_swarm: usize,
     pub rounds: usize,
-    pub lbcs: Latency,
-    pub uds: Latency,
-    pub futex: Latency,
-    pub splits: Splits,
+    #[serde(flatten)]
+    pub over: Transports,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -475,22 +507,13 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         let n = runs::null_controller_individuals(&scratch.join(format!("exchange-k{k}")), k)?;
         let rounds = (plan.payload_rounds)(n);
         let id = domain(format!("exchange-k{k}"));
-        let (lbcs, lbcs_split) = payload::measure(Transport::Lbcs, &id, k, n, rounds, scratch)?;
+        let over = Transports::measure(&id, k, n, rounds, scratch)?;
         check(&id, &mut leftovers);
-        let (uds, uds_split) = payload::measure(Transport::Uds, &id, k, n, rounds, scratch)?;
-        let (futex, futex_split) = payload::measure(Transport::Futex, &id, k, n, rounds, scratch)?;
         exchange.push(BareExchange {
             swarms: k,
             individuals_per_swarm: n,
             rounds,
-            lbcs,
-            uds,
-            futex,
-            splits: Splits {
-                lbcs: lbcs_split,
-                uds: uds_split,
-                futex: futex_split,
-            },
+            over,
         });
     }
     let pinned = |k: usize| {
@@ -505,25 +528,16 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         say(&format!("payload {n} per swarm"));
         let rounds = (plan.payload_rounds)(n);
         let id = domain(format!("payload-{n}"));
-        let (lbcs, lbcs_split) = payload::measure(Transport::Lbcs, &id, 2, n, rounds, scratch)?;
+        let over = Transports::measure(&id, 2, n, rounds, scratch)?;
         check(&id, &mut leftovers);
-        let (uds, uds_split) = payload::measure(Transport::Uds, &id, 2, n, rounds, scratch)?;
-        let (futex, futex_split) = payload::measure(Transport::Futex, &id, 2, n, rounds, scratch)?;
         points.push(PayloadPoint {
             individuals_per_swarm: n,
             bytes_per_state: n * std::mem::size_of::<lbcs::wire::Individual>()
                 + std::mem::size_of::<lbcs::wire::StateHeader>(),
             rounds,
-            speedup: uds.median_us / lbcs.median_us,
-            speedup_mean: uds.mean_us / lbcs.mean_us,
-            lbcs,
-            uds,
-            futex,
-            splits: Splits {
-                lbcs: lbcs_split,
-                uds: uds_split,
-                futex: futex_split,
-            },
+            speedup: over.uds.median_us / over.lbcs.median_us,
+            speedup_mean: over.uds.mean_us / over.lbcs.mean_us,
+            over,
         });
     }
 
@@ -731,22 +745,48 @@ fn across_markdown(across: &serde_json::Value, lockstep: &[runs::Lockstep]) -> S
     s
 }
 
+/// The exchanges where a round is a wake-up: the payloads up to 512 individuals per swarm
+/// and the bare exchanges, each named up to its individuals per swarm ("payload, K = 2, 8"):
+/// each table says the unit its own way.
+fn small_exchanges<'a>(
+    exchange: &'a [BareExchange],
+    points: &'a [PayloadPoint],
+) -> Vec<(String, &'a Transports)> {
+    let payloads = points
+        .iter()
+        .filter(|p| p.individuals_per_swarm <= 512)
+        .map(|p| {
+            let name = format!("payload, K = 2, {}", p.individuals_per_swarm);
+            (name, &p.over)
+        });
+    let bare = exchange.iter().map(|e| {
+        let name = format!(
+            "bare exchange, K = {}, {}",
+            e.swarms, e.individuals_per_swarm
+        );
+        (name, &e.over)
+    });
+    payloads.chain(bare).collect()
+}
+
 /// Where the round is a wake-up: lbcs and the baseline against the futex exchange, the least
 /// any transport that sleeps can do, by medians and by means.
-fn wake_bound_markdown(exchange: &[BareExchange], points: &[PayloadPoint]) -> String {
+fn wake_bound_markdown(exchanges: &[(String, &Transports)]) -> String {
     let mut s = String::from(
         "\n### Where the round is a wake-up: against the cheapest event-driven exchange (µs)\n\n\
          The futex exchange runs the same protocol over one shared mapping with a futex word per \
-         peer: no syscall unless a peer has to sleep, one `FUTEX_WAKE` only for a sleeper. No \
-         transport that sleeps rather than spins can do a round with fewer kernel crossings. Its \
-         laps, like everyone's here, mix rounds without a sleep and rounds with one, so medians \
-         depend on how the rounds split; the means are the rates.\n\n\
+         peer: no syscall unless a peer has to sleep, and a `FUTEX_WAKE` only for the first \
+         publication after someone went to sleep. No transport that sleeps rather than spins can \
+         do a round with fewer kernel crossings. Its laps, like everyone's here, mix rounds \
+         without a sleep and rounds with one, so medians depend on how the rounds split; the \
+         means are the rates.\n\n\
          | exchange | lbcs median | lbcs mean | baseline median | baseline mean | futex median | futex mean | baseline / lbcs (medians) | baseline / lbcs (means) | baseline / futex (medians) | baseline / futex (means) |\n\
          |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
-    let mut row = |name: String, lbcs: &Latency, uds: &Latency, futex: &Latency| {
+    for (name, t) in exchanges {
+        let (lbcs, uds, futex) = (&t.lbcs, &t.uds, &t.futex);
         s.push_str(&format!(
-            "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× | {:.2}× | {:.2}× | {:.2}× |\n",
+            "| {name} individuals/swarm | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× | {:.2}× | {:.2}× | {:.2}× |\n",
             lbcs.median_us,
             lbcs.mean_us,
             uds.median_us,
@@ -758,34 +798,12 @@ fn wake_bound_markdown(exchange: &[BareExchange], points: &[PayloadPoint]) -> St
             uds.median_us / futex.median_us,
             uds.mean_us / futex.mean_us,
         ));
-    };
-    for p in points.iter().filter(|p| p.individuals_per_swarm <= 512) {
-        row(
-            format!(
-                "payload, K = 2, {} individuals/swarm",
-                p.individuals_per_swarm
-            ),
-            &p.lbcs,
-            &p.uds,
-            &p.futex,
-        );
-    }
-    for e in exchange {
-        row(
-            format!(
-                "bare exchange, K = {}, {} individuals/swarm",
-                e.swarms, e.individuals_per_swarm
-            ),
-            &e.lbcs,
-            &e.uds,
-            &e.futex,
-        );
     }
     s
 }
 
 /// How the rounds split between those that slept and those that found the state there.
-fn split_markdown(exchange: &[BareExchange], points: &[PayloadPoint]) -> String {
+fn split_markdown(exchanges: &[(String, &Transports)]) -> String {
     let mut s = String::from(
         "\n### How the rounds split: rounds that slept, rounds that found the state there\n\n\
          Each peer notes for every round whether it went to sleep in the kernel (a futex or \
@@ -796,66 +814,56 @@ fn split_markdown(exchange: &[BareExchange], points: &[PayloadPoint]) -> String 
          | exchange | transport | rounds that slept | successive rounds alternating | median lap | median lap, slept | median lap, no sleep | median of two successive laps |\n\
          |---|---|---:|---:|---:|---:|---:|---:|\n",
     );
-    let us = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |v| format!("{v:.2}"));
-    let mut rows = |name: String, latencies: [&Latency; 3], splits: &Splits| {
+    for (name, t) in exchanges {
         let named = [
-            ("lbcs", &splits.lbcs),
-            ("baseline", &splits.uds),
-            ("futex", &splits.futex),
+            ("lbcs", &t.lbcs, &t.splits.lbcs),
+            ("baseline", &t.uds, &t.splits.uds),
+            ("futex", &t.futex, &t.splits.futex),
         ];
-        for ((transport, split), latency) in named.into_iter().zip(latencies) {
+        for (transport, latency, split) in named {
             s.push_str(&format!(
-                "| {name} | {transport} | {:.1} % | {:.1} % | {:.2} | {} | {} | {:.2} |\n",
+                "| {name}/swarm | {transport} | {:.1} % | {:.1} % | {:.2} | {} | {} | {:.2} |\n",
                 100.0 * split.slept_share,
                 100.0 * split.alternation,
                 latency.median_us,
-                us(split.slept_median_us),
-                us(split.awake_median_us),
+                optional_us(split.slept_median_us, ""),
+                optional_us(split.awake_median_us, ""),
                 split.pair_median_us,
             ));
         }
-    };
-    for p in points.iter().filter(|p| p.individuals_per_swarm <= 512) {
-        rows(
-            format!("payload, K = 2, {}/swarm", p.individuals_per_swarm),
-            [&p.lbcs, &p.uds, &p.futex],
-            &p.splits,
-        );
-    }
-    for e in exchange {
-        rows(
-            format!(
-                "bare exchange, K = {}, {}/swarm",
-                e.swarms, e.individuals_per_swarm
-            ),
-            [&e.lbcs, &e.uds, &e.futex],
-            &e.splits,
-        );
     }
     s
 }
 
+/// A median in µs followed by `unit`, or a dash where there was nothing to take it of.
+fn optional_us(v: Option<f64>, unit: &str) -> String {
+    v.map_or_else(|| "—".to_string(), |v| format!("{v:.2}{unit}"))
+}
+
 /// What decides the 8-individual target's medians in this run.
 fn small_payload_note(p: &PayloadPoint) -> String {
-    let us = |v: Option<f64>| v.map_or_else(|| "—".to_string(), |v| format!("{v:.2} µs"));
     let medians = |name: &str, latency: &Latency, split: &LapSplit| {
         format!(
             "{name}'s median, {:.2} µs, against {} for its rounds without a sleep and {} for \
              those that slept ({:.1} % of its rounds, alternating in {:.1} % of successive ones)",
             latency.median_us,
-            us(split.awake_median_us),
-            us(split.slept_median_us),
+            optional_us(split.awake_median_us, " µs"),
+            optional_us(split.slept_median_us, " µs"),
             100.0 * split.slept_share,
             100.0 * split.alternation,
         )
     };
-    let (l, u, f) = (&p.splits.lbcs, &p.splits.uds, &p.splits.futex);
+    let (l, u, f) = (
+        &p.over.splits.lbcs,
+        &p.over.splits.uds,
+        &p.over.splits.futex,
+    );
     format!(
         "\nPayload {}/swarm by medians: {}; {}. By the median of two successive laps (one \
          wake-up each): baseline / lbcs {:.2}×, baseline / futex exchange {:.2}×.\n",
         p.individuals_per_swarm,
-        medians("lbcs", &p.lbcs, l),
-        medians("the baseline", &p.uds, u),
+        medians("lbcs", &p.over.lbcs, l),
+        medians("the baseline", &p.over.uds, u),
         u.pair_median_us / l.pair_median_us,
         u.pair_median_us / f.pair_median_us,
     )
@@ -925,8 +933,8 @@ fn markdown(
     }
     for e in exchange {
         for (transport, l) in [
-            ("lbcs::ipc", &e.lbcs),
-            ("copy baseline over Unix sockets", &e.uds),
+            ("lbcs::ipc", &e.over.lbcs),
+            ("copy baseline over Unix sockets", &e.over.uds),
         ] {
             s.push_str(&lat_row(
                 &format!(
@@ -945,19 +953,20 @@ fn markdown(
             "| {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× |\n",
             p.individuals_per_swarm,
             p.bytes_per_state,
-            p.lbcs.median_us,
-            p.lbcs.p99_us,
-            p.lbcs.p999_us,
-            p.lbcs.max_us,
-            p.uds.median_us,
-            p.uds.p99_us,
-            p.uds.p999_us,
-            p.uds.max_us,
+            p.over.lbcs.median_us,
+            p.over.lbcs.p99_us,
+            p.over.lbcs.p999_us,
+            p.over.lbcs.max_us,
+            p.over.uds.median_us,
+            p.over.uds.p99_us,
+            p.over.uds.p999_us,
+            p.over.uds.max_us,
             p.speedup
         ));
     }
-    s.push_str(&wake_bound_markdown(exchange, points));
-    s.push_str(&split_markdown(exchange, points));
+    let small = small_exchanges(exchange, points);
+    s.push_str(&wake_bound_markdown(&small));
+    s.push_str(&split_markdown(&small));
     s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s | run / reference | `run --pin` steps/s (both) | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
     for m in model {
         s.push_str(&format!(
@@ -1015,7 +1024,7 @@ fn markdown(
             s.push_str(&format!(
                 " K = {}: {:.2}×;",
                 e.swarms,
-                e.lbcs.median_us / floor
+                e.over.lbcs.median_us / floor
             ));
         }
         s.pop();
@@ -1046,8 +1055,8 @@ fn markdown(
     if let Some(p) = points.iter().find(|p| p.individuals_per_swarm == 8) {
         s.push_str(&format!(
             "\nPayload 8/swarm against the cheapest event-driven exchange: the baseline over the futex exchange is {:.2}× by medians and {:.2}× by means (lbcs: {:.2}× and {:.2}×).\n",
-            p.uds.median_us / p.futex.median_us,
-            p.uds.mean_us / p.futex.mean_us,
+            p.over.uds.median_us / p.over.futex.median_us,
+            p.over.uds.mean_us / p.over.futex.mean_us,
             p.speedup,
             p.speedup_mean,
         ));

@@ -31,10 +31,10 @@ pub fn latency_png(path: &Path, points: &[PayloadPoint]) -> Result<(), Failure> 
         .iter()
         .flat_map(|p| {
             [
-                p.lbcs.median_us,
-                p.lbcs.p99_us,
-                p.uds.median_us,
-                p.uds.p99_us,
+                p.over.lbcs.median_us,
+                p.over.lbcs.p99_us,
+                p.over.uds.median_us,
+                p.over.uds.p99_us,
             ]
         })
         .collect();
@@ -64,13 +64,13 @@ pub fn latency_png(path: &Path, points: &[PayloadPoint]) -> Result<(), Failure> 
     let orange = RGBColor(255, 127, 14);
     let series: [Series; 4] = [
         ("lbcs (shared memory) median", blue, true, |p| {
-            p.lbcs.median_us
+            p.over.lbcs.median_us
         }),
-        ("lbcs p99", blue, false, |p| p.lbcs.p99_us),
+        ("lbcs p99", blue, false, |p| p.over.lbcs.p99_us),
         ("Unix socket + serialisation median", orange, true, |p| {
-            p.uds.median_us
+            p.over.uds.median_us
         }),
-        ("Unix socket p99", orange, false, |p| p.uds.p99_us),
+        ("Unix socket p99", orange, false, |p| p.over.uds.p99_us),
     ];
     for (name, color, solid, value) in series {
         let data: Vec<(f64, f64)> = points
