@@ -51,11 +51,13 @@ struct Cli {
     /// velocities, so a round costs only the exchange.
     #[arg(long, hide = true)]
     null_controller: bool,
-    /// Pin this process to one CPU: the (swarm index mod CPU count)-th it may run on. Left to
-    /// itself the scheduler puts agents that wake each other on one core.
-    #[arg(long, hide = true)]
-    pin: bool,
-    /// Benchmarks only: write every round time (ns between publications), one per line.
+    /// Pin this agent to the S-th (mod n) of the n CPUs it may run on. `lbcs-world run`
+    /// passes it: slot k to agent k to spread the agents (`--pin`), slot 0 to every agent to
+    /// pack them onto one CPU (`--placement pack`).
+    #[arg(long, hide = true, value_name = "S")]
+    cpu_slot: Option<usize>,
+    /// Benchmarks only: write every round, one per line: its time (ns between publications)
+    /// and the part of it spent waiting for the horizon and the peers' states (ns).
     #[arg(long, hide = true)]
     round_times: Option<std::path::PathBuf>,
     #[arg(short, long, action = clap::ArgAction::Count)]
@@ -137,8 +139,13 @@ fn run(cli: &Cli) -> CommandResult {
         // A killed predecessor's ports would refuse this agent its publisher.
         ipc::cleanup_dead_nodes(&cfg);
     }
-    if cli.pin {
-        pin_to_own_cpu(k);
+    if let Some(slot) = cli.cpu_slot {
+        match pin_to_cpu_slot(slot) {
+            Some(cpu) => tracing::debug!("agent `{name}`: pinned to CPU {cpu}"),
+            None => {
+                tracing::warn!("agent `{name}`: cannot pin to CPU slot {slot}; running unpinned")
+            }
+        }
     }
 
     let mut peers = Vec::new();
@@ -420,6 +427,7 @@ fn run(cli: &Cli) -> CommandResult {
             own_part = Some(r.model.eval_own(k, &positions[k], centre, &mut grad));
         }
         // Wait for permission (the horizon) and for every peer's state labelled `round`.
+        let waiting_since = std::time::Instant::now();
         loop {
             let clock = world.poll()?;
             if Phase::from_u32(clock.phase) == Phase::Stop {
@@ -468,6 +476,7 @@ fn run(cli: &Cli) -> CommandResult {
             }
         }
         waiting_for_peers_since_resume = false;
+        round_times.waited(waiting_since.elapsed());
 
         let eval = if integration.evaluates(round) && cli.null_controller {
             // No model work: velocities stay zero; T is O(n) and keeps the header meaningful.
@@ -567,30 +576,34 @@ fn burst_seen(samples: &[(StateHeader, Vec<Individual>)]) -> bool {
     samples.windows(2).any(|w| w[1].0.round <= w[0].0.round)
 }
 
-/// Pins the process to the (k mod n)-th of the n CPUs it may run on; a failure only costs
-/// speed, so it is logged, not fatal.
-fn pin_to_own_cpu(k: usize) {
-    // SAFETY: cpu_set_t is plain data; the calls get valid pointers and its exact size.
-    let ok = unsafe {
-        let size = std::mem::size_of::<libc::cpu_set_t>();
+/// The CPUs the calling thread may run on.
+fn allowed_cpus() -> Option<Vec<usize>> {
+    // SAFETY: cpu_set_t is plain data; the call gets a valid pointer and its exact size.
+    unsafe {
         let mut allowed: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, size, &mut allowed) == 0 {
-            let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
-                .filter(|&c| libc::CPU_ISSET(c, &allowed))
-                .collect();
-            let mut one: libc::cpu_set_t = std::mem::zeroed();
-            if let Some(&cpu) = cpus.get(k % cpus.len().max(1)) {
-                libc::CPU_SET(cpu, &mut one);
-                libc::sched_setaffinity(0, size, &one) == 0
-            } else {
-                false
-            }
-        } else {
-            false
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut allowed) != 0 {
+            return None;
         }
-    };
-    if !ok {
-        tracing::warn!("agent {k}: cannot pin to a CPU; running unpinned");
+        Some(
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &allowed))
+                .collect(),
+        )
+    }
+}
+
+/// Pins the calling thread (the agent's main thread, which does all its rounds) to the
+/// (slot mod n)-th of the n CPUs it may run on; the CPU, or None where that failed, which
+/// only costs speed.
+fn pin_to_cpu_slot(slot: usize) -> Option<usize> {
+    let cpus = allowed_cpus()?;
+    let cpu = *cpus.get(slot % cpus.len().max(1))?;
+    // SAFETY: as in `allowed_cpus`.
+    unsafe {
+        let mut one: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut one);
+        (libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &one) == 0)
+            .then_some(cpu)
     }
 }
 
@@ -950,18 +963,28 @@ fn inject(f: OwnFault, name: &str, state: &mut SwarmPositions) {
     }
 }
 
-/// Wall time between successive publications: what a round costs, waits included.
+/// Wall time between successive publications (what a round costs, waits included) and the
+/// part of it spent waiting for the horizon and the peers' states: the rest is the agent's
+/// own work, which tells a slow CPU from a slow exchange.
 struct RoundTimes {
     last: std::time::Instant,
+    waited_ns: u64,
     nanos: Vec<u64>,
+    waits: Vec<u64>,
 }
 
 impl RoundTimes {
     fn new(rounds: u64) -> Self {
         RoundTimes {
             last: std::time::Instant::now(),
+            waited_ns: 0,
             nanos: Vec::with_capacity(rounds.min(1 << 22) as usize),
+            waits: Vec::with_capacity(rounds.min(1 << 22) as usize),
         }
+    }
+
+    fn waited(&mut self, d: Duration) {
+        self.waited_ns += d.as_nanos() as u64;
     }
 
     fn lap(&mut self) {
@@ -969,13 +992,21 @@ impl RoundTimes {
         let ns = now.duration_since(self.last).as_nanos() as u64;
         if self.nanos.len() < self.nanos.capacity() {
             self.nanos.push(ns);
+            self.waits.push(self.waited_ns.min(ns));
         }
+        self.waited_ns = 0;
         self.last = now;
     }
 
-    /// The laps in round order, one number (ns) per line, for `lbcs-world bench`.
+    /// The laps in round order, one per line for `lbcs-world bench`: the lap and the part of
+    /// it spent waiting, both in ns.
     fn write(&self, path: &std::path::Path) -> Result<(), Failure> {
-        let text: String = self.nanos.iter().map(|ns| format!("{ns}\n")).collect();
+        let text: String = self
+            .nanos
+            .iter()
+            .zip(&self.waits)
+            .map(|(ns, waited)| format!("{ns} {waited}\n"))
+            .collect();
         std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
     }
 
@@ -1002,4 +1033,22 @@ struct Peer {
     notifier: ipc::Notifier,
     _svc: ipc::StateService,
     _events: ipc::EventService,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cpu_slot_pins_to_one_allowed_cpu_counting_round_them() {
+        // A thread of its own: the pin must not narrow the other tests' threads.
+        std::thread::spawn(|| {
+            let allowed = allowed_cpus().expect("sched_getaffinity");
+            let cpu = pin_to_cpu_slot(allowed.len() + 1).expect("sched_setaffinity");
+            assert_eq!(cpu, allowed[1 % allowed.len()]);
+            assert_eq!(allowed_cpus().unwrap(), [cpu]);
+        })
+        .join()
+        .unwrap();
+    }
 }

@@ -913,6 +913,10 @@ pub struct Meta {
     /// spawned by the world on one host, see `doorbell`) or `iceoryx2 events`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wake_ups: Option<String>,
+    /// Where a distributed run's spawned agents ran: `spread` (one CPU each), `pack` (all on
+    /// one CPU) or `scheduler` (not pinned); `lbcs-world run --placement`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub placement: Option<String>,
 }
 
 impl Meta {
@@ -931,6 +935,7 @@ impl Meta {
             individuals: resolved.model.individual_count(),
             iceoryx2_prefix: None,
             wake_ups: None,
+            placement: None,
         }
     }
 }

@@ -212,7 +212,39 @@ fn quick_bench_writes_sane_results() {
             assert_eq!(pinned, faster_of_two(m, "run_pinned_runs_steps_per_s"));
             let ratio_pinned = number(&m["ratio_pinned"], "ratio_pinned");
             assert!((ratio_pinned - pinned / reference).abs() <= 1e-9 * ratio_pinned);
+            // Each agent's mean round is its work plus its waits, and the slower agent's round
+            // against the reference's share of a round (an rk4 stage, one of two swarms) is
+            // the pinned ratio.
+            let share = number(&m["reference_round_ms_per_swarm"], "reference share");
+            assert!((share - 1e3 / reference / 4.0 / 2.0).abs() <= 1e-9 * share);
+            let agents = m["run_pinned_agents"]
+                .as_array()
+                .expect("run_pinned_agents");
+            assert_eq!(agents.len(), 2, "{m}");
+            let mut slower_round_ms = 0.0f64;
+            for a in agents {
+                assert!(a["rounds"].as_u64().unwrap_or(0) > 0, "{a}");
+                let round = number(&a["round_ms"], "round_ms");
+                let work = number(&a["work_ms"], "work_ms");
+                let wait = a["wait_ms"].as_f64().expect("wait_ms");
+                assert!(wait >= 0.0 && work <= round, "{a}");
+                assert!((work + wait - round).abs() <= 1e-9 * round, "{a}");
+                slower_round_ms = slower_round_ms.max(round);
+            }
+            let decomposed = 2.0 * share / slower_round_ms;
+            assert!(
+                (decomposed - ratio_pinned).abs() <= 1e-9 * ratio_pinned,
+                "{decomposed} vs {ratio_pinned}"
+            );
             number(&m["run_wall_s"], "run_wall_s");
+            // `auto` packs the two agents of N = 16 (8 × 16 pairs a round) and leaves the
+            // larger runs (128 × 256 pairs and more) to the scheduler.
+            let placement = if m["individuals"] == 16 {
+                "pack"
+            } else {
+                "scheduler"
+            };
+            assert_eq!(m["run_placement"], placement, "{m}");
             number(&m["run_cores"], "run_cores");
             number(&m["reference_cores"], "reference_cores");
             number(&m["reference_wall_s"], "reference_wall_s");
@@ -226,6 +258,15 @@ fn quick_bench_writes_sane_results() {
         assert!(!runs.is_empty());
         let runs: Vec<f64> = runs.iter().map(|r| number(r, "paper run")).collect();
         assert!(runs.contains(&median));
+        // The same runs with the scheduler's placement, for comparison.
+        let scheduler: Vec<f64> = paper["scheduler_runs_s"]
+            .as_array()
+            .expect("scheduler_runs_s")
+            .iter()
+            .map(|r| number(r, "paper run, scheduler's placement"))
+            .collect();
+        assert_eq!(scheduler.len(), runs.len());
+        assert!(scheduler.contains(&number(&paper["scheduler_median_s"], "scheduler median")));
 
         let targets = j["targets"].as_array().expect("targets");
         assert_eq!(targets.len(), 6, "{targets:?}");
@@ -235,6 +276,8 @@ fn quick_bench_writes_sane_results() {
             assert!(t["met"].is_boolean());
         }
         let md = lbcs_tests::read(&out, "bench.md");
+        assert!(md.contains("each agent's rounds, work and waits"), "{md}");
+        assert!(md.contains("\nModel N = 2 × 2,048 (`run --pin`): "), "{md}");
         assert!(
             md.contains("| floor: iceoryx2 one-way, event-driven, unpinned |"),
             "{md}"

@@ -112,6 +112,24 @@ fn assert_identical(a: &Path, b: &Path) {
     }
 }
 
+/// Where `lbcs-world run` with `flags` puts the agents of `scenario` (see `--placement`):
+/// `auto` packs the agents of every scenario run here onto one CPU: the paper's two of 8
+/// (8 × 16 pairs a round) and the three swarms' of 6 (6 × 18).
+fn expected_placement(flags: &[&str]) -> &'static str {
+    if flags.contains(&"--pin") {
+        return "spread";
+    }
+    match flags.iter().position(|f| *f == "--placement") {
+        Some(i) => match flags[i + 1] {
+            "spread" => "spread",
+            "pack" => "pack",
+            "scheduler" => "scheduler",
+            other => panic!("no placement `{other}`"),
+        },
+        None => "pack",
+    }
+}
+
 /// Runs `scenario` distributed with each of `variants` (extra flags), twice each, and
 /// compares every log byte for byte with the reference. Shortened runs (`--t-end`) end
 /// before the swarms arrive; their verdict must then agree with the reference's.
@@ -135,6 +153,11 @@ fn bit_identical(test: &str, scenario: Option<&Path>, common: &[&str], variants:
                 assert_eq!(s["mode"], "run");
                 // Spawned on one host: the agents and the monitor are woken by doorbells.
                 assert_eq!(meta(&out)["wake_ups"], "doorbells", "{flags:?}");
+                assert_eq!(
+                    meta(&out)["placement"],
+                    expected_placement(flags),
+                    "{flags:?}"
+                );
                 for key in ["steps", "accepted_steps", "rejected_steps"] {
                     assert_eq!(s[key], summary(&reference)[key], "{key} {flags:?}");
                 }
@@ -145,12 +168,22 @@ fn bit_identical(test: &str, scenario: Option<&Path>, common: &[&str], variants:
 
 #[test]
 fn paper_rk4_is_bit_identical_to_reference() {
-    bit_identical("paper-rk4", None, &[], &[&[], &["--window", "256"]]);
+    bit_identical(
+        "paper-rk4",
+        None,
+        &[],
+        &[&[], &["--window", "256", "--placement", "scheduler"]],
+    );
 }
 
 #[test]
 fn paper_strict_barrier_is_bit_identical() {
-    bit_identical("paper-w1", None, &["--t-end", "60"], &[&["--window", "1"]]);
+    bit_identical(
+        "paper-w1",
+        None,
+        &["--t-end", "60"],
+        &[&["--window", "1", "--pin"]],
+    );
 }
 
 #[test]

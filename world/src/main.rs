@@ -5,6 +5,7 @@ mod bench;
 mod child_exits;
 mod faults;
 mod link;
+mod placement;
 mod reference;
 mod report;
 mod run;
@@ -47,9 +48,17 @@ enum Command {
         #[arg(long)]
         run_id: Option<String>,
         /// Pin agent k to the (k mod n)-th of the n CPUs the world may use: agents that wake
-        /// each other then run side by side instead of taking turns on one core.
-        #[arg(long)]
+        /// each other then run side by side instead of taking turns on one core. The same as
+        /// `--placement spread`.
+        #[arg(long, conflicts_with = "placement")]
         pin: bool,
+        /// Where the spawned agents run: `auto` packs them onto one CPU when every agent's
+        /// round is small (its individuals times all individuals at most 8,192 pairs), where
+        /// a switch between them is cheaper than waking another CPU, and leaves them to the
+        /// scheduler otherwise; `spread` is `--pin`; `pack` puts every agent on one CPU;
+        /// `scheduler` pins nothing.
+        #[arg(long, value_enum, default_value_t = placement::Placement::Auto)]
+        placement: placement::Placement,
         /// Wake the agents and the monitor through iceoryx2's event services, as a run with
         /// --no-spawn or across hosts does, instead of the doorbell page the world hands the
         /// processes it spawns (for comparison, or for outside tools that listen to every
@@ -191,6 +200,7 @@ fn dispatch(command: Command) -> CommandResult {
             no_spawn,
             run_id,
             pin,
+            placement,
             no_doorbells,
             domain,
             remote,
@@ -213,9 +223,12 @@ fn dispatch(command: Command) -> CommandResult {
                     })
                 })
                 .collect::<Result<Vec<_>, _>>()?;
-            if pin {
-                agent_args.push("--pin".into());
-            }
+            let placement = if pin {
+                placement::Placement::Spread
+            } else {
+                placement.resolve(&r.model)
+            };
+            agent_args.extend(placement.agent_args());
             let opts = run::RunOptions {
                 out: args.out_dir(&r),
                 run_id,
@@ -224,6 +237,7 @@ fn dispatch(command: Command) -> CommandResult {
                 domain,
                 remote,
                 agent_args,
+                placement: placement.name(),
             };
             run::run(&r, &opts, args.json)
         }

@@ -54,8 +54,11 @@ pub struct RunOptions {
     pub domain: Option<String>,
     /// Swarms whose agents run on other hosts (`--remote`): never spawned, never restarted.
     pub remote: Vec<usize>,
-    /// Extra arguments for every spawned agent (`lbcs-world bench`: the null controller).
+    /// Extra arguments for every spawned agent (`lbcs-world bench`: the null controller;
+    /// the placement's CPU slot).
     pub agent_args: Vec<String>,
+    /// Where the agents run, as `meta.json` records it (see `crate::placement`).
+    pub placement: &'static str,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -750,6 +753,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
             }
             .into(),
         ),
+        placement: Some(opts.placement.into()),
         ..Meta::new(&run_id, "run", r)
     };
     write_json(&out.join("meta.json"), &meta)?;

@@ -840,6 +840,90 @@ fn optional_us(v: Option<f64>, unit: &str) -> String {
     v.map_or_else(|| "—".to_string(), |v| format!("{v:.2}{unit}"))
 }
 
+/// Where the pinned model runs' rounds went: each agent's own work and its waits, against
+/// the reference's time for one swarm's share of a round.
+fn agent_rounds_markdown(model: &[runs::ModelSpeed]) -> String {
+    let mut s = String::from(
+        "\n### Full model, `run --pin`: each agent's rounds, work and waits (µs, means)\n\n\
+         Both swarms have N/2 individuals, so both agents' work is the same number of pairs; \
+         *work* is a round less its waits for the horizon and the other agent's state. A lockstep \
+         round lasts as long as the slower agent's, so `run --pin` / reference = 2 × the \
+         reference's share of a round / the longer of the two mean rounds.\n\n\
+         | N (total) | reference, per round and swarm | agent 0: round | work | wait | agent 1: round | work | wait | most work / reference's share |\n\
+         |---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for m in model {
+        let Some(busiest) = busiest_agent(m) else {
+            continue;
+        };
+        let us = |ms: f64| format!("{:.1}", 1e3 * ms);
+        s.push_str(&format!(
+            "| {} | {} |",
+            m.individuals,
+            us(m.reference_round_ms_per_swarm)
+        ));
+        for a in &m.run_pinned_agents {
+            s.push_str(&format!(
+                " {} | {} | {} |",
+                us(a.round_ms),
+                us(a.work_ms),
+                us(a.wait_ms)
+            ));
+        }
+        s.push_str(&format!(
+            " {:.2}× |\n",
+            busiest.work_ms / m.reference_round_ms_per_swarm
+        ));
+    }
+    s
+}
+
+/// The agent that worked longest per round in the counted `run --pin`: the one on the slower
+/// CPU, the pairs being the same.
+fn busiest_agent(m: &runs::ModelSpeed) -> Option<&runs::AgentRounds> {
+    m.run_pinned_agents
+        .iter()
+        .max_by(|a, b| a.work_ms.total_cmp(&b.work_ms))
+}
+
+/// What the model target's ratio is made of in this run.
+fn model_note(m: &runs::ModelSpeed) -> String {
+    let Some(busiest) = busiest_agent(m) else {
+        return String::new();
+    };
+    let longest_round = m
+        .run_pinned_agents
+        .iter()
+        .map(|a| a.round_ms)
+        .fold(0.0, f64::max);
+    let laziest = m
+        .run_pinned_agents
+        .iter()
+        .map(|a| a.work_ms)
+        .fold(f64::INFINITY, f64::min);
+    let each = |f: fn(&runs::AgentRounds) -> f64| {
+        let v: Vec<String> = m
+            .run_pinned_agents
+            .iter()
+            .map(|a| format!("{:.3}", f(a)))
+            .collect();
+        v.join(" and ")
+    };
+    format!(
+        "\nModel N = 2 × 2,048 (`run --pin`): {:.2}× = 2 × {:.3} ms (the reference's share of a \
+         round) / {:.3} ms (the longer of the agents' mean rounds). The agents worked {} ms a \
+         round and waited {} ms: the same number of pairs took {:.1} % longer on one agent's CPU \
+         than on the other's, and the agent with the most work waited {:.1} % of its rounds.\n",
+        m.ratio_pinned,
+        m.reference_round_ms_per_swarm,
+        longest_round,
+        each(|a| a.work_ms),
+        each(|a| a.wait_ms),
+        100.0 * (busiest.work_ms / laziest - 1.0),
+        100.0 * busiest.wait_ms / busiest.round_ms,
+    )
+}
+
 /// What decides the 8-individual target's medians in this run.
 fn small_payload_note(p: &PayloadPoint) -> String {
     let medians = |name: &str, latency: &Latency, split: &LapSplit| {
@@ -967,10 +1051,10 @@ fn markdown(
     let small = small_exchanges(exchange, points);
     s.push_str(&wake_bound_markdown(&small));
     s.push_str(&split_markdown(&small));
-    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s | run / reference | `run --pin` steps/s (both) | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
+    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s (placement) | run / reference | `run --pin` steps/s (both) | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
     for m in model {
         s.push_str(&format!(
-            "| {} | {} | {:.1} ({}) | {:.1} | {:.2}× | {:.1} ({}) | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
+            "| {} | {} | {:.1} ({}) | {:.1} ({}) | {:.2}× | {:.1} ({}) | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
             m.individuals,
             m.steps,
             m.reference_steps_per_s,
@@ -980,6 +1064,7 @@ fn markdown(
                 .collect::<Vec<_>>()
                 .join(", "),
             m.run_steps_per_s,
+            m.run_placement,
             m.ratio,
             m.run_pinned_steps_per_s,
             m.run_pinned_runs_steps_per_s
@@ -996,13 +1081,20 @@ fn markdown(
         ));
     }
     s.push_str(
-        "\nThe reference runs once before and once after the runs, and `run --pin` once before and \
-         once after the unpinned run; for each the faster of the two is the one the ratios use.\n",
+        "\n`run` is `lbcs-world run` as a user starts it: its default placement packs the agents \
+         onto one CPU when their rounds are small and leaves them to the scheduler otherwise. The \
+         reference runs once before and once after the runs, and `run --pin` once before and \
+         once after `run`; for each the faster of the two is the one the ratios use.\n",
     );
+    s.push_str(&agent_rounds_markdown(model));
     s.push_str(&format!(
-        "\nPaper scenario end to end (`lbcs-world run`, spawn to exit): median {:.3} s over {} run(s).\n",
+        "\nPaper scenario end to end (`lbcs-world run`, spawn to exit): median {:.3} s over {} run(s), \
+         with the default placement (the two agents packed onto one CPU); {:.3} s with \
+         `--placement scheduler` ({:.2}× as long).\n",
         paper.median_s,
-        paper.runs_s.len()
+        paper.runs_s.len(),
+        paper.scheduler_median_s,
+        paper.scheduler_median_s / paper.median_s
     ));
     s.push_str("\n### Targets\n\n| target | value | limit | met |\n|---|---:|---:|---|\n");
     for t in targets {
@@ -1017,6 +1109,9 @@ fn markdown(
     }
     if let Some(p) = points.iter().find(|p| p.individuals_per_swarm == 8) {
         s.push_str(&small_payload_note(p));
+    }
+    if let Some(m) = model.iter().find(|m| m.individuals == 4_096) {
+        s.push_str(&model_note(m));
     }
     if !exchange.is_empty() {
         s.push_str("\nBounds from below: a lockstep round of K agents does all that their bare exchange does (publish, wake the peers, wait for every peer's state, copy it out) on the same wake-ups, and the world's and the monitor's share on top. Bare exchange over lbcs::ipc against the floor in this run:");

@@ -127,7 +127,7 @@ pub fn measure(
         for lap in &laps {
             rec.record(lap.ns);
         }
-        split.record(&laps).map_err(Failure::runtime)?;
+        split.record(&laps);
     }
     let none = || Failure::runtime("bench: no payload samples");
     Ok((
@@ -162,7 +162,7 @@ pub(super) fn time_rounds(
         if r > 0 {
             laps.push(Lap {
                 ns: now.duration_since(last).as_nanos() as u64,
-                slept: Some(slept),
+                slept,
             });
         }
         last = now;
@@ -175,7 +175,7 @@ pub(super) fn time_rounds(
 pub(super) fn write_laps(path: &Path, laps: &[Lap]) -> Result<(), Failure> {
     let text: String = laps
         .iter()
-        .map(|l| format!("{} {}\n", l.ns, u8::from(l.slept == Some(true))))
+        .map(|l| format!("{} {}\n", l.ns, u8::from(l.slept)))
         .collect();
     std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
 }

@@ -10,7 +10,7 @@ use lbcs::error::Failure;
 use lbcs::rundir::Summary;
 use serde::Serialize;
 
-use super::stats::{Latency, Recorder, record_file};
+use super::stats::{Latency, Recorder, read_agent_laps, record_agent_file};
 
 const FOUR_SWARMS: &str = include_str!("../../../scenarios/four-swarms.toml");
 
@@ -46,6 +46,19 @@ fn children_cpu_s() -> f64 {
     s(ru.ru_utime) + s(ru.ru_stime)
 }
 
+/// The placement a run's `meta.json` records.
+fn read_placement(dir: &Path) -> Result<String, Failure> {
+    let file = dir.join("meta.json");
+    let text =
+        std::fs::read_to_string(&file).map_err(|e| lbcs::error::io_failure("read", &file, e))?;
+    let meta: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| Failure::runtime(format!("bench: `{}`: {e}", file.display())))?;
+    meta["placement"]
+        .as_str()
+        .map(str::to_string)
+        .ok_or_else(|| Failure::runtime(format!("bench: `{}` has no placement", file.display())))
+}
+
 fn read_summary(dir: &Path) -> Result<Summary, Failure> {
     let p = dir.join("summary.json");
     let text = std::fs::read_to_string(&p).map_err(|e| lbcs::error::io_failure("read", &p, e))?;
@@ -79,9 +92,8 @@ pub fn lockstep(
     let dir = scratch.join(run_id);
     let file = null_controller_scenario(&dir, swarms)?;
     let mut cmd = null_controller_run(run_id, &file, t_end, &dir)?;
-    if pinned {
-        cmd.arg("--pin");
-    }
+    // The rows say pinned or not: the null controller has no work, and `auto` would pack.
+    cmd.args(["--placement", if pinned { "spread" } else { "scheduler" }]);
     if !doorbells {
         cmd.arg("--no-doorbells");
     }
@@ -148,7 +160,7 @@ pub(crate) fn null_controller_result(
     let mut rec = Recorder::new();
     for k in 0..swarms {
         let f = dir.join(format!("agent-{k}.laps"));
-        record_file(&mut rec, &f).map_err(Failure::runtime)?;
+        record_agent_file(&mut rec, &f).map_err(Failure::runtime)?;
     }
     Ok(Lockstep {
         swarms,
@@ -166,14 +178,18 @@ pub(crate) fn null_controller_result(
 pub struct ModelSpeed {
     pub individuals: usize,
     pub steps: u64,
-    /// Steps per second of `run` while it integrates: rounds of the slowest agent, first
-    /// round (start-up skew) excluded.
+    /// Steps per second of `run` (the default placement) while it integrates: rounds of the
+    /// slowest agent, first round (start-up skew) excluded.
     pub run_steps_per_s: f64,
+    /// The placement `run` chose (`meta.json`): `pack` or `scheduler`.
+    pub run_placement: String,
     /// The same with `run --pin`, the faster of its two runs (one before and one after the
     /// unpinned run), as the reference's.
     pub run_pinned_steps_per_s: f64,
     /// Both `run --pin` runs.
     pub run_pinned_runs_steps_per_s: Vec<f64>,
+    /// The agents' rounds in the `run --pin` that counts.
+    pub run_pinned_agents: Vec<AgentRounds>,
     /// `lbcs-world run` from spawn to exit (start-up, joining, plots included).
     pub run_wall_s: f64,
     /// Steps per second of `reference` (its own `wall_s`: the integration and its logs), the
@@ -181,6 +197,9 @@ pub struct ModelSpeed {
     pub reference_steps_per_s: f64,
     /// Both reference runs, before and after.
     pub reference_runs_steps_per_s: Vec<f64>,
+    /// The counted reference's time per round (an rk4 stage) and swarm: what an agent's own
+    /// work in a round takes at the reference's speed, both swarms having N/2 individuals.
+    pub reference_round_ms_per_swarm: f64,
     pub reference_wall_s: f64,
     pub ratio: f64,
     pub ratio_pinned: f64,
@@ -259,28 +278,26 @@ pub fn model_speed(
     let before = reference("reference-before")?;
     // `run --pin`, the target's, also twice around the unpinned run, the faster counting:
     // a best of two on both sides of the ratio.
-    let (pinned_first, _, pinned_first_summary) = timed_run(run_id, &file, &dir, true)?;
+    let pinned_first = timed_run(run_id, &file, &dir, true)?;
     let (t0, cpu0) = (Instant::now(), children_cpu_s());
-    let (run_steps_per_s, run_wall_s, run_summary) = timed_run(run_id, &file, &dir, false)?;
+    let unpinned = timed_run(run_id, &file, &dir, false)?;
+    let run_placement = read_placement(&dir.join("run"))?;
     let run_cores = (children_cpu_s() - cpu0) / t0.elapsed().as_secs_f64();
-    let (pinned_second, _, pinned_summary) = timed_run(run_id, &file, &dir, true)?;
+    let pinned_second = timed_run(run_id, &file, &dir, true)?;
     let after = reference("reference-after")?;
-    let pinned_steps_per_s = pinned_first.max(pinned_second);
+    let pinned_runs_steps_per_s = vec![pinned_first.steps_per_s, pinned_second.steps_per_s];
+    let identical = [&after.0, &unpinned.summary]
+        .into_iter()
+        .chain([&pinned_first.summary, &pinned_second.summary])
+        .all(|s| s.steps == before.0.steps && s.l_final.to_bits() == before.0.l_final.to_bits());
+    let pinned = if pinned_second.steps_per_s > pinned_first.steps_per_s {
+        pinned_second
+    } else {
+        pinned_first
+    };
     let _ = std::fs::remove_dir_all(&dir);
     let steps_per_s = |s: &Summary| s.steps as f64 / s.wall_s;
     let reference_runs_steps_per_s = vec![steps_per_s(&before.0), steps_per_s(&after.0)];
-    // Every run ends in the first reference's state, bit for bit.
-    let same = |s: &Summary| {
-        s.steps == before.0.steps && s.l_final.to_bits() == before.0.l_final.to_bits()
-    };
-    let identical = [
-        &after.0,
-        &run_summary,
-        &pinned_first_summary,
-        &pinned_summary,
-    ]
-    .into_iter()
-    .all(same);
     let (ref_summary, reference_wall_s, reference_cores) =
         if reference_runs_steps_per_s[1] > reference_runs_steps_per_s[0] {
             after
@@ -288,17 +305,21 @@ pub fn model_speed(
             before
         };
     let reference_steps_per_s = steps_per_s(&ref_summary);
+    let rounds_per_step = lbcs::integrate::rounds_per_step(lbcs::scenario::Integrator::Rk4);
     Ok(ModelSpeed {
         individuals,
         steps,
-        run_steps_per_s,
-        run_pinned_steps_per_s: pinned_steps_per_s,
-        run_pinned_runs_steps_per_s: vec![pinned_first, pinned_second],
-        run_wall_s,
+        run_steps_per_s: unpinned.steps_per_s,
+        run_placement,
+        run_pinned_steps_per_s: pinned.steps_per_s,
+        run_pinned_runs_steps_per_s: pinned_runs_steps_per_s,
+        run_pinned_agents: pinned.agents,
+        run_wall_s: unpinned.wall_s,
         reference_steps_per_s,
+        reference_round_ms_per_swarm: 1e3 / reference_steps_per_s / rounds_per_step as f64 / 2.0,
         reference_wall_s,
-        ratio: run_steps_per_s / reference_steps_per_s,
-        ratio_pinned: pinned_steps_per_s / reference_steps_per_s,
+        ratio: unpinned.steps_per_s / reference_steps_per_s,
+        ratio_pinned: pinned.steps_per_s / reference_steps_per_s,
         reference_cores,
         run_cores,
         reference_runs_steps_per_s,
@@ -306,14 +327,32 @@ pub fn model_speed(
     })
 }
 
+/// One agent's rounds in a run of the full model, the first (start-up skew) excluded, as
+/// means: the lap and its two parts, the agent's own work (evaluating its swarm,
+/// integrating, publishing) and its waits for the horizon and the peers' states. The agents
+/// of the bench's scenario have the same number of individuals, so their work is the same
+/// number of pairs: an agent whose work takes longer ran on a slower CPU.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct AgentRounds {
+    pub rounds: usize,
+    pub round_ms: f64,
+    pub work_ms: f64,
+    pub wait_ms: f64,
+}
+
+/// One timed `lbcs-world run` of the full model.
+struct TimedRun {
+    /// Steps per second while integrating, from the slower agent's laps.
+    steps_per_s: f64,
+    wall_s: f64,
+    summary: Summary,
+    agents: Vec<AgentRounds>,
+}
+
 /// One `lbcs-world run` of `file`: its steps per second while integrating (from the slower
-/// agent's round times, the first excluded), its wall time and its summary.
-fn timed_run(
-    run_id: &str,
-    file: &Path,
-    dir: &Path,
-    pinned: bool,
-) -> Result<(f64, f64, Summary), Failure> {
+/// agent's round times, the first excluded), its wall time, its summary and its agents'
+/// rounds.
+fn timed_run(run_id: &str, file: &Path, dir: &Path, pinned: bool) -> Result<TimedRun, Failure> {
     let laps = dir.join("agent-{k}.laps");
     let out = dir.join(if pinned { "run-pinned" } else { "run" });
     let mut run = world()?;
@@ -329,60 +368,85 @@ fn timed_run(
     finish(run, "a run of the full model")?;
     let wall_s = t0.elapsed().as_secs_f64();
     let summary = read_summary(&out)?;
-    let mut slowest = 0u64;
-    let mut rounds = 0usize;
+    let mut agents = Vec::new();
+    let mut slowest = (0u64, 0usize);
     for k in 0..2 {
         let f = dir.join(format!("agent-{k}.laps"));
-        let text =
-            std::fs::read_to_string(&f).map_err(|e| lbcs::error::io_failure("read", &f, e))?;
-        let laps: Vec<u64> = text.lines().filter_map(|l| l.parse().ok()).collect();
-        let busy: u64 = laps.iter().skip(1).sum();
-        if busy >= slowest {
-            slowest = busy;
-            rounds = laps.len().saturating_sub(1);
+        let laps = read_agent_laps(&f).map_err(Failure::runtime)?;
+        let laps = laps.get(1..).unwrap_or_default();
+        let busy: u64 = laps.iter().map(|l| l.ns).sum();
+        if busy >= slowest.0 {
+            slowest = (busy, laps.len());
         }
+        let mean_ms = |ns: u64| ns as f64 * 1e-6 / laps.len().max(1) as f64;
+        agents.push(AgentRounds {
+            rounds: laps.len(),
+            round_ms: mean_ms(busy),
+            work_ms: mean_ms(laps.iter().map(|l| l.work_ns()).sum()),
+            wait_ms: mean_ms(laps.iter().map(|l| l.waited_ns).sum()),
+        });
     }
-    if slowest == 0 {
+    let (busy, rounds) = slowest;
+    if busy == 0 {
         return Err(Failure::runtime("bench: a run took no measurable time"));
     }
     let per_step = lbcs::integrate::rounds_per_step(lbcs::scenario::Integrator::Rk4) as f64;
-    Ok((
-        rounds as f64 / per_step / (slowest as f64 * 1e-9),
+    Ok(TimedRun {
+        steps_per_s: rounds as f64 / per_step / (busy as f64 * 1e-9),
         wall_s,
         summary,
-    ))
+        agents,
+    })
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct EndToEnd {
-    /// Wall time of each `lbcs-world run` of the paper scenario, spawn to exit.
+    /// Wall time of each `lbcs-world run` of the paper scenario, spawn to exit, with the
+    /// default placement (`auto`, which packs the paper's agents onto one CPU).
     pub runs_s: Vec<f64>,
     pub median_s: f64,
+    /// The same with `--placement scheduler`, for comparison.
+    pub scheduler_runs_s: Vec<f64>,
+    pub scheduler_median_s: f64,
 }
 
 pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, Failure> {
-    let mut runs_s = Vec::new();
-    for id in run_ids {
-        let dir = scratch.join(id);
-        let mut cmd = world()?;
-        cmd.args(["run", "--json", "-q", "--run-id", id])
-            .arg("--out")
-            .arg(&dir);
-        let t0 = Instant::now();
-        finish(cmd, "the paper run")?;
-        runs_s.push(t0.elapsed().as_secs_f64());
-        let verdict = read_summary(&dir)?.verdict;
-        let _ = std::fs::remove_dir_all(&dir);
-        if verdict != lbcs::rundir::Verdict::Ok {
-            return Err(Failure::runtime(format!(
-                "bench: the paper run ended {verdict:?}, not ok"
-            )));
+    let timed = |placement: Option<&str>, tag: &str| {
+        let mut runs_s = Vec::new();
+        for id in run_ids {
+            let dir = scratch.join(format!("{id}{tag}"));
+            let mut cmd = world()?;
+            cmd.args(["run", "--json", "-q", "--run-id", id])
+                .arg("--out")
+                .arg(&dir);
+            if let Some(p) = placement {
+                cmd.args(["--placement", p]);
+            }
+            let t0 = Instant::now();
+            finish(cmd, "the paper run")?;
+            runs_s.push(t0.elapsed().as_secs_f64());
+            let verdict = read_summary(&dir)?.verdict;
+            let _ = std::fs::remove_dir_all(&dir);
+            if verdict != lbcs::rundir::Verdict::Ok {
+                return Err(Failure::runtime(format!(
+                    "bench: the paper run ended {verdict:?}, not ok"
+                )));
+            }
         }
-    }
-    let mut sorted = runs_s.clone();
-    sorted.sort_by(f64::total_cmp);
+        Ok::<_, Failure>(runs_s)
+    };
+    let runs_s = timed(None, "")?;
+    let scheduler_runs_s = timed(Some("scheduler"), "-scheduler")?;
     Ok(EndToEnd {
-        median_s: sorted[sorted.len() / 2],
+        median_s: median(&runs_s),
+        scheduler_median_s: median(&scheduler_runs_s),
         runs_s,
+        scheduler_runs_s,
     })
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut sorted = v.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    sorted[sorted.len() / 2]
 }

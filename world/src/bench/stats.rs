@@ -59,46 +59,74 @@ pub fn warmup(total: usize) -> usize {
     (total / 10).max(10).min(total / 2)
 }
 
-/// One lap of a peer: from one publication to the next, and whether the round in between
-/// went to sleep in the kernel until a peer's state came.
+/// One lap of a bench peer: from one publication to the next, and whether the round in
+/// between went to sleep in the kernel until a peer's state came.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Lap {
     pub ns: u64,
-    /// None where the file does not say (`lbcs-agent --round-times` writes laps only).
-    pub slept: Option<bool>,
+    pub slept: bool,
 }
 
-/// Reads a file of laps, one per line: nanoseconds, then optionally 1 or 0 for a round that
-/// slept or did not (as the bench peers write them); the warm-up is dropped.
-pub fn read_laps(path: &std::path::Path) -> Result<Vec<Lap>, String> {
+/// One round of an agent, as `lbcs-agent --round-times` writes it: the lap (from one
+/// publication to the next) and the part of it the agent spent waiting for the horizon and
+/// its peers' states. The rest is the agent's own work: evaluating its swarm, integrating,
+/// publishing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AgentLap {
+    pub ns: u64,
+    pub waited_ns: u64,
+}
+
+impl AgentLap {
+    pub fn work_ns(&self) -> u64 {
+        self.ns - self.waited_ns
+    }
+}
+
+/// Reads a file of laps, one per line: nanoseconds, then one more field that `second` reads.
+fn read_columns<T>(
+    path: &std::path::Path,
+    second: impl Fn(u64, &str) -> Option<T>,
+) -> Result<Vec<T>, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read `{}`: {e}", path.display()))?;
-    let bad = |line: &str| format!("`{}`: `{line}` is not a lap", path.display());
-    let laps: Vec<Lap> = text
-        .lines()
+    text.lines()
         .map(|line| {
             let mut fields = line.split_whitespace();
-            let ns = fields
-                .next()
-                .and_then(|f| f.parse().ok())
-                .ok_or_else(|| bad(line))?;
-            let slept = match fields.next() {
-                None => None,
-                Some("1") => Some(true),
-                Some("0") => Some(false),
-                Some(_) => return Err(bad(line)),
+            let parsed = match (fields.next(), fields.next(), fields.next()) {
+                (Some(ns), Some(other), None) => ns.parse().ok().and_then(|ns| second(ns, other)),
+                _ => None,
             };
-            Ok(Lap { ns, slept })
+            parsed.ok_or_else(|| format!("`{}`: `{line}` is not a lap", path.display()))
         })
-        .collect::<Result<_, _>>()?;
-    let skip = warmup(laps.len());
-    Ok(laps[skip..].to_vec())
+        .collect()
 }
 
-/// Reads a file of laps (see [`read_laps`]) and records all but the warm-up.
-pub fn record_file(rec: &mut Recorder, path: &std::path::Path) -> Result<usize, String> {
-    let laps = read_laps(path)?;
-    for lap in &laps {
+/// Reads a bench peer's laps, one per line: nanoseconds, then 1 or 0 for a round that slept
+/// or did not; the warm-up is dropped.
+pub fn read_laps(path: &std::path::Path) -> Result<Vec<Lap>, String> {
+    let laps = read_columns(path, |ns, slept| match slept {
+        "1" => Some(Lap { ns, slept: true }),
+        "0" => Some(Lap { ns, slept: false }),
+        _ => None,
+    })?;
+    Ok(laps[warmup(laps.len())..].to_vec())
+}
+
+/// Reads an agent's rounds (see [`AgentLap`]), one per line: the lap and the wait in it, in
+/// nanoseconds; all of them, the first too.
+pub fn read_agent_laps(path: &std::path::Path) -> Result<Vec<AgentLap>, String> {
+    read_columns(path, |ns, waited| {
+        let waited_ns = waited.parse().ok().filter(|&w| w <= ns)?;
+        Some(AgentLap { ns, waited_ns })
+    })
+}
+
+/// Reads an agent's rounds and records all laps but the warm-up.
+pub fn record_agent_file(rec: &mut Recorder, path: &std::path::Path) -> Result<usize, String> {
+    let laps = read_agent_laps(path)?;
+    let laps = &laps[warmup(laps.len())..];
+    for lap in laps {
         rec.record(lap.ns);
     }
     Ok(laps.len())
@@ -146,13 +174,13 @@ impl SplitRecorder {
         }
     }
 
-    /// Records one peer's laps, in order; every lap must say whether it slept.
-    pub fn record(&mut self, laps: &[Lap]) -> Result<(), String> {
+    /// Records one peer's laps, in order.
+    pub fn record(&mut self, laps: &[Lap]) {
         for lap in laps {
-            match lap.slept {
-                Some(true) => self.slept.record(lap.ns),
-                Some(false) => self.awake.record(lap.ns),
-                None => return Err("a lap does not say whether its round slept".into()),
+            if lap.slept {
+                self.slept.record(lap.ns);
+            } else {
+                self.awake.record(lap.ns);
             }
         }
         for pair in laps.windows(2) {
@@ -162,7 +190,6 @@ impl SplitRecorder {
                 self.switches += 1;
             }
         }
-        Ok(())
     }
 
     pub fn summary(&self) -> Option<LapSplit> {
@@ -185,10 +212,7 @@ mod tests {
     use super::*;
 
     fn lap(ns: u64, slept: bool) -> Lap {
-        Lap {
-            ns,
-            slept: Some(slept),
-        }
+        Lap { ns, slept }
     }
 
     #[test]
@@ -202,7 +226,7 @@ mod tests {
             rec.record(l.ns);
         }
         let mut split = SplitRecorder::new();
-        split.record(&laps).unwrap();
+        split.record(&laps);
         let s = split.summary().unwrap();
         assert_eq!(s.rounds, 101);
         assert!((s.slept_share - 51.0 / 101.0).abs() < 1e-12);
@@ -217,7 +241,7 @@ mod tests {
     fn rounds_that_never_sleep_have_no_sleep_median_and_no_alternation() {
         let laps: Vec<Lap> = (0..20).map(|i| lap(1_000 + i, false)).collect();
         let mut split = SplitRecorder::new();
-        split.record(&laps).unwrap();
+        split.record(&laps);
         let s = split.summary().unwrap();
         assert_eq!((s.slept_share, s.alternation), (0.0, 0.0));
         assert_eq!(s.slept_median_us, None);
@@ -225,33 +249,45 @@ mod tests {
     }
 
     #[test]
-    fn laps_without_a_sleep_flag_are_refused_for_a_split() {
-        let mut split = SplitRecorder::new();
-        assert!(split.record(&[Lap { ns: 5, slept: None }]).is_err());
-    }
-
-    #[test]
-    fn lap_files_with_and_without_the_flag_read_back() {
+    fn lap_files_of_peers_and_of_agents_read_back_and_bad_lines_are_refused() {
         let dir = std::env::temp_dir().join(format!("lbcs-laps-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let (with, without, bad) = (dir.join("a"), dir.join("b"), dir.join("c"));
+        let file = |name: &str, body: &str| {
+            let f = dir.join(name);
+            std::fs::write(&f, body).unwrap();
+            f
+        };
         let body: String = (0..40)
             .map(|i| format!("{} {}\n", 100 + i, i % 2))
             .collect();
-        std::fs::write(&with, body).unwrap();
-        std::fs::write(&without, "7\n8\n9\n").unwrap();
-        std::fs::write(&bad, "7 2\n").unwrap();
-        let laps = read_laps(&with).unwrap();
+        let laps = read_laps(&file("peer", &body)).unwrap();
         assert_eq!(laps.len(), 30, "the first 10 are warm-up");
         assert_eq!(laps[0], lap(110, false));
         assert_eq!(laps[1], lap(111, true));
-        assert!(
-            read_laps(&without)
-                .unwrap()
-                .iter()
-                .all(|l| l.slept.is_none())
+
+        let agent = read_agent_laps(&file("agent", "700 200\n500 0\n")).unwrap();
+        assert_eq!(
+            agent,
+            [
+                AgentLap {
+                    ns: 700,
+                    waited_ns: 200
+                },
+                AgentLap {
+                    ns: 500,
+                    waited_ns: 0
+                }
+            ]
         );
-        assert!(read_laps(&bad).unwrap_err().contains("is not a lap"));
+        assert_eq!(agent[0].work_ns(), 500);
+
+        for (name, body) in [("one", "7\n"), ("flag", "7 2\n"), ("three", "7 1 1\n")] {
+            let err = read_laps(&file(name, body)).unwrap_err();
+            assert!(err.contains("is not a lap"), "{err}");
+        }
+        // An agent cannot have waited longer than its round.
+        let err = read_agent_laps(&file("long", "7 8\n")).unwrap_err();
+        assert!(err.contains("`7 8` is not a lap"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

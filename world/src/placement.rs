@@ -1,0 +1,114 @@
+//! Where `lbcs-world run` puts the agents it spawns.
+//!
+//! A lockstep round costs the slower agent's work plus, whenever an agent has to sleep until
+//! its peers' states come, a wake-up. Across CPUs a wake-up is an inter-processor interrupt
+//! to a halted CPU, which on a virtual machine is a trip through the host: 5–30 µs on the
+//! 2-core machines lbcs is measured on (`BENCHMARKS.md`), against 2–4 µs for a switch between
+//! two processes on one CPU. Agents with little work per round therefore go faster taking
+//! turns on one CPU, and agents with much work faster side by side.
+
+use clap::ValueEnum;
+use lbcs::model::Model;
+
+/// The placement a user asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Placement {
+    /// `pack` when every agent's round is small (see [`PACK_MAX_PAIRS`]), else `scheduler`.
+    Auto,
+    /// Agent k on the (k mod n)-th of the n CPUs the world may use (what `--pin` asks for).
+    Spread,
+    /// Every agent on the first CPU the world may use.
+    Pack,
+    /// No pinning: the kernel's scheduler places the agents.
+    Scheduler,
+}
+
+/// The largest number of pairs an agent may evaluate in a round (its individuals times all
+/// individuals) for `auto` to pack the agents: about 6 µs of work at 0.8 ns a pair. Measured
+/// on a 2-core VM whose cross-CPU wake-up took 30 µs, two packed agents made 3.9× the steps
+/// per second of two spread ones at 2 × 8 individuals (128 pairs an agent), 2.5× at 2 × 32,
+/// 1.4× at 2 × 64 (8,192 pairs) and 0.6× at 2 × 128 (32,768 pairs).
+pub const PACK_MAX_PAIRS: usize = 8_192;
+
+impl Placement {
+    /// What `auto` means for `model`; every other placement stands for itself.
+    pub fn resolve(self, model: &Model) -> Placement {
+        let total = model.individual_count();
+        let most_pairs = model
+            .swarms
+            .iter()
+            .map(|s| s.count * total)
+            .max()
+            .unwrap_or(0);
+        match self {
+            Placement::Auto if most_pairs <= PACK_MAX_PAIRS => Placement::Pack,
+            Placement::Auto => Placement::Scheduler,
+            other => other,
+        }
+    }
+
+    /// The flag that puts agent `k` where this placement says (`Auto` must be resolved first).
+    pub fn agent_args(self) -> Vec<String> {
+        match self {
+            Placement::Spread => vec!["--cpu-slot={k}".into()],
+            Placement::Pack => vec!["--cpu-slot=0".into()],
+            Placement::Scheduler | Placement::Auto => Vec::new(),
+        }
+    }
+
+    /// Its name on the command line and in `meta.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Placement::Auto => "auto",
+            Placement::Spread => "spread",
+            Placement::Pack => "pack",
+            Placement::Scheduler => "scheduler",
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lbcs::model::{Gains, SwarmParams};
+    use nalgebra::Vector2;
+
+    fn model(counts: &[usize]) -> Model {
+        let swarm = |&count: &usize| SwarmParams {
+            count,
+            radius: 0.5,
+            target: Vector2::zeros(),
+            target_radius: 0.5,
+            gains: Gains::PAPER,
+        };
+        Model::new(counts.iter().map(swarm).collect(), Vec::new())
+    }
+
+    #[test]
+    fn auto_packs_small_rounds_and_leaves_large_ones_to_the_scheduler() {
+        // The paper scenario: 8 individuals an agent, 16 in all.
+        assert_eq!(Placement::Auto.resolve(&model(&[8, 8])), Placement::Pack);
+        // 64 × 128 = 8,192 pairs is the largest round that packs.
+        assert_eq!(Placement::Auto.resolve(&model(&[64, 64])), Placement::Pack);
+        assert_eq!(
+            Placement::Auto.resolve(&model(&[65, 64])),
+            Placement::Scheduler
+        );
+        // The largest swarm decides: 100 × 110 pairs.
+        assert_eq!(
+            Placement::Auto.resolve(&model(&[100, 5, 5])),
+            Placement::Scheduler
+        );
+        for p in [Placement::Spread, Placement::Pack, Placement::Scheduler] {
+            assert_eq!(p.resolve(&model(&[8, 8])), p);
+            assert_eq!(p.resolve(&model(&[100, 100])), p);
+        }
+    }
+
+    #[test]
+    fn spread_gives_each_agent_its_slot_and_pack_gives_all_the_first() {
+        assert_eq!(Placement::Spread.agent_args(), ["--cpu-slot={k}"]);
+        assert_eq!(Placement::Pack.agent_args(), ["--cpu-slot=0"]);
+        assert!(Placement::Scheduler.agent_args().is_empty());
+    }
+}
