@@ -374,6 +374,8 @@ fn no_spawn_runs_with_processes_started_by_hand() {
         assert_identical(&reference, &out);
         // Processes started by hand have no doorbell page: iceoryx2's events wake them.
         assert_eq!(meta(&out)["wake_ups"], "iceoryx2 events");
+        // Nor does the world pin them: whoever starts them places them.
+        assert_eq!(meta(&out)["placement"], "scheduler");
     });
 }
 

@@ -56,7 +56,8 @@ enum Command {
         /// round is small (its individuals times all individuals at most 8,192 pairs), where
         /// a switch between them is cheaper than waking another CPU, and leaves them to the
         /// scheduler otherwise; `spread` is `--pin`; `pack` puts every agent on one CPU;
-        /// `scheduler` pins nothing.
+        /// `scheduler` pins nothing (nor does `--no-spawn`: whoever starts the processes places
+        /// them).
         #[arg(long, value_enum, default_value_t = placement::Placement::Auto)]
         placement: placement::Placement,
         /// Wake the agents and the monitor through iceoryx2's event services, as a run with
@@ -223,10 +224,11 @@ fn dispatch(command: Command) -> CommandResult {
                     })
                 })
                 .collect::<Result<Vec<_>, _>>()?;
-            let placement = if pin {
-                placement::Placement::Spread
-            } else {
-                placement.resolve(&r.model)
+            // Processes started by hand (`--no-spawn`) are placed by whoever starts them.
+            let placement = match (no_spawn, pin) {
+                (true, _) => placement::Placement::Scheduler,
+                (false, true) => placement::Placement::Spread,
+                (false, false) => placement.resolve(&r.model),
             };
             agent_args.extend(placement.agent_args());
             let opts = run::RunOptions {
