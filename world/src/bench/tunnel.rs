@@ -68,6 +68,9 @@ fn round(run_id: &str, t_end: f64, scratch: &Path) -> Result<Lockstep, Failure> 
     let world_log = dir.join("world.log");
     world
         .args(["--domain", "a", "--remote", "blue"])
+        // As the one-host row it stands beside: left to the scheduler (`auto` would pin the
+        // local agent, the null controller having no work).
+        .args(["--placement", "scheduler"])
         .stderr(log_file(&world_log)?);
     let mut world = Spawned::spawn(world, &[])?;
     let agent_log = dir.join("agent-blue.log");
