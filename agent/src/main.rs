@@ -140,7 +140,8 @@ fn run(cli: &Cli) -> CommandResult {
         ipc::cleanup_dead_nodes(&cfg);
     }
     if let Some(slot) = cli.cpu_slot {
-        match pin_to_cpu_slot(slot) {
+        // The main thread does all the rounds; the others only sleep.
+        match lbcs::affinity::pin_to_cpu_slot(slot) {
             Some(cpu) => tracing::debug!("agent `{name}`: pinned to CPU {cpu}"),
             None => {
                 tracing::warn!("agent `{name}`: cannot pin to CPU slot {slot}; running unpinned")
@@ -576,37 +577,6 @@ fn burst_seen(samples: &[(StateHeader, Vec<Individual>)]) -> bool {
     samples.windows(2).any(|w| w[1].0.round <= w[0].0.round)
 }
 
-/// The CPUs the calling thread may run on.
-fn allowed_cpus() -> Option<Vec<usize>> {
-    // SAFETY: cpu_set_t is plain data; the call gets a valid pointer and its exact size.
-    unsafe {
-        let mut allowed: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut allowed) != 0 {
-            return None;
-        }
-        Some(
-            (0..libc::CPU_SETSIZE as usize)
-                .filter(|&c| libc::CPU_ISSET(c, &allowed))
-                .collect(),
-        )
-    }
-}
-
-/// Pins the calling thread (the agent's main thread, which does all its rounds) to the
-/// (slot mod n)-th of the n CPUs it may run on; the CPU, or None where that failed, which
-/// only costs speed.
-fn pin_to_cpu_slot(slot: usize) -> Option<usize> {
-    let cpus = allowed_cpus()?;
-    let cpu = *cpus.get(slot % cpus.len().max(1))?;
-    // SAFETY: as in `allowed_cpus`.
-    unsafe {
-        let mut one: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu, &mut one);
-        (libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &one) == 0)
-            .then_some(cpu)
-    }
-}
-
 /// The header fields of a published state besides the fixed ones.
 struct Label {
     step: u64,
@@ -969,8 +939,8 @@ fn inject(f: OwnFault, name: &str, state: &mut SwarmPositions) {
 struct RoundTimes {
     last: std::time::Instant,
     waited_ns: u64,
-    nanos: Vec<u64>,
-    waits: Vec<u64>,
+    /// (lap, wait in it), ns.
+    laps: Vec<(u64, u64)>,
 }
 
 impl RoundTimes {
@@ -978,8 +948,7 @@ impl RoundTimes {
         RoundTimes {
             last: std::time::Instant::now(),
             waited_ns: 0,
-            nanos: Vec::with_capacity(rounds.min(1 << 22) as usize),
-            waits: Vec::with_capacity(rounds.min(1 << 22) as usize),
+            laps: Vec::with_capacity(rounds.min(1 << 22) as usize),
         }
     }
 
@@ -990,9 +959,8 @@ impl RoundTimes {
     fn lap(&mut self) {
         let now = std::time::Instant::now();
         let ns = now.duration_since(self.last).as_nanos() as u64;
-        if self.nanos.len() < self.nanos.capacity() {
-            self.nanos.push(ns);
-            self.waits.push(self.waited_ns.min(ns));
+        if self.laps.len() < self.laps.capacity() {
+            self.laps.push((ns, self.waited_ns.min(ns)));
         }
         self.waited_ns = 0;
         self.last = now;
@@ -1002,19 +970,18 @@ impl RoundTimes {
     /// it spent waiting, both in ns.
     fn write(&self, path: &std::path::Path) -> Result<(), Failure> {
         let text: String = self
-            .nanos
+            .laps
             .iter()
-            .zip(&self.waits)
             .map(|(ns, waited)| format!("{ns} {waited}\n"))
             .collect();
         std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
     }
 
     fn report(&self, name: &str) {
-        if self.nanos.is_empty() {
+        if self.laps.is_empty() {
             return;
         }
-        let mut sorted = self.nanos.clone();
+        let mut sorted: Vec<u64> = self.laps.iter().map(|&(ns, _)| ns).collect();
         sorted.sort_unstable();
         let q = |f: f64| sorted[((sorted.len() - 1) as f64 * f) as usize] / 1000;
         tracing::info!(
@@ -1033,22 +1000,4 @@ struct Peer {
     notifier: ipc::Notifier,
     _svc: ipc::StateService,
     _events: ipc::EventService,
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_cpu_slot_pins_to_one_allowed_cpu_counting_round_them() {
-        // A thread of its own: the pin must not narrow the other tests' threads.
-        std::thread::spawn(|| {
-            let allowed = allowed_cpus().expect("sched_getaffinity");
-            let cpu = pin_to_cpu_slot(allowed.len() + 1).expect("sched_setaffinity");
-            assert_eq!(cpu, allowed[1 % allowed.len()]);
-            assert_eq!(allowed_cpus().unwrap(), [cpu]);
-        })
-        .join()
-        .unwrap();
-    }
 }

@@ -2,6 +2,7 @@
 //! ([`model`]), scenarios ([`scenario`]), integrators ([`integrate`]), the run directory
 //! ([`rundir`]), and the errors and exit codes ([`error`]).
 
+pub mod affinity;
 pub mod cli;
 pub mod doorbell;
 pub mod error;

@@ -239,7 +239,7 @@ fn dispatch(command: Command) -> CommandResult {
                 domain,
                 remote,
                 agent_args,
-                placement: placement.name(),
+                placement,
             };
             run::run(&r, &opts, args.json)
         }

@@ -57,13 +57,11 @@ impl Placement {
     }
 
     /// Its name on the command line and in `meta.json`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Placement::Auto => "auto",
-            Placement::Spread => "spread",
-            Placement::Pack => "pack",
-            Placement::Scheduler => "scheduler",
-        }
+    pub fn name(self) -> String {
+        self.to_possible_value()
+            .expect("no placement is hidden from the command line")
+            .get_name()
+            .to_string()
     }
 }
 
@@ -103,6 +101,15 @@ mod tests {
             assert_eq!(p.resolve(&model(&[8, 8])), p);
             assert_eq!(p.resolve(&model(&[100, 100])), p);
         }
+    }
+
+    #[test]
+    fn names_are_the_command_line_values() {
+        let names: Vec<String> = Placement::value_variants()
+            .iter()
+            .map(|p| p.name())
+            .collect();
+        assert_eq!(names, ["auto", "spread", "pack", "scheduler"]);
     }
 
     #[test]

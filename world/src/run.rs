@@ -23,6 +23,7 @@ use lbcs::scenario::{FaultTarget, Integrator, Resolved, RestartPolicy};
 use serde_json::json;
 
 use crate::faults;
+use crate::placement::Placement;
 use lbcs::wire::{
     Clock, Individual, LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase,
     Progress, StateHeader, StopReason, TrialHeader,
@@ -57,8 +58,8 @@ pub struct RunOptions {
     /// Extra arguments for every spawned agent (`lbcs-world bench`: the null controller;
     /// the placement's CPU slot).
     pub agent_args: Vec<String>,
-    /// Where the agents run, as `meta.json` records it (see `crate::placement`).
-    pub placement: &'static str,
+    /// Where the spawned agents run, resolved (see `crate::placement`); `meta.json` records it.
+    pub placement: Placement,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -753,7 +754,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
             }
             .into(),
         ),
-        placement: Some(opts.placement.into()),
+        placement: Some(opts.placement.name()),
         ..Meta::new(&run_id, "run", r)
     };
     write_json(&out.join("meta.json"), &meta)?;

@@ -12,7 +12,8 @@ use lbcs::ipc::{self, Svc, Wake};
 use lbcs::join::Recheck;
 
 use super::stats::{Latency, Recorder};
-use super::{PeerArgs, Spawned, pin_to_cpu};
+use super::{PeerArgs, Spawned};
+use lbcs::affinity::pin_to_cpu;
 
 const MAIN_NODE: &str = "lbcs-bench-main";
 const PING: &str = "lbcs/bench/ping";
@@ -186,7 +187,7 @@ fn measure_in(
         Ok(())
     })();
     if let Some(mask) = saved {
-        super::restore_affinity(&mask);
+        mask.restore();
     }
     result?;
     peer.wait_ok()?;

@@ -86,7 +86,7 @@ impl Drop for Mapping {
 /// A peer of the futex exchange (`bench-peer --kind futex`).
 pub fn peer(a: &PeerArgs) -> CommandResult {
     if let Some(cpu) = a.cpu {
-        super::pin_to_cpu(cpu);
+        lbcs::affinity::pin_to_cpu(cpu);
     }
     let (k, swarms, n) = (a.index, a.swarms, a.individuals);
     let map = Mapping::open(SHM_FD, swarms, n)?;

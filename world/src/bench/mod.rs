@@ -215,30 +215,6 @@ pub(crate) fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// Pins the calling thread to `cpu`; returns the mask it had, to restore.
-pub(crate) fn pin_to_cpu(cpu: usize) -> Option<libc::cpu_set_t> {
-    // SAFETY: cpu_set_t is plain data; the calls get valid pointers and its exact size.
-    unsafe {
-        let mut old: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut old) != 0 {
-            return None;
-        }
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu, &mut set);
-        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            return None;
-        }
-        Some(old)
-    }
-}
-
-pub(crate) fn restore_affinity(mask: &libc::cpu_set_t) {
-    // SAFETY: `mask` is a valid cpu_set_t from sched_getaffinity.
-    unsafe {
-        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), mask);
-    }
-}
-
 #[derive(Debug, Clone, Serialize)]
 pub struct Machine {
     pub cpu: String,

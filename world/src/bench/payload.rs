@@ -190,7 +190,7 @@ fn interrupted() -> Failure {
 /// A peer over lbcs's shared memory, set up exactly like an agent.
 pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
     if let Some(cpu) = a.cpu {
-        super::pin_to_cpu(cpu);
+        lbcs::affinity::pin_to_cpu(cpu);
     }
     let (k, swarms, n) = (a.index, a.swarms, a.individuals);
     let cfg = ipc::config_for(&a.run_id, None)?;
@@ -309,7 +309,7 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
 /// serialised to little-endian bytes and parsed back on arrival.
 pub fn uds_peer(a: &PeerArgs) -> CommandResult {
     if let Some(cpu) = a.cpu {
-        super::pin_to_cpu(cpu);
+        lbcs::affinity::pin_to_cpu(cpu);
     }
     let (k, n) = (a.index, a.individuals);
     let mut socks: Vec<(usize, UnixStream)> = Vec::new();

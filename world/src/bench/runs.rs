@@ -7,7 +7,7 @@ use std::process::{Command, Stdio};
 use std::time::Instant;
 
 use lbcs::error::Failure;
-use lbcs::rundir::Summary;
+use lbcs::rundir::{Meta, Summary};
 use serde::Serialize;
 
 use super::stats::{Latency, Recorder, read_agent_laps, record_agent_file};
@@ -46,24 +46,27 @@ fn children_cpu_s() -> f64 {
     s(ru.ru_utime) + s(ru.ru_stime)
 }
 
-/// The placement a run's `meta.json` records.
-fn read_placement(dir: &Path) -> Result<String, Failure> {
-    let file = dir.join("meta.json");
-    let text =
-        std::fs::read_to_string(&file).map_err(|e| lbcs::error::io_failure("read", &file, e))?;
-    let meta: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| Failure::runtime(format!("bench: `{}`: {e}", file.display())))?;
-    meta["placement"]
-        .as_str()
-        .map(str::to_string)
-        .ok_or_else(|| Failure::runtime(format!("bench: `{}` has no placement", file.display())))
+/// A JSON file of a run directory: `summary.json` or `meta.json`.
+fn read_run_file<T: serde::de::DeserializeOwned>(dir: &Path, name: &str) -> Result<T, Failure> {
+    let p = dir.join(name);
+    let text = std::fs::read_to_string(&p).map_err(|e| lbcs::error::io_failure("read", &p, e))?;
+    serde_json::from_str(&text)
+        .map_err(|e| Failure::runtime(format!("bench: `{}` cannot be read: {e}", p.display())))
 }
 
 fn read_summary(dir: &Path) -> Result<Summary, Failure> {
-    let p = dir.join("summary.json");
-    let text = std::fs::read_to_string(&p).map_err(|e| lbcs::error::io_failure("read", &p, e))?;
-    serde_json::from_str(&text)
-        .map_err(|e| Failure::runtime(format!("bench: `{}` is no summary: {e}", p.display())))
+    read_run_file(dir, "summary.json")
+}
+
+/// The placement a run's `meta.json` records.
+fn read_placement(dir: &Path) -> Result<String, Failure> {
+    let meta: Meta = read_run_file(dir, "meta.json")?;
+    meta.placement.ok_or_else(|| {
+        Failure::runtime(format!(
+            "bench: `{}` has no placement",
+            dir.join("meta.json").display()
+        ))
+    })
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -91,9 +94,8 @@ pub fn lockstep(
 ) -> Result<Lockstep, Failure> {
     let dir = scratch.join(run_id);
     let file = null_controller_scenario(&dir, swarms)?;
-    let mut cmd = null_controller_run(run_id, &file, t_end, &dir)?;
-    // The rows say pinned or not: the null controller has no work, and `auto` would pack.
-    cmd.args(["--placement", if pinned { "spread" } else { "scheduler" }]);
+    let placement = if pinned { "spread" } else { "scheduler" };
+    let mut cmd = null_controller_run(run_id, &file, t_end, placement, &dir)?;
     if !doorbells {
         cmd.arg("--no-doorbells");
     }
@@ -130,11 +132,13 @@ pub(crate) fn null_controller_individuals(dir: &Path, swarms: usize) -> Result<u
 }
 
 /// `lbcs-world run` of `scenario` with the null controller in every agent it spawns, which
-/// write their round times to `dir/agent-{k}.laps`; the run directory is `dir/run`.
+/// write their round times to `dir/agent-{k}.laps`; the run directory is `dir/run`. The
+/// placement is always named: the null controller has no work, and `auto` would pack.
 pub(crate) fn null_controller_run(
     run_id: &str,
     scenario: &Path,
     t_end: f64,
+    placement: &str,
     dir: &Path,
 ) -> Result<Command, Failure> {
     let mut cmd = world()?;
@@ -144,6 +148,7 @@ pub(crate) fn null_controller_run(
         .arg(t_end.to_string())
         .arg("--out")
         .arg(dir.join("run"))
+        .args(["--placement", placement])
         .arg("--agent-arg=--null-controller")
         .arg(format!("--agent-arg=--round-times={}", laps.display()));
     Ok(cmd)

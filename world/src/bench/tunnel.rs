@@ -63,14 +63,12 @@ fn round(run_id: &str, t_end: f64, scratch: &Path) -> Result<Lockstep, Failure> 
         &[scenario, "--linger-ms".into(), "500".into()],
         scratch,
     )?;
-    let mut world = runs::null_controller_run(run_id, &file, t_end, &dir)?;
+    // Left to the scheduler, as the one-host row it stands beside.
+    let mut world = runs::null_controller_run(run_id, &file, t_end, "scheduler", &dir)?;
     // It prints the command line for the remote agent, which the bench starts itself.
     let world_log = dir.join("world.log");
     world
         .args(["--domain", "a", "--remote", "blue"])
-        // As the one-host row it stands beside: left to the scheduler (`auto` would pin the
-        // local agent, the null controller having no work).
-        .args(["--placement", "scheduler"])
         .stderr(log_file(&world_log)?);
     let mut world = Spawned::spawn(world, &[])?;
     let agent_log = dir.join("agent-blue.log");
