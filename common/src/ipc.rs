@@ -53,8 +53,21 @@ pub fn config_for(run_id: &str, domain: Option<&str>) -> Result<Config, Failure>
             "error: run id `{run_id}` gives no valid iceoryx2 prefix: {e:?}"
         ))
     })?;
+    cfg.defaults
+        .publish_subscribe
+        .subscriber_expired_connection_buffer = EXPIRED_CONNECTIONS;
     Ok(cfg)
 }
+
+/// Connections a subscriber keeps after their publisher left, until it has read what they
+/// still hold. A state service has one publisher, so each is a restart of its agent that the
+/// subscriber has not read past yet; the supervision restarts an agent only once it is found
+/// dead, and its successor publishes only after its start-up, so a live subscriber reads in
+/// between (a lost state would not pass unseen: `receive_label` refuses a gap). Beyond this
+/// many, iceoryx2 first drops connections with nothing left to read. Its default of 128 made
+/// every `receive` scan 129 slots: at 8 individuals an eighth of a bench peer's instructions
+/// a round (callgrind: 4,190 → 3,700, of which `receive_label` 1,315 → 802).
+pub const EXPIRED_CONNECTIONS: usize = 8;
 
 /// Checks a domain name given with `--domain`.
 pub fn validate_domain(domain: &str) -> Result<(), Failure> {

@@ -175,7 +175,14 @@ fn quick_bench_writes_sane_results() {
         assert_eq!(sizes.first(), Some(&8));
         assert_eq!(sizes.last(), Some(&65_536));
         assert!(sizes.windows(2).all(|w| w[0] < w[1]), "{sizes:?}");
-        for p in payload {
+        // The smallest payload again with both peers on one CPU.
+        let one_cpu = j["payload_one_cpu"].as_array().expect("payload_one_cpu");
+        let one_cpu_sizes: Vec<u64> = one_cpu
+            .iter()
+            .map(|p| p["individuals_per_swarm"].as_u64().unwrap_or(0))
+            .collect();
+        assert_eq!(one_cpu_sizes, [8]);
+        for p in payload.iter().chain(one_cpu) {
             latency(&p["lbcs"], "payload.lbcs");
             latency(&p["uds"], "payload.uds");
             latency(&p["futex"], "payload.futex");
@@ -299,6 +306,13 @@ fn quick_bench_writes_sane_results() {
         assert!(
             md.contains("| payload, K = 2, 8 individuals/swarm |")
                 && md.contains("against the cheapest event-driven exchange"),
+            "{md}"
+        );
+        assert!(
+            md.contains("### Both peers on one CPU")
+                && md.contains(
+                    "\nPayload 8/swarm with both peers on one CPU (no CPU woken): baseline / lbcs "
+                ),
             "{md}"
         );
 

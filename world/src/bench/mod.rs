@@ -23,7 +23,7 @@ use lbcs::error::{CommandResult, Failure, exit};
 use serde::Serialize;
 use serde_json::json;
 
-use payload::Transport;
+use payload::{PeerCpus, Transport};
 use stats::{LapSplit, Latency};
 
 #[derive(Debug, Clone)]
@@ -278,9 +278,10 @@ impl Transports {
         swarms: usize,
         n: usize,
         rounds: usize,
+        cpus: PeerCpus,
         scratch: &Path,
     ) -> Result<Self, Failure> {
-        let over = |t| payload::measure(t, run_id, swarms, n, rounds, scratch);
+        let over = |t| payload::measure(t, run_id, swarms, n, rounds, cpus, scratch);
         let (lbcs, lbcs_split) = over(Transport::Lbcs)?;
         let (uds, uds_split) = over(Transport::Uds)?;
         let (futex, futex_split) = over(Transport::Futex)?;
@@ -348,6 +349,8 @@ struct Plan {
     floor_trips: usize,
     lockstep_t_end: f64,
     payload_sizes: Vec<usize>,
+    /// The small payloads measured again with both peers on one CPU.
+    one_cpu_sizes: Vec<usize>,
     payload_rounds: fn(usize) -> usize,
     model: Vec<(usize, u64)>,
     paper_runs: usize,
@@ -363,6 +366,7 @@ impl Plan {
                 floor_trips: 2_000,
                 lockstep_t_end: 25.0,
                 payload_sizes: vec![8, 512, 65_536],
+                one_cpu_sizes: vec![8],
                 payload_rounds: |n| (4_000_000 / n).clamp(100, 2_000),
                 // 8,192 only in the full bench: its O(N²) start-up checks alone take seconds in a
                 // debug build, and CI runs this.
@@ -375,6 +379,7 @@ impl Plan {
                 floor_trips: 20_000,
                 lockstep_t_end: 800.0,
                 payload_sizes: vec![8, 64, 512, 4_096, 16_384, 65_536],
+                one_cpu_sizes: vec![8, 64, 512],
                 payload_rounds: |n| (100_000_000 / n).clamp(2_000, 20_000),
                 model: vec![
                     (16, 16_000),
@@ -483,7 +488,7 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         let n = runs::null_controller_individuals(&scratch.join(format!("exchange-k{k}")), k)?;
         let rounds = (plan.payload_rounds)(n);
         let id = domain(format!("exchange-k{k}"));
-        let over = Transports::measure(&id, k, n, rounds, scratch)?;
+        let over = Transports::measure(&id, k, n, rounds, PeerCpus::OnePerPeer, scratch)?;
         check(&id, &mut leftovers);
         exchange.push(BareExchange {
             swarms: k,
@@ -499,14 +504,17 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
             .map_or(f64::NAN, |l| l.latency.median_us)
     };
 
-    let mut points = Vec::new();
-    for &n in &plan.payload_sizes {
-        say(&format!("payload {n} per swarm"));
+    let mut payload_point = |n: usize, cpus: PeerCpus| {
+        let tag = match cpus {
+            PeerCpus::OnePerPeer => "",
+            PeerCpus::Shared => "-one-cpu",
+        };
+        say(&format!("payload {n} per swarm{tag}"));
         let rounds = (plan.payload_rounds)(n);
-        let id = domain(format!("payload-{n}"));
-        let over = Transports::measure(&id, 2, n, rounds, scratch)?;
+        let id = domain(format!("payload-{n}{tag}"));
+        let over = Transports::measure(&id, 2, n, rounds, cpus, scratch)?;
         check(&id, &mut leftovers);
-        points.push(PayloadPoint {
+        Ok::<_, Failure>(PayloadPoint {
             individuals_per_swarm: n,
             bytes_per_state: n * std::mem::size_of::<lbcs::wire::Individual>()
                 + std::mem::size_of::<lbcs::wire::StateHeader>(),
@@ -514,8 +522,18 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
             speedup: over.uds.median_us / over.lbcs.median_us,
             speedup_mean: over.uds.mean_us / over.lbcs.mean_us,
             over,
-        });
-    }
+        })
+    };
+    let points = plan
+        .payload_sizes
+        .iter()
+        .map(|&n| payload_point(n, PeerCpus::OnePerPeer))
+        .collect::<Result<Vec<_>, _>>()?;
+    let one_cpu = plan
+        .one_cpu_sizes
+        .iter()
+        .map(|&n| payload_point(n, PeerCpus::Shared))
+        .collect::<Result<Vec<_>, _>>()?;
 
     let mut model = Vec::new();
     for &(n, steps) in &plan.model {
@@ -614,6 +632,7 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         "lockstep": lockstep,
         "bare_exchange": exchange,
         "payload": points,
+        "payload_one_cpu": one_cpu,
         "model": model,
         "paper_end_to_end": paper,
         "across_hosts": across,
@@ -634,7 +653,7 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         ("floor: iceoryx2 one-way, busy-poll, pinned", &floor_busy),
     ];
     let mut md = markdown(
-        &report, floor, &floors, &lockstep, &exchange, &points, &model, &paper, &targets,
+        &report, floor, &floors, &lockstep, &exchange, &points, &one_cpu, &model, &paper, &targets,
     );
     md.push_str(&across_markdown(&report["across_hosts"], &lockstep));
     let md_path = out.join("bench.md");
@@ -760,19 +779,49 @@ fn wake_bound_markdown(exchanges: &[(String, &Transports)]) -> String {
          |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for (name, t) in exchanges {
-        let (lbcs, uds, futex) = (&t.lbcs, &t.uds, &t.futex);
-        s.push_str(&format!(
-            "| {name} individuals/swarm | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× | {:.2}× | {:.2}× | {:.2}× |\n",
-            lbcs.median_us,
-            lbcs.mean_us,
-            uds.median_us,
-            uds.mean_us,
-            futex.median_us,
-            futex.mean_us,
-            uds.median_us / lbcs.median_us,
-            uds.mean_us / lbcs.mean_us,
-            uds.median_us / futex.median_us,
-            uds.mean_us / futex.mean_us,
+        s.push_str(&against_bound_row(&format!("{name} individuals/swarm"), t));
+    }
+    s
+}
+
+/// A row of lbcs, the baseline and the futex exchange, by medians and by means.
+fn against_bound_row(name: &str, t: &Transports) -> String {
+    let (lbcs, uds, futex) = (&t.lbcs, &t.uds, &t.futex);
+    format!(
+        "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}× | {:.2}× | {:.2}× | {:.2}× |\n",
+        lbcs.median_us,
+        lbcs.mean_us,
+        uds.median_us,
+        uds.mean_us,
+        futex.median_us,
+        futex.mean_us,
+        uds.median_us / lbcs.median_us,
+        uds.mean_us / lbcs.mean_us,
+        uds.median_us / futex.median_us,
+        uds.mean_us / futex.mean_us,
+    )
+}
+
+/// The small payloads again with both peers on one CPU: no CPU is woken, so what a round
+/// costs is the transports' own work and two switches between the peers.
+fn one_cpu_markdown(points: &[PayloadPoint]) -> String {
+    if points.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from(
+        "\n### Both peers on one CPU: the transports without the wake-up of another CPU (µs)\n\n\
+         The same exchanges with both peers pinned to the first CPU, as the default placement \
+         packs a small run's agents. A peer that waits gives the CPU to the one whose state it \
+         waits for, so no halted CPU is woken: what is left of a round is the transports' own \
+         work and the switches between the two peers. Half the rounds still sleep, but a sleep \
+         now costs a switch, so medians and means agree.\n\n\
+         | individuals/swarm | lbcs median | lbcs mean | baseline median | baseline mean | futex median | futex mean | baseline / lbcs (medians) | baseline / lbcs (means) | baseline / futex (medians) | baseline / futex (means) |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for p in points {
+        s.push_str(&against_bound_row(
+            &p.individuals_per_swarm.to_string(),
+            &p.over,
         ));
     }
     s
@@ -948,6 +997,7 @@ fn markdown(
     lockstep: &[runs::Lockstep],
     exchange: &[BareExchange],
     points: &[PayloadPoint],
+    one_cpu: &[PayloadPoint],
     model: &[runs::ModelSpeed],
     paper: &runs::EndToEnd,
     targets: &[Target],
@@ -1027,6 +1077,7 @@ fn markdown(
     let small = small_exchanges(exchange, points);
     s.push_str(&wake_bound_markdown(&small));
     s.push_str(&split_markdown(&small));
+    s.push_str(&one_cpu_markdown(one_cpu));
     s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s (placement) | run / reference | `run --pin` steps/s (both) | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
     for m in model {
         s.push_str(&format!(
@@ -1130,6 +1181,15 @@ fn markdown(
             p.over.uds.mean_us / p.over.futex.mean_us,
             p.speedup,
             p.speedup_mean,
+        ));
+    }
+    if let Some(p) = one_cpu.iter().find(|p| p.individuals_per_swarm == 8) {
+        s.push_str(&format!(
+            "\nPayload 8/swarm with both peers on one CPU (no CPU woken): baseline / lbcs {:.2}× by medians and {:.2}× by means; baseline / futex exchange {:.2}× and {:.2}×.\n",
+            p.speedup,
+            p.speedup_mean,
+            p.over.uds.median_us / p.over.futex.median_us,
+            p.over.uds.mean_us / p.over.futex.mean_us,
         ));
     }
     s

@@ -43,6 +43,27 @@ impl Transport {
     }
 }
 
+/// Where the peers run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PeerCpus {
+    /// Peer k on CPU k mod cores, as `run --pin` places agents: a peer that waits sleeps on
+    /// its own CPU, and the state that ends its wait comes with a wake-up from another.
+    OnePerPeer,
+    /// Every peer on the first CPU, as the default placement packs a small run's agents: a
+    /// peer that waits yields the CPU to the one whose state it waits for, and no other CPU
+    /// is woken. What is left of a round is the transports' own work.
+    Shared,
+}
+
+impl PeerCpus {
+    fn cpu(self, k: usize) -> usize {
+        match self {
+            PeerCpus::OnePerPeer => k % super::cores(),
+            PeerCpus::Shared => 0,
+        }
+    }
+}
+
 /// Runs `swarms` peers exchanging `n` individuals each for `rounds` rounds; returns the laps
 /// of all peers after warm-up, and how they split between rounds with and without a sleep.
 pub fn measure(
@@ -51,6 +72,7 @@ pub fn measure(
     swarms: usize,
     n: usize,
     rounds: usize,
+    cpus: PeerCpus,
     scratch: &Path,
 ) -> Result<(Latency, LapSplit), Failure> {
     let mut peers = Vec::new();
@@ -95,9 +117,8 @@ pub fn measure(
             rounds.to_string(),
             "--out".into(),
             files[k].display().to_string(),
-            // One CPU per peer for both transports, as `run --pin` places agents.
             "--cpu".into(),
-            (k % super::cores()).to_string(),
+            cpus.cpu(k).to_string(),
         ];
         let mut inherit = Vec::new();
         for (l, s) in std::mem::take(&mut pairs[k]) {
@@ -264,10 +285,12 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
         wake_all(&peers);
         Ok::<(), Failure>(())
     };
+    // Reused every round, as the agent's: no allocation on the per-round path.
+    let mut have = vec![false; peers.len()];
     // Waits for every peer's state `round`; with `or_gone`, a peer whose publisher is gone
     // counts as arrived too.
     let mut wait_for = |round: u64, or_gone: bool| {
-        let mut have = vec![false; peers.len()];
+        have.fill(false);
         let waited = Instant::now();
         loop {
             for (p, got) in peers.iter().zip(have.iter_mut()) {
