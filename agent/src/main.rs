@@ -380,10 +380,18 @@ fn run(cli: &Cli) -> CommandResult {
             wake_peers(&peers);
             world.check_wake(inbox.wait(&guard, Duration::from_millis(20))?)?;
         }
-        // A kill during a send can leave the last state delivered to some subscribers only:
-        // publish it again (a subscriber that has it skips the copy as an older label).
-        if let Some((header, payload)) = samples.iter().max_by_key(|(h, _)| h.round) {
-            ipc::send_copy(&publisher, header, payload, &format!("state {round} again"))?;
+        // Publish the whole hand-over again, oldest first, so that this publisher's history
+        // holds what the predecessor's did. A kill during a send can leave the last state
+        // delivered to some subscribers only; a peer is up to a round behind (it publishes
+        // round r + 1 only with every state r in hand); a monitor resumes up to a window and
+        // a step back. Those that restarted too subscribe anew and find only what this
+        // publisher holds. A subscriber that has a state skips its copy as an older label.
+        let mut handed_over: Vec<&(StateHeader, Vec<Individual>)> = samples.iter().collect();
+        handed_over.sort_by_key(|(h, _)| h.round);
+        handed_over.dedup_by_key(|(h, _)| h.round);
+        for (header, payload) in handed_over {
+            let what = format!("state {} again", header.round);
+            ipc::send_copy(&publisher, header, payload, &what)?;
             last_sent = Some(*header);
         }
         wake_peers(&peers);

@@ -288,6 +288,48 @@ fn the_monitor_killed_twice_logs_every_step_exactly_once() {
 }
 
 #[test]
+fn every_process_killed_in_one_step_twice_and_the_monitor_after_is_survived() {
+    isolated("together", |iso| {
+        let reference = reference(iso);
+        // Step 100: all three at once. The world reaps the exits together and must restart
+        // each (it used to restart only the first), and with no child left its process group
+        // is gone, so a successor must lead a new one. Step 104: both agents again, so each
+        // successor needs a state of the other's predecessor that only the other's
+        // successor can publish. Step 108: a monitor that resumes a window back from the
+        // agents' successors.
+        let faults = [
+            "kill agent:red at_step=100",
+            "kill agent:blue at_step=100",
+            "kill monitor at_step=100",
+            "kill agent:red at_step=104",
+            "kill agent:blue at_step=104",
+            "kill monitor at_step=108",
+        ];
+        let args: Vec<&str> = faults.iter().flat_map(|f| ["--fault", f]).collect();
+        let r = run(iso, "together", &args);
+        assert_recovered(&reference, &r, "all processes killed together");
+        let s = summary(&r.out);
+        assert_eq!(
+            (s["restarts"].as_u64(), s["faults"].as_u64()),
+            (Some(6), Some(6)),
+            "{}",
+            r.stderr
+        );
+        let restarted: Vec<String> = kinds(&r.out, "restart")
+            .iter()
+            .map(|e| e["process"].as_str().unwrap_or("").to_string())
+            .collect();
+        for who in ["red", "blue", "monitor"] {
+            assert_eq!(
+                restarted.iter().filter(|p| p.contains(who)).count(),
+                2,
+                "{who} restarted twice: {restarted:?}"
+            );
+        }
+    });
+}
+
+#[test]
 fn delay_and_drop_change_nothing_and_nan_fails_the_verdict_at_its_step() {
     isolated("cooperative", |iso| {
         let reference = reference(iso);

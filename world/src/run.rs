@@ -103,7 +103,12 @@ pub struct Children {
     pgid: Option<i32>,
     /// The run's doorbell page, handed to every child (see lbcs::doorbell).
     doorbells_fd: Option<i32>,
+    /// Children reaped but not yet handed to the caller, oldest first.
+    unreported: std::collections::VecDeque<Exit>,
 }
+
+/// A child that exited: its role, label, pid and status.
+type Exit = (Role, String, u32, ExitStatus);
 
 impl Children {
     fn spawn(
@@ -140,7 +145,16 @@ impl Children {
                 Ok(())
             });
         }
-        let child = cmd.spawn().map_err(|e| {
+        let child = match cmd.spawn() {
+            // Every process of the group has exited and was reaped (several lost at once),
+            // so the group is gone: this child leads a new one.
+            Err(e) if e.raw_os_error() == Some(libc::EPERM) && self.pgid.is_some() => {
+                self.pgid = None;
+                cmd.process_group(0).spawn()
+            }
+            spawned => spawned,
+        }
+        .map_err(|e| {
             Failure::runtime(format!(
                 "cannot start {label} (`{}`): {e}",
                 program.display()
@@ -159,20 +173,26 @@ impl Children {
         Ok(())
     }
 
-    /// Reaps children that exited; returns the first one not seen before.
-    fn poll(&mut self) -> Option<(Role, String, u32, ExitStatus)> {
-        let mut first = None;
+    /// Reaps children that exited; returns the earliest one reaped and not returned before.
+    /// Two children can exit between two calls (both agents killed in one step): the others
+    /// wait their turn in `unreported` (see [`Children::has_unreported`]).
+    fn poll(&mut self) -> Option<Exit> {
         for p in &mut self.procs {
             if p.status.is_none()
                 && let Ok(Some(s)) = p.child.try_wait()
             {
                 p.status = Some(s);
-                if first.is_none() {
-                    first = Some((p.role, p.label.clone(), p.child.id(), s));
-                }
+                self.unreported
+                    .push_back((p.role, p.label.clone(), p.child.id(), s));
             }
         }
-        first
+        self.unreported.pop_front()
+    }
+
+    /// Whether a reaped child waits to be returned by [`Children::poll`]: its SIGCHLD has
+    /// been drained already, so nothing else would wake the caller for it.
+    fn has_unreported(&self) -> bool {
+        !self.unreported.is_empty()
     }
 
     /// Pid of the running incarnation of `role`.
@@ -1027,7 +1047,11 @@ fn supervise(
     // Across hosts: hand-overs that a successor has not taken yet.
     let mut hand_overs: Vec<PendingHandOver> = Vec::new();
     let ending = 'supervise: loop {
-        let wake = inbox.wait(&guard, plan.next_wait(IDLE_PERIOD))?;
+        let timeout = match children.has_unreported() {
+            true => Duration::ZERO,
+            false => plan.next_wait(IDLE_PERIOD),
+        };
+        let wake = inbox.wait(&guard, timeout)?;
         if wake == Wake::Terminate {
             break interrupted();
         }
@@ -1144,7 +1168,10 @@ fn supervise(
         // Children are reaped when one exits (SIGCHLD wakes the world) and at the idle
         // period's pace, not at every progress.
         let child_exited = crate::child_exits::drain(&exits);
-        if (child_exited || wake == Wake::Timeout || reaped.elapsed() >= IDLE_PERIOD)
+        if (child_exited
+            || children.has_unreported()
+            || wake == Wake::Timeout
+            || reaped.elapsed() >= IDLE_PERIOD)
             && let Some((role, label, pid, status)) = {
                 reaped = Instant::now();
                 children.poll()
