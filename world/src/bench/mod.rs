@@ -774,14 +774,21 @@ fn wake_bound_markdown(exchanges: &[(String, &Transports)]) -> String {
          publication after someone went to sleep. No transport that sleeps rather than spins can \
          do a round with fewer kernel crossings. Its laps, like everyone's here, mix rounds \
          without a sleep and rounds with one, so medians depend on how the rounds split; the \
-         means are the rates.\n\n\
-         | exchange | lbcs median | lbcs mean | baseline median | baseline mean | futex median | futex mean | baseline / lbcs (medians) | baseline / lbcs (means) | baseline / futex (medians) | baseline / futex (means) |\n\
-         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+         means are the rates.\n\n",
     );
+    s.push_str(&against_bound_header("exchange"));
     for (name, t) in exchanges {
         s.push_str(&against_bound_row(&format!("{name} individuals/swarm"), t));
     }
     s
+}
+
+/// The header of a table of [`against_bound_row`]s, whose first column is `first_column`.
+fn against_bound_header(first_column: &str) -> String {
+    format!(
+        "| {first_column} | lbcs median | lbcs mean | baseline median | baseline mean | futex median | futex mean | baseline / lbcs (medians) | baseline / lbcs (means) | baseline / futex (medians) | baseline / futex (means) |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+    )
 }
 
 /// A row of lbcs, the baseline and the futex exchange, by medians and by means.
@@ -814,10 +821,9 @@ fn one_cpu_markdown(points: &[PayloadPoint]) -> String {
          packs a small run's agents. A peer that waits gives the CPU to the one whose state it \
          waits for, so no halted CPU is woken: what is left of a round is the transports' own \
          work and the switches between the two peers. Half the rounds still sleep, but a sleep \
-         now costs a switch, so medians and means agree.\n\n\
-         | individuals/swarm | lbcs median | lbcs mean | baseline median | baseline mean | futex median | futex mean | baseline / lbcs (medians) | baseline / lbcs (means) | baseline / futex (medians) | baseline / futex (means) |\n\
-         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+         now costs a switch, so medians and means agree.\n\n",
     );
+    s.push_str(&against_bound_header("individuals/swarm"));
     for p in points {
         s.push_str(&against_bound_row(
             &p.individuals_per_swarm.to_string(),
