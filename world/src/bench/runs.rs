@@ -11,6 +11,7 @@ use lbcs::rundir::{Meta, Summary};
 use serde::Serialize;
 
 use super::stats::{Latency, Recorder, read_agent_laps, record_agent_file};
+use crate::placement::Placement;
 
 const FOUR_SWARMS: &str = include_str!("../../../scenarios/four-swarms.toml");
 
@@ -94,7 +95,11 @@ pub fn lockstep(
 ) -> Result<Lockstep, Failure> {
     let dir = scratch.join(run_id);
     let file = null_controller_scenario(&dir, swarms)?;
-    let placement = if pinned { "spread" } else { "scheduler" };
+    let placement = if pinned {
+        Placement::Spread
+    } else {
+        Placement::Scheduler
+    };
     let mut cmd = null_controller_run(run_id, &file, t_end, placement, &dir)?;
     if !doorbells {
         cmd.arg("--no-doorbells");
@@ -138,7 +143,7 @@ pub(crate) fn null_controller_run(
     run_id: &str,
     scenario: &Path,
     t_end: f64,
-    placement: &str,
+    placement: Placement,
     dir: &Path,
 ) -> Result<Command, Failure> {
     let mut cmd = world()?;
@@ -148,7 +153,7 @@ pub(crate) fn null_controller_run(
         .arg(t_end.to_string())
         .arg("--out")
         .arg(dir.join("run"))
-        .args(["--placement", placement])
+        .args(["--placement", &placement.name()])
         .arg("--agent-arg=--null-controller")
         .arg(format!("--agent-arg=--round-times={}", laps.display()));
     Ok(cmd)
@@ -416,7 +421,7 @@ pub struct EndToEnd {
 }
 
 pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, Failure> {
-    let timed = |placement: Option<&str>, tag: &str| {
+    let timed = |placement: Option<Placement>, tag: &str| {
         let mut runs_s = Vec::new();
         for id in run_ids {
             let dir = scratch.join(format!("{id}{tag}"));
@@ -425,7 +430,7 @@ pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, 
                 .arg("--out")
                 .arg(&dir);
             if let Some(p) = placement {
-                cmd.args(["--placement", p]);
+                cmd.args(["--placement", &p.name()]);
             }
             let t0 = Instant::now();
             finish(cmd, "the paper run")?;
@@ -441,7 +446,7 @@ pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, 
         Ok::<_, Failure>(runs_s)
     };
     let runs_s = timed(None, "")?;
-    let scheduler_runs_s = timed(Some("scheduler"), "-scheduler")?;
+    let scheduler_runs_s = timed(Some(Placement::Scheduler), "-scheduler")?;
     Ok(EndToEnd {
         median_s: median(&runs_s),
         scheduler_median_s: median(&scheduler_runs_s),

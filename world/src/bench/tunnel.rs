@@ -64,7 +64,13 @@ fn round(run_id: &str, t_end: f64, scratch: &Path) -> Result<Lockstep, Failure> 
         scratch,
     )?;
     // Left to the scheduler, as the one-host row it stands beside.
-    let mut world = runs::null_controller_run(run_id, &file, t_end, "scheduler", &dir)?;
+    let mut world = runs::null_controller_run(
+        run_id,
+        &file,
+        t_end,
+        crate::placement::Placement::Scheduler,
+        &dir,
+    )?;
     // It prints the command line for the remote agent, which the bench starts itself.
     let world_log = dir.join("world.log");
     world
