@@ -47,6 +47,33 @@ impl std::error::Error for Failure {}
 /// Result of a whole command: the code to exit with.
 pub type CommandResult = Result<i32, Failure>;
 
+/// Turns the error of a failed step into the [`Failure`] that ends the process, with one
+/// message shape for every step: `"{what}: {error:?}"` (iceoryx2's errors say what went wrong
+/// only through `Debug`).
+///
+/// ```
+/// use lbcs::error::Context;
+/// let e: Result<(), &str> = Err("NoSpace");
+/// assert_eq!(e.or_runtime("cannot publish the clock").unwrap_err().message,
+///            "cannot publish the clock: \"NoSpace\"");
+/// ```
+pub trait Context<T> {
+    /// A runtime failure (exit 3) saying `what` could not be done.
+    fn or_runtime(self, what: &str) -> Result<T, Failure>;
+    /// As [`Context::or_runtime`], with a message made only when the step failed.
+    fn or_runtime_with(self, what: impl FnOnce() -> String) -> Result<T, Failure>;
+}
+
+impl<T, E: fmt::Debug> Context<T> for Result<T, E> {
+    fn or_runtime(self, what: &str) -> Result<T, Failure> {
+        self.map_err(|e| Failure::runtime(format!("{what}: {e:?}")))
+    }
+
+    fn or_runtime_with(self, what: impl FnOnce() -> String) -> Result<T, Failure> {
+        self.map_err(|e| Failure::runtime(format!("{}: {e:?}", what())))
+    }
+}
+
 /// Turns an I/O error on `path` into a runtime failure that names the file.
 pub fn io_failure(what: &str, path: &std::path::Path, err: std::io::Error) -> Failure {
     Failure::runtime(format!("cannot {what} `{}`: {err}", path.display()))
