@@ -9,11 +9,11 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, TrialEnd};
-use lbcs::ipc::{self, StateQos};
 use lbcs::join;
 use lbcs::model::{SwarmEval, SwarmPositions};
+use lbcs::protocol::{Individual, LAYOUT_HASH, Phase, StateHeader, TrialHeader};
 use lbcs::scenario::{FaultAction, Integrator};
-use lbcs::wire::{Individual, LAYOUT_HASH, Phase, StateHeader, TrialHeader};
+use lbcs::transport::{self, Participant, StateQos};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -96,18 +96,13 @@ fn main() {
 }
 
 fn run(cli: &Cli) -> CommandResult {
-    lbcs::cli::private_files();
-    ipc::validate_run_id(&cli.run)?;
-    if let Some(d) = &cli.domain {
-        ipc::validate_domain(d)?;
-        ipc::set_spread_over_hosts();
-    }
-    let cfg = ipc::config_for(&cli.run, cli.domain.as_deref())?;
-    let node = ipc::node(&cfg, &format!("lbcs-agent:{}", cli.swarm))?;
+    let node = Participant::start(
+        &cli.run,
+        cli.domain.as_deref(),
+        &format!("lbcs-agent:{}", cli.swarm),
+    )?;
     let (mut world, r) = join::join(
         &node,
-        &cfg,
-        &cli.run,
         Duration::from_millis(cli.join_timeout_ms),
         cli.layout_hash,
     )?;
@@ -137,7 +132,7 @@ fn run(cli: &Cli) -> CommandResult {
             );
         }
         // A killed predecessor's ports would refuse this agent its publisher.
-        ipc::cleanup_dead_nodes(&cfg);
+        node.domain().cleanup_dead_nodes();
     }
     if let Some(slot) = cli.cpu_slot {
         // The main thread does all the rounds; the others only sleep.
@@ -151,14 +146,14 @@ fn run(cli: &Cli) -> CommandResult {
 
     let mut peers = Vec::new();
     for l in (0..swarms).filter(|&l| l != k) {
-        let svc = ipc::state_service(&node, l, qos)?;
+        let svc = node.state_service(l, qos)?;
         let sub = svc
             .subscriber_builder()
             .buffer_size(qos.buffer().min(4))
             .create()
             .map_err(|e| Failure::runtime(format!("cannot subscribe to swarm {l}: {e:?}")))?;
-        let events = ipc::event_service(&node, &ipc::names::agent_events(l))?;
-        let notifier = ipc::notifier(&events, ipc::Bell::Agent(l))?;
+        let events = node.event_service(&transport::names::agent_events(l))?;
+        let notifier = node.notifier(&events, transport::Bell::Agent(l))?;
         peers.push(Peer {
             index: l,
             sub,
@@ -172,7 +167,7 @@ fn run(cli: &Cli) -> CommandResult {
     // watcher's subscription may make the subscriber counts look complete early).
     // dopri5: the trial checkpoints a successor of this agent would need.
     let trial_service = match r.scenario.time.integrator {
-        Integrator::Dopri5 => Some(ipc::trial_service(&node, k, qos)?),
+        Integrator::Dopri5 => Some(node.trial_service(k, qos)?),
         _ => None,
     };
     let trial_publisher = match &trial_service {
@@ -187,7 +182,7 @@ fn run(cli: &Cli) -> CommandResult {
         ),
         None => None,
     };
-    let own_service = ipc::state_service(&node, k, qos)?;
+    let own_service = node.state_service(k, qos)?;
     let publisher = own_service
         .publisher_builder()
         .initial_max_slice_len(n)
@@ -199,13 +194,13 @@ fn run(cli: &Cli) -> CommandResult {
                 cli.run
             ))
         })?;
-    let monitor_events = ipc::event_service(&node, ipc::names::MONITOR_EVENTS)?;
-    let monitor = ipc::notifier(&monitor_events, ipc::Bell::Monitor)?;
-    let own_events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
-    let inbox = ipc::Inbox::new(&own_events, ipc::Bell::Agent(k))?;
+    let monitor_events = node.event_service(transport::names::MONITOR_EVENTS)?;
+    let monitor = node.notifier(&monitor_events, transport::Bell::Monitor)?;
+    let own_events = node.event_service(&transport::names::agent_events(k))?;
+    let inbox = node.inbox(&own_events, transport::Bell::Agent(k))?;
     let guard = inbox.attach()?;
     let recovery = if resume {
-        let svc = ipc::recovery_service(&node, k, qos)?;
+        let svc = node.recovery_service(k, qos)?;
         let sub = svc
             .subscriber_builder()
             .buffer_size(qos.history())
@@ -215,10 +210,10 @@ fn run(cli: &Cli) -> CommandResult {
             })?;
         let trials = match &trial_service {
             Some(_) => {
-                let svc = ipc::trial_recovery_service(&node, k, qos)?;
+                let svc = node.trial_recovery_service(k, qos)?;
                 let sub = svc
                     .subscriber_builder()
-                    .buffer_size(ipc::TRIAL_HISTORY)
+                    .buffer_size(transport::TRIAL_HISTORY)
                     .create()
                     .map_err(|e| {
                         Failure::runtime(format!(
@@ -234,7 +229,7 @@ fn run(cli: &Cli) -> CommandResult {
         None
     };
     world.notify_world();
-    let spread = ipc::spread_over_hosts();
+    let spread = node.is_spread_over_hosts();
     let mut announced = std::time::Instant::now();
     if spread {
         world.announce(k);
@@ -271,9 +266,11 @@ fn run(cli: &Cli) -> CommandResult {
             .loan_slice_uninit(n)
             .map_err(|e| Failure::runtime(format!("cannot loan a state sample: {e:?}")))?;
         *sample.user_header_mut() = *header;
-        ipc::write_state(sample, pos, vel)?.send().map_err(|e| {
-            Failure::runtime(format!("cannot publish state {}: {e:?}", header.round))
-        })?;
+        transport::write_state(sample, pos, vel)?
+            .send()
+            .map_err(|e| {
+                Failure::runtime(format!("cannot publish state {}: {e:?}", header.round))
+            })?;
         Ok::<(), Failure>(())
     };
     // Returns the header it sent, to send the same state again on request.
@@ -283,10 +280,7 @@ fn run(cli: &Cli) -> CommandResult {
                    vel: &SwarmPositions,
                    eval: Option<&SwarmEval>| {
         let centre = r.model.centre(k, pos);
-        let sets = eval.map_or([f64::NAN; 6], |e| {
-            [e.min_q, e.min_w, e.min_o, e.gap_q, e.gap_w, e.gap_o]
-        });
-        let header = StateHeader {
+        let mut header = StateHeader {
             layout_hash: LAYOUT_HASH,
             round,
             step: label.step,
@@ -301,13 +295,9 @@ fn run(cli: &Cli) -> CommandResult {
             prev_t: label.prev_t,
             prev_s: label.prev_s,
             error: label.error,
-            prev_min_q: sets[0],
-            prev_min_w: sets[1],
-            prev_min_o: sets[2],
-            prev_gap_q: sets[3],
-            prev_gap_w: sets[4],
-            prev_gap_o: sets[5],
+            ..StateHeader::default()
         };
+        header.carry_sets(eval);
         send_state(&header, pos, vel)?;
         Ok::<StateHeader, Failure>(header)
     };
@@ -391,7 +381,7 @@ fn run(cli: &Cli) -> CommandResult {
         handed_over.dedup_by_key(|(h, _)| h.round);
         for (header, payload) in handed_over {
             let what = format!("state {} again", header.round);
-            ipc::send_copy(&publisher, header, payload, &what)?;
+            transport::send_copy(&publisher, header, payload, &what)?;
             last_sent = Some(*header);
         }
         wake_peers(&peers);
@@ -424,7 +414,7 @@ fn run(cli: &Cli) -> CommandResult {
     let mut errors = vec![0.0; swarms];
     let mut horizon_notified = u64::MAX;
     let mut waiting_for_peers_since_resume = recovery.is_some();
-    let mut resend_requests = ipc::ResendRequests::default();
+    let mut resend_requests = join::ResendRequests::default();
     // This swarm's own share of the round's evaluation (its intra-swarm pairs, see
     // `Model::eval_own`), computed before waiting: the peers' states arrive meanwhile, and a
     // round of lockstep then costs the slower agent's share of the pairs with the other
@@ -448,9 +438,13 @@ fn run(cli: &Cli) -> CommandResult {
             }
             for (p, got) in peers.iter().zip(have.iter_mut()) {
                 if got.is_none() {
-                    *got =
-                        ipc::receive_label(&p.sub, p.index, round, Some(&mut positions[p.index]))?
-                            .map(|h| h.error);
+                    *got = transport::receive_label(
+                        &p.sub,
+                        p.index,
+                        round,
+                        Some(&mut positions[p.index]),
+                    )?
+                    .map(|h| h.error);
                 }
             }
             let allowed = !done && round < final_round && round < clock.horizon;
@@ -695,12 +689,12 @@ impl Integration {
         };
         let positions = |p: &[Individual]| {
             let mut s = SwarmPositions::zeros(0);
-            ipc::positions_from(p, &mut s);
+            transport::positions_from(p, &mut s);
             s
         };
         let velocities = |p: &[Individual]| {
             let mut s = SwarmPositions::zeros(0);
-            ipc::velocities_from(p, &mut s);
+            transport::velocities_from(p, &mut s);
             s
         };
         match self {
@@ -1004,8 +998,8 @@ impl RoundTimes {
 
 struct Peer {
     index: usize,
-    sub: ipc::StateSubscriber,
-    notifier: ipc::Notifier,
-    _svc: ipc::StateService,
-    _events: ipc::EventService,
+    sub: transport::StateSubscriber,
+    notifier: transport::Notifier,
+    _svc: transport::StateService,
+    _events: transport::EventService,
 }

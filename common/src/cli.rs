@@ -1,6 +1,7 @@
-//! What every lbcs binary does the same way: log setup and turning a result into an exit code.
+//! What every lbcs binary does the same way: log setup, turning a result into an exit code,
+//! and the checks of the names a user gives on the command line (run ids, domains).
 
-use crate::error::{CommandResult, exit};
+use crate::error::{CommandResult, Failure, exit};
 
 /// Sets up `tracing` on stderr. `RUST_LOG` wins when set; otherwise `-v` raises and `-q`
 /// lowers the level from `info`.
@@ -49,5 +50,37 @@ pub fn private_files() {
     // SAFETY: umask only changes this process's file-creation mask.
     unsafe {
         libc::umask(0o077);
+    }
+}
+
+/// Checks a run id given on the command line.
+pub fn validate_run_id(run_id: &str) -> Result<(), Failure> {
+    let ok = !run_id.is_empty()
+        && run_id.len() <= 96
+        && run_id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(Failure::bad_input(format!(
+            "error: flag `--run`/`--run-id`: `{run_id}` is not a run id\n  fix: use 1 to 96 characters from A-Z a-z 0-9 _ - ."
+        )))
+    }
+}
+
+/// Checks a domain name given with `--domain`.
+pub fn validate_domain(domain: &str) -> Result<(), Failure> {
+    let ok = !domain.is_empty()
+        && domain.len() <= 16
+        && domain
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit());
+    if ok {
+        Ok(())
+    } else {
+        Err(Failure::bad_input(format!(
+            "error: flag `--domain`: `{domain}` is not a domain name\n  fix: use 1 to 16 characters from a-z 0-9, one name per host (for example `a`, `b`)"
+        )))
     }
 }

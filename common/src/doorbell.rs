@@ -19,7 +19,6 @@
 //! world, for all of its processes.
 
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
-use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU32, Ordering::SeqCst};
 use std::time::Duration;
 
@@ -281,57 +280,38 @@ fn os_failure(what: &str) -> Failure {
     ))
 }
 
-static RUN_BELLS: OnceLock<Option<Doorbells>> = OnceLock::new();
-
-/// Sets this process's doorbells once, before any inbox or notifier asks for them: the world
-/// of a run (its fresh page, or none), the bench for its peers.
-pub fn install(bells: Option<Doorbells>) -> Result<(), Failure> {
-    RUN_BELLS
-        .set(bells)
-        .map_err(|_| Failure::runtime("doorbells: installed twice or after first use"))
-}
-
-/// The run's doorbells: those installed, else the page a parent handed over by [`ENV`].
-pub fn run_bells() -> Result<Option<&'static Doorbells>, Failure> {
-    if let Some(b) = RUN_BELLS.get() {
-        return Ok(b.as_ref());
-    }
-    let inherited = match std::env::var(ENV) {
-        Ok(v) => {
-            let fd: i32 = v.trim().parse().map_err(|_| {
-                Failure::bad_input(format!(
-                    "error: environment variable `{ENV}` = `{v}`: no file descriptor\n  fix: only `lbcs-world run` sets {ENV}; unset it for a process started by hand"
-                ))
-            })?;
-            let hint = format!(
-                "\n  fix: only `lbcs-world run` sets {ENV}; unset it for a process started by hand"
-            );
-            // SAFETY: F_GETFD only asks whether the descriptor is open.
-            if unsafe { libc::fcntl(fd, libc::F_GETFD) } < 0 {
-                return Err(Failure::bad_input(format!(
-                    "error: environment variable `{ENV}` = `{v}`: no such open file descriptor{hint}"
-                )));
-            }
-            // SAFETY: the parent placed the page at this open descriptor for this process;
-            // from here on this process owns it. (A process that spawns others sets or
-            // removes ENV for each child itself.)
-            let fd = unsafe { OwnedFd::from_raw_fd(fd) };
-            Some(Doorbells::map(fd).map_err(|f| {
-                Failure::bad_input(format!(
-                    "error: environment variable `{ENV}` = `{v}`: {}{hint}",
-                    f.message
-                ))
-            })?)
+impl Doorbells {
+    /// The page a parent handed to this process at the descriptor [`ENV`] names, if any.
+    pub fn inherited() -> Result<Option<Doorbells>, Failure> {
+        let Ok(v) = std::env::var(ENV) else {
+            return Ok(None);
+        };
+        let hint = format!(
+            "\n  fix: only `lbcs-world run` sets {ENV}; unset it for a process started by hand"
+        );
+        let fd: i32 = v.trim().parse().map_err(|_| {
+            Failure::bad_input(format!(
+                "error: environment variable `{ENV}` = `{v}`: no file descriptor{hint}"
+            ))
+        })?;
+        // SAFETY: F_GETFD only asks whether the descriptor is open.
+        if unsafe { libc::fcntl(fd, libc::F_GETFD) } < 0 {
+            return Err(Failure::bad_input(format!(
+                "error: environment variable `{ENV}` = `{v}`: no such open file descriptor{hint}"
+            )));
         }
-        Err(_) => None,
-    };
-    let _ = RUN_BELLS.set(inherited);
-    Ok(RUN_BELLS.get().and_then(|b| b.as_ref()))
-}
-
-/// The doorbell of `bell` in this run, if the run has doorbells.
-pub fn of(bell: Bell) -> Result<Option<&'static Doorbell>, Failure> {
-    Ok(run_bells()?.and_then(|b| b.get(bell)))
+        // SAFETY: the parent placed the page at this open descriptor for this process; from
+        // here on this process owns it. (A process that spawns others sets or removes ENV for
+        // each child itself.)
+        let fd = unsafe { OwnedFd::from_raw_fd(fd) };
+        let page = Doorbells::map(fd).map_err(|f| {
+            Failure::bad_input(format!(
+                "error: environment variable `{ENV}` = `{v}`: {}{hint}",
+                f.message
+            ))
+        })?;
+        Ok(Some(page))
+    }
 }
 
 #[cfg(test)]

@@ -6,7 +6,7 @@
 //! swarm in one process, an agent drives only its own: the arithmetic is the same code, so
 //! the bits are the same.
 
-use crate::model::SwarmPositions;
+use crate::model::{SwarmEval, SwarmPositions};
 use crate::scenario::Integrator;
 
 /// Stage nodes c_q of classical RK4.
@@ -431,6 +431,59 @@ pub fn swarm_trial_error(scaled_error: f64, stayed_in_domain: bool) -> f64 {
     }
 }
 
+/// Whether positions whose smallest collision sets are these lie in the domain D of L, where
+/// every Q, W and O is positive: the rule by which a dopri5 trial step that left D is rejected.
+pub fn in_domain(min_q: f64, min_w: f64, min_o: f64) -> bool {
+    min_q > 0.0 && min_w > 0.0 && min_o > 0.0
+}
+
+/// One swarm's side of a dopri5 trial step, as the reference and the agents follow it:
+/// whether every stage it evaluated stayed in D, and at the end its contribution to the step's
+/// error norm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SwarmTrial {
+    in_domain: bool,
+}
+
+impl Default for SwarmTrial {
+    fn default() -> Self {
+        SwarmTrial { in_domain: true }
+    }
+}
+
+impl SwarmTrial {
+    /// Takes in the evaluation of one stage at this swarm's positions.
+    pub fn observe(&mut self, e: &SwarmEval) {
+        self.in_domain &= in_domain(e.min_q, e.min_w, e.min_o);
+    }
+
+    /// This swarm's contribution to the error norm of the trial of size `h` that `stepper`
+    /// has just completed (see [`swarm_trial_error`]).
+    pub fn error(&self, stepper: &Dopri5Stepper, h: f64, rtol: f64, atol: f64) -> f64 {
+        swarm_trial_error(stepper.scaled_error(h, rtol, atol), self.in_domain)
+    }
+}
+
+/// What follows a trial step's end (see [`AdaptiveClock::turn`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum NextTrial {
+    /// The next trial step has begun, with this size.
+    Begun(f64),
+    /// The step just accepted reached t_end.
+    Finished,
+    /// The step size underflowed: the run ends, for this reason.
+    Underflow(String),
+}
+
+/// The end of one trial step and what follows it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialTurn {
+    pub end: TrialEnd,
+    /// The trial as `trials.csv` records it.
+    pub row: crate::rundir::TrialRow,
+    pub next: NextTrial,
+}
+
 /// Outcome of a trial step for whoever follows the adaptive clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum TrialEnd {
@@ -553,6 +606,22 @@ impl AdaptiveClock {
     /// Trials ended so far: the index of the current one.
     pub fn trials(&self) -> u64 {
         self.accepted + self.rejected
+    }
+
+    /// The one rule at the end of every trial step, the same in the reference, every agent
+    /// and the monitor: end the trial with every swarm's contribution (see
+    /// [`swarm_trial_error`]), then begin the next one unless the run reached t_end.
+    pub fn turn(&mut self, swarm_errors: impl IntoIterator<Item = f64>) -> TrialTurn {
+        let (end, row) = self.end_trial_logged(swarm_errors);
+        let next = if self.finished() {
+            NextTrial::Finished
+        } else {
+            match self.begin_trial() {
+                Ok(h) => NextTrial::Begun(h),
+                Err(why) => NextTrial::Underflow(why),
+            }
+        };
+        TrialTurn { end, row, next }
     }
 
     /// Ends the current trial like [`AdaptiveClock::end_trial`] and returns it as a row of

@@ -4,12 +4,13 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeWaitFailure;
-use iceoryx2::prelude::*;
 
-use crate::error::{Failure, exit};
-use crate::ipc::{self, Svc, Wake};
+use crate::error::{Context, Failure, exit};
+use crate::protocol::{Clock, LAYOUT_HASH, Phase};
 use crate::scenario::{self, Overrides, Resolved, Source};
-use crate::wire::{Clock, LAYOUT_HASH, Phase};
+use crate::transport::{
+    self, Bell, ClockService, Domain, EventService, Inbox, Notifier, Participant, Svc, Wake,
+};
 
 /// How often a waiting process looks whether the world is still alive.
 pub const LIVENESS_PERIOD: Duration = Duration::from_millis(250);
@@ -60,10 +61,9 @@ pub const ANNOUNCE_PERIOD: Duration = Duration::from_millis(100);
 
 /// A process's view of the world: the clock subscription and the world's inbox.
 pub struct WorldLink {
-    pub cfg: Config,
-    pub run_id: String,
+    domain: Domain,
     clock_sub: iceoryx2::port::subscriber::Subscriber<Svc, Clock, ()>,
-    world_notifier: ipc::Notifier,
+    world_notifier: Notifier,
     /// Latest clock sample seen.
     pub clock: Clock,
     /// When the latest clock sample arrived, and how long the world may stay silent
@@ -72,14 +72,14 @@ pub struct WorldLink {
     world_deadline: Duration,
     /// The next wait's timeout in a run spread over hosts.
     recheck: Recheck,
-    _clock_service: ipc::ClockService,
-    _world_events: ipc::EventService,
+    _clock_service: ClockService,
+    _world_events: EventService,
 }
 
 impl std::fmt::Debug for WorldLink {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("WorldLink")
-            .field("run_id", &self.run_id)
+            .field("run_id", &self.domain.run_id())
             .field("clock", &self.clock)
             .finish()
     }
@@ -88,12 +88,12 @@ impl std::fmt::Debug for WorldLink {
 /// Opens the run `run_id`, waits (up to `timeout`) for the scenario and the first clock sample,
 /// and checks the layout hash (`layout_hash` replaces ours, for tests of the refusal).
 pub fn join(
-    node: &Node<Svc>,
-    cfg: &Config,
-    run_id: &str,
+    me: &Participant,
     timeout: Duration,
     layout_hash: Option<u64>,
 ) -> Result<(WorldLink, Resolved), Failure> {
+    let run_id = me.domain().run_id();
+    let node = me.node();
     let deadline = Instant::now() + timeout;
     let no_run = || {
         Failure::runtime(format!(
@@ -103,7 +103,7 @@ pub fn join(
     };
     // The world creates every service; opening (not creating) tells a missing run apart.
     let scenario_service = loop {
-        match ipc::open_scenario_service(node) {
+        match me.open_scenario_service() {
             Ok(s) => break s,
             Err(_) if Instant::now() < deadline => {
                 if let Err(NodeWaitFailure::TerminationRequest) =
@@ -121,14 +121,14 @@ pub fn join(
     let scenario_sub = scenario_service
         .subscriber_builder()
         .create()
-        .map_err(|e| Failure::runtime(format!("cannot subscribe to the scenario: {e:?}")))?;
-    let clock_service = ipc::clock_service(node)?;
+        .or_runtime("cannot subscribe to the scenario")?;
+    let clock_service = me.clock_service()?;
     let clock_sub = clock_service
         .subscriber_builder()
         .create()
-        .map_err(|e| Failure::runtime(format!("cannot subscribe to the clock: {e:?}")))?;
-    let world_events = ipc::event_service(node, ipc::names::WORLD_EVENTS)?;
-    let world_notifier = ipc::notifier(&world_events, ipc::Bell::None)?;
+        .or_runtime("cannot subscribe to the clock")?;
+    let world_events = me.event_service(transport::names::WORLD_EVENTS)?;
+    let world_notifier = me.notifier(&world_events, Bell::None)?;
 
     // History reaches a new subscriber when the publisher next updates its connections; the
     // world does so whenever it is notified while processes join.
@@ -139,14 +139,11 @@ pub fn join(
         if text.is_none()
             && let Some(s) = scenario_sub
                 .receive()
-                .map_err(|e| Failure::runtime(format!("cannot read the scenario: {e:?}")))?
+                .or_runtime("cannot read the scenario")?
         {
             text = Some(String::from_utf8_lossy(s.payload()).into_owned());
         }
-        while let Some(c) = clock_sub
-            .receive()
-            .map_err(|e| Failure::runtime(format!("cannot read the clock: {e:?}")))?
-        {
+        while let Some(c) = clock_sub.receive().or_runtime("cannot read the clock")? {
             clock = Some(*c.payload());
         }
         if let (Some(_), Some(_)) = (&text, &clock) {
@@ -178,8 +175,7 @@ pub fn join(
     )?;
     Ok((
         WorldLink {
-            cfg: cfg.clone(),
-            run_id: run_id.to_string(),
+            domain: me.domain().clone(),
             clock_sub,
             world_notifier,
             clock,
@@ -200,7 +196,7 @@ impl WorldLink {
         while let Some(c) = self
             .clock_sub
             .receive()
-            .map_err(|e| Failure::runtime(format!("cannot read the clock: {e:?}")))?
+            .or_runtime("cannot read the clock")?
         {
             self.clock = *c.payload();
             self.clock_seen = Instant::now();
@@ -216,9 +212,10 @@ impl WorldLink {
         self.world_notifier.notify();
     }
 
-    /// Tells the world that agent k has all its ports (see [`ipc::JOINED_EVENT`]).
+    /// Tells the world that agent k has all its ports (see [`transport::JOINED_EVENT`]).
     pub fn announce(&self, k: usize) {
-        self.world_notifier.notify_with_id(ipc::JOINED_EVENT + k);
+        self.world_notifier
+            .notify_with_id(transport::JOINED_EVENT + k);
     }
 
     /// Waits on `inbox` until a notification, a signal or the liveness period, and checks the
@@ -226,11 +223,11 @@ impl WorldLink {
     /// brought nothing is looked at again soon (see [`RECHECK_PERIOD`]).
     pub fn wait(
         &mut self,
-        inbox: &ipc::Inbox,
+        inbox: &Inbox,
         guard: &iceoryx2::waitset::WaitSetGuard<'_, '_, Svc>,
     ) -> Result<Wake, Failure> {
         let wake = inbox.wait(guard, self.recheck.timeout())?;
-        if ipc::spread_over_hosts() {
+        if self.domain.is_spread_over_hosts() {
             self.recheck.after(wake);
         }
         self.check_wake(wake)?;
@@ -246,26 +243,54 @@ impl WorldLink {
                 code: exit::INTERRUPTED,
                 message: "terminated by signal".into(),
             }),
-            Wake::Timeout if ipc::spread_over_hosts() => {
+            Wake::Timeout if self.domain.is_spread_over_hosts() => {
                 self.poll()?;
                 let silent = self.clock_seen.elapsed();
                 if silent > self.world_deadline {
                     Err(Failure::runtime(format!(
                         "error: the world of run `{}` sent no clock for {} ms (its host, its link or the network is gone); stopping",
-                        self.run_id,
+                        self.domain.run_id(),
                         silent.as_millis()
                     )))
                 } else {
                     Ok(())
                 }
             }
-            Wake::Timeout if !ipc::node_alive(&self.cfg, ipc::WORLD_NODE) => {
+            Wake::Timeout if !self.domain.node_alive(transport::WORLD_NODE) => {
                 Err(Failure::runtime(format!(
                     "error: the world of run `{}` is gone; stopping",
-                    self.run_id
+                    self.domain.run_id()
                 )))
             }
             _ => Ok(()),
+        }
+    }
+}
+
+/// The requests of a process that rejoined a run spread over hosts for its agents' latest
+/// states (see [`transport::RESEND_EVENT`]), at most one per agent every [`ANNOUNCE_PERIOD`].
+#[derive(Debug)]
+pub struct ResendRequests {
+    asked: Instant,
+}
+
+impl Default for ResendRequests {
+    fn default() -> Self {
+        ResendRequests {
+            asked: Instant::now(),
+        }
+    }
+}
+
+impl ResendRequests {
+    /// Asks the agents behind `missing` (those whose state is awaited) when the period is up.
+    pub fn ask<'a>(&mut self, missing: impl IntoIterator<Item = &'a Notifier>) {
+        if self.asked.elapsed() < ANNOUNCE_PERIOD {
+            return;
+        }
+        self.asked = Instant::now();
+        for notifier in missing {
+            notifier.notify_with_id(transport::RESEND_EVENT);
         }
     }
 }

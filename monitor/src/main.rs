@@ -14,15 +14,15 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use clap::Parser;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate::{self, AdaptiveClock, TrialEnd};
-use lbcs::ipc::{self, StateQos};
 use lbcs::join;
 use lbcs::model::{Evaluation, Model, SwarmEval, SwarmPositions, lyapunov_from_parts};
-use lbcs::rundir::{Outcome, ResumePoint, RunEnd, RunLog, write_json};
-use lbcs::scenario::Integrator;
-use lbcs::wire::{
+use lbcs::protocol::{
     LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase, Progress, StateHeader,
     StopReason,
 };
+use lbcs::rundir::{Outcome, ResumePoint, RunEnd, RunLog, write_json};
+use lbcs::scenario::Integrator;
+use lbcs::transport::{self, Participant, StateQos};
 use serde_json::json;
 
 #[derive(Parser, Debug)]
@@ -130,27 +130,14 @@ fn run(
     join_timeout_ms: u64,
     resume: bool,
 ) -> CommandResult {
-    lbcs::cli::private_files();
-    ipc::validate_run_id(run_id)?;
-    if let Some(d) = domain {
-        ipc::validate_domain(d)?;
-        ipc::set_spread_over_hosts();
-    }
-    let cfg = ipc::config_for(run_id, domain)?;
-    let node = ipc::node(&cfg, ipc::MONITOR_NODE)?;
-    let (mut world, r) = join::join(
-        &node,
-        &cfg,
-        run_id,
-        Duration::from_millis(join_timeout_ms),
-        None,
-    )?;
+    let node = Participant::start(run_id, domain, transport::MONITOR_NODE)?;
+    let (mut world, r) = join::join(&node, Duration::from_millis(join_timeout_ms), None)?;
     let swarms = r.model.swarm_count();
     let qos = StateQos::of(&r);
     let mut services = Vec::new();
-    let mut subs: Vec<ipc::StateSubscriber> = Vec::new();
+    let mut subs: Vec<transport::StateSubscriber> = Vec::new();
     for k in 0..swarms {
-        let svc = ipc::state_service(&node, k, qos)?;
+        let svc = node.state_service(k, qos)?;
         subs.push(
             svc.subscriber_builder()
                 // A resuming monitor reads up to a window and a step back from history.
@@ -160,7 +147,7 @@ fn run(
         );
         services.push(svc);
     }
-    let progress_service = ipc::progress_service(&node)?;
+    let progress_service = node.progress_service()?;
     let progress_pub = progress_service.publisher_builder().create().map_err(|e| {
         Failure::runtime(format!(
             "cannot publish progress (is another monitor attached?): {e:?}"
@@ -169,15 +156,15 @@ fn run(
     // Across hosts a resumed monitor gets a remote agent's history only once that agent's link
     // sends again: it asks the agents to send their latest state again (see below).
     let mut agents = Vec::new();
-    if resume && ipc::spread_over_hosts() {
+    if resume && node.is_spread_over_hosts() {
         for k in 0..swarms {
-            let events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
-            agents.push((ipc::notifier(&events, ipc::Bell::Agent(k))?, events));
+            let events = node.event_service(&transport::names::agent_events(k))?;
+            agents.push((node.notifier(&events, transport::Bell::Agent(k))?, events));
         }
     }
-    let mut resend_requests = ipc::ResendRequests::default();
-    let own_events = ipc::event_service(&node, ipc::names::MONITOR_EVENTS)?;
-    let inbox = ipc::Inbox::new(&own_events, ipc::Bell::Monitor)?;
+    let mut resend_requests = join::ResendRequests::default();
+    let own_events = node.event_service(transport::names::MONITOR_EVENTS)?;
+    let inbox = node.inbox(&own_events, transport::Bell::Monitor)?;
     let guard = inbox.attach()?;
 
     let method = r.scenario.time.integrator;
@@ -252,13 +239,13 @@ fn run(
                 for (k, got) in have.iter_mut().enumerate() {
                     if got.is_none() {
                         let (pos, vel) = (&mut positions[k], &mut velocities[k]);
-                        *got = ipc::receive_label_with(&subs[k], k, label, |_, payload| {
+                        *got = transport::receive_label_with(&subs[k], k, label, |_, payload| {
                             // Only step starts are logged: other stages need no copy.
                             if step_start {
-                                ipc::positions_from(payload, pos);
+                                transport::positions_from(payload, pos);
                             }
                             if want_velocities {
-                                ipc::velocities_from(payload, vel);
+                                transport::velocities_from(payload, vel);
                             }
                         })?;
                     }
@@ -364,7 +351,7 @@ fn run(
             // No history crosses a link between hosts: say again that this monitor is ready
             // until the world starts the run.
             Phase::Joining
-                if ipc::spread_over_hosts() && announced.elapsed() >= join::ANNOUNCE_PERIOD =>
+                if node.is_spread_over_hosts() && announced.elapsed() >= join::ANNOUNCE_PERIOD =>
             {
                 let _ = progress_pub.send_copy(progress);
                 world.notify_world();
@@ -485,17 +472,7 @@ fn from_headers(
     let swarms: Vec<SwarmEval> = headers
         .iter()
         .enumerate()
-        .map(|(k, h)| SwarmEval {
-            centroid: model.centre(k, &positions[k]).centroid,
-            t: h.prev_t,
-            s: h.prev_s,
-            min_q: h.prev_min_q,
-            min_w: h.prev_min_w,
-            min_o: h.prev_min_o,
-            gap_q: h.prev_gap_q,
-            gap_w: h.prev_gap_w,
-            gap_o: h.prev_gap_o,
-        })
+        .map(|(k, h)| h.previous_eval(model.centre(k, &positions[k]).centroid))
         .collect();
     let fold = |f: fn(&SwarmEval) -> f64| swarms.iter().map(f).fold(f64::INFINITY, f64::min);
     Evaluation {

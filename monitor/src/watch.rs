@@ -8,10 +8,10 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeWaitFailure;
 use lbcs::error::{CommandResult, Failure, exit};
-use lbcs::ipc::{self, StateQos};
 use lbcs::join;
+use lbcs::protocol::{Clock, Phase, Progress, StopReason};
 use lbcs::runs;
-use lbcs::wire::{Clock, Phase, Progress, StopReason};
+use lbcs::transport::{self, Participant, StateQos};
 
 pub struct WatchArgs {
     pub run_id: Option<String>,
@@ -63,10 +63,8 @@ fn list_text(list: &[runs::RunEntry]) -> String {
 }
 
 fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
-    ipc::validate_run_id(run_id)?;
-    let cfg = ipc::config_for(run_id, None)?;
-    let node = ipc::node(&cfg, &format!("lbcs-watch-{}", std::process::id()))?;
-    let (mut world, r) = join::join(&node, &cfg, run_id, args.join_timeout, None).map_err(|f| {
+    let node = Participant::start(run_id, None, &format!("lbcs-watch-{}", std::process::id()))?;
+    let (mut world, r) = join::join(&node, args.join_timeout, None).map_err(|f| {
         if f.code == exit::RUNTIME_FAULT && runs::find(run_id).is_none() {
             let known: Vec<String> = runs::list().into_iter().map(|r| r.run_id).collect();
             Failure::bad_input(format!(
@@ -86,7 +84,7 @@ fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
     let mut services = Vec::new();
     let mut states = Vec::new();
     for k in 0..swarms {
-        let svc = ipc::open_state_service(&node, k, qos)?;
+        let svc = node.open_state_service(k, qos)?;
         states.push(
             svc.subscriber_builder()
                 .buffer_size(1)
@@ -95,7 +93,7 @@ fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
         );
         services.push(svc);
     }
-    let progress_service = ipc::progress_service(&node)?;
+    let progress_service = node.progress_service()?;
     let progress_sub = progress_service
         .subscriber_builder()
         .buffer_size(1)
@@ -150,13 +148,13 @@ fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
             }
             return Ok(exit::OK);
         }
-        match node.wait(args.interval) {
+        match node.node().wait(args.interval) {
             Err(NodeWaitFailure::TerminationRequest) => {
                 let _ = end_line();
                 return Ok(exit::INTERRUPTED);
             }
             _ => {
-                if !ipc::node_alive(&cfg, ipc::WORLD_NODE) {
+                if !node.domain().node_alive(transport::WORLD_NODE) {
                     let _ = end_line();
                     return Err(Failure::runtime(format!(
                         "error: the world of run `{run_id}` is gone"

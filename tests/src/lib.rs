@@ -142,7 +142,7 @@ impl Isolated {
     pub fn new(test: &str) -> Self {
         let run_id = format!("t-{test}-{}", std::process::id());
         Isolated {
-            prefix: lbcs::ipc::prefix_for(&run_id, None),
+            prefix: lbcs::transport::prefix_for(&run_id, None),
             run_id,
             scratch: Scratch::new(test),
             children: std::sync::Mutex::new(Vec::new()),
@@ -157,7 +157,7 @@ impl Isolated {
         self.more_prefixes
             .lock()
             .expect("prefixes")
-            .push(lbcs::ipc::prefix_for(&id, None));
+            .push(lbcs::transport::prefix_for(&id, None));
         id
     }
 
@@ -222,8 +222,7 @@ impl Isolated {
     pub fn leftovers(&self) -> Vec<PathBuf> {
         self.prefixes()
             .iter()
-            .flat_map(|p| shm_entries(p))
-            .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
+            .flat_map(|p| lbcs::transport::leftovers::leftovers(p))
             .collect()
     }
 
@@ -248,38 +247,11 @@ impl Isolated {
 
 /// Removes what [`Isolated::leftovers`] found, and the node directories that leaves empty.
 pub fn remove_shm_entries(entries: &[PathBuf]) {
-    for p in entries {
-        let _ = std::fs::remove_file(p);
-        // A node's files live in a directory of their own, named by the node id.
-        if let Some(dir) = p.parent().filter(|d| d.parent() == Some(Path::new(NODES))) {
-            let _ = std::fs::remove_dir(dir);
-        }
-    }
+    lbcs::transport::leftovers::remove_files(entries);
 }
 
-/// Where iceoryx2 keeps one directory per node (named by its id, not by the prefix).
-const NODES: &str = "/tmp/iceoryx2/nodes";
-
 fn shm_entries(prefix: &str) -> Vec<PathBuf> {
-    let mut dirs: Vec<PathBuf> = ["/dev/shm", NODES, "/tmp/iceoryx2/services", "/tmp/iceoryx2"]
-        .iter()
-        .map(PathBuf::from)
-        .collect();
-    if let Ok(rd) = std::fs::read_dir(NODES) {
-        dirs.extend(rd.flatten().map(|e| e.path()).filter(|p| p.is_dir()));
-    }
-    let mut out = Vec::new();
-    for dir in dirs {
-        if let Ok(rd) = std::fs::read_dir(dir) {
-            for e in rd.flatten() {
-                // Files and event sockets alike.
-                if e.file_name().to_string_lossy().starts_with(prefix) && !e.path().is_dir() {
-                    out.push(e.path());
-                }
-            }
-        }
-    }
-    out
+    lbcs::transport::leftovers::files_with_prefix(prefix)
 }
 
 /// Runs `body` in its own domain; afterwards (also when `body` panics) kills what it started,

@@ -366,12 +366,13 @@ fn the_links_services_have_the_settings_of_the_run() {
     use iceoryx2::service::messaging_pattern::MessagingPattern;
     isolated("hosts-qos", |iso| {
         let links = start_links(iso, &["--window", "12"]);
-        let cfg = lbcs::ipc::config_for(&iso.run_id, Some("b")).expect("config");
+        let domain = lbcs::transport::Domain::new(&iso.run_id, Some("b")).expect("domain");
+        let cfg = domain.config();
         let name = ServiceName::new("lbcs/swarm/1/state").expect("name");
         let until = Instant::now() + Duration::from_secs(10);
         let details = loop {
             if let Ok(Some(d)) =
-                ipc::Service::details(&name, &cfg, MessagingPattern::PublishSubscribe)
+                ipc::Service::details(&name, cfg, MessagingPattern::PublishSubscribe)
             {
                 break d;
             }
@@ -447,15 +448,14 @@ fn a_link_started_for_other_settings_says_so() {
     isolated("hosts-mismatch-small", |iso| {
         // What a link started with `--window 3` makes in its domain, made here so that it
         // is there, whatever the timing, when the world comes.
-        lbcs::ipc::set_spread_over_hosts();
-        let cfg = lbcs::ipc::config_for(&iso.run_id, Some("a")).expect("config");
-        let node = lbcs::ipc::node(&cfg, "test-link").expect("node");
-        let qos = lbcs::ipc::StateQos {
+        let domain = lbcs::transport::Domain::new(&iso.run_id, Some("a")).expect("domain");
+        let node = lbcs::transport::Participant::new(&domain, "test-link").expect("node");
+        let qos = lbcs::transport::StateQos {
             swarms: 2,
             window: 3,
             rounds_per_step: 4,
         };
-        let service = lbcs::ipc::state_service(&node, 0, qos).expect("state service");
+        let service = node.state_service(0, qos).expect("state service");
         let out = iso.scratch.join("run");
         let (world_pid, world_log) = world_in_a(iso, &out, &["--t-end", "1"]);
         let status = iso.wait_timeout(world_pid, Duration::from_secs(20));

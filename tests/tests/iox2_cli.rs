@@ -114,13 +114,13 @@ fn iox2_lists_the_services_and_nodes_of_a_live_run() {
         assert_eq!(types["payload"]["type_name"], "lbcs::Individual", "{state}");
         assert_eq!(
             types["payload"]["size"],
-            std::mem::size_of::<lbcs::wire::Individual>(),
+            std::mem::size_of::<lbcs::protocol::Individual>(),
             "{state}"
         );
         assert_eq!(types["user_header"]["type_name"], "lbcs::StateHeader");
         assert_eq!(
             types["user_header"]["size"],
-            std::mem::size_of::<lbcs::wire::StateHeader>()
+            std::mem::size_of::<lbcs::protocol::StateHeader>()
         );
 
         // Ctrl-C ends the waiting run: exit 130, and `isolated` checks nothing is left.

@@ -109,7 +109,7 @@ fn watch_py_reads_the_positions_the_monitor_logs() {
         assert!(o.status.success(), "{o:?}");
         assert_eq!(
             String::from_utf8_lossy(&o.stdout).trim(),
-            lbcs::wire::LAYOUT_HASH.to_string(),
+            lbcs::protocol::LAYOUT_HASH.to_string(),
             "LAYOUT_DESCRIPTION in examples/python/watch.py must equal the one in common/src/wire.rs"
         );
 

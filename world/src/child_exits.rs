@@ -6,7 +6,7 @@ use std::sync::OnceLock;
 use std::sync::atomic::{AtomicI32, Ordering};
 
 use lbcs::error::Failure;
-use lbcs::ipc::WatchedFd;
+use lbcs::transport::WatchedFd;
 
 static WRITE_END: AtomicI32 = AtomicI32::new(-1);
 static READ_END: OnceLock<Result<i32, String>> = OnceLock::new();

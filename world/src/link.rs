@@ -76,9 +76,9 @@ mod tunnel {
     use iceoryx2_link::Link;
     use iceoryx2_link_tunnel::Tunnel;
     use lbcs::error::{CommandResult, Failure, exit};
-    use lbcs::ipc::{self, StateQos, Svc};
+    use lbcs::protocol::{Clock, Phase};
     use lbcs::scenario::{self, Integrator, Overrides, Resolved, Source};
-    use lbcs::wire::{Clock, Phase};
+    use lbcs::transport::{self, Domain, Participant, StateQos, Svc};
 
     use super::LinkArgs;
 
@@ -91,40 +91,40 @@ mod tunnel {
 
     /// Every service of the run, created with the settings the run's processes open them with.
     struct RunServices {
-        _states: Vec<ipc::StateService>,
-        _trials: Vec<ipc::TrialService>,
-        events: Vec<ipc::EventService>,
-        clock: ipc::ClockService,
-        _progress: ipc::ProgressService,
-        scenario: ipc::ScenarioService,
+        _states: Vec<transport::StateService>,
+        _trials: Vec<transport::TrialService>,
+        events: Vec<transport::EventService>,
+        clock: transport::ClockService,
+        _progress: transport::ProgressService,
+        scenario: transport::ScenarioService,
     }
 
     impl RunServices {
-        fn create(node: &Node<Svc>, r: &Resolved) -> Result<Self, Failure> {
+        fn create(node: &Participant, r: &Resolved) -> Result<Self, Failure> {
             let qos = StateQos::of(r);
             let swarms = r.model.swarm_count();
             let mut states = Vec::new();
             let mut trials = Vec::new();
             let mut events = vec![
-                ipc::event_service(node, ipc::names::WORLD_EVENTS)?,
-                ipc::event_service(node, ipc::names::MONITOR_EVENTS)?,
+                node.event_service(transport::names::WORLD_EVENTS)?,
+                node.event_service(transport::names::MONITOR_EVENTS)?,
             ];
             for k in 0..swarms {
-                states.push(ipc::state_service(node, k, qos)?);
-                states.push(ipc::recovery_service(node, k, qos)?);
+                states.push(node.state_service(k, qos)?);
+                states.push(node.recovery_service(k, qos)?);
                 if r.scenario.time.integrator == Integrator::Dopri5 {
-                    trials.push(ipc::trial_service(node, k, qos)?);
-                    trials.push(ipc::trial_recovery_service(node, k, qos)?);
+                    trials.push(node.trial_service(k, qos)?);
+                    trials.push(node.trial_recovery_service(k, qos)?);
                 }
-                events.push(ipc::event_service(node, &ipc::names::agent_events(k))?);
+                events.push(node.event_service(&transport::names::agent_events(k))?);
             }
             Ok(RunServices {
                 _states: states,
                 _trials: trials,
                 events,
-                clock: ipc::clock_service(node)?,
-                _progress: ipc::progress_service(node)?,
-                scenario: ipc::create_scenario_service(node)?,
+                clock: node.clock_service()?,
+                _progress: node.progress_service()?,
+                scenario: node.create_scenario_service()?,
             })
         }
     }
@@ -174,16 +174,13 @@ mod tunnel {
 
     pub fn run(args: &LinkArgs) -> CommandResult {
         lbcs::cli::private_files();
-        ipc::catch_termination_signals();
-        ipc::validate_run_id(&args.run_id)?;
-        ipc::validate_domain(&args.domain)?;
-        ipc::set_spread_over_hosts();
+        transport::catch_termination_signals();
+        let domain = Domain::new(&args.run_id, Some(&args.domain))?;
         let zenoh = zenoh_config(args)?;
-        let cfg = ipc::config_for(&args.run_id, Some(&args.domain))?;
-        let node = ipc::node(&cfg, &format!("lbcs-link-{}", args.domain))?;
+        let node = Participant::new(&domain, &format!("lbcs-link-{}", args.domain))?;
         if args.bench_floor {
             let floor = crate::bench::floor::Services::create(&node)?;
-            return relay(&cfg, args, zenoh, &floor.inboxes(), || Ok(None));
+            return relay(&domain, args, zenoh, &floor.inboxes(), || Ok(None));
         }
         let overrides = Overrides {
             window: args.window,
@@ -205,8 +202,8 @@ mod tunnel {
         let qos = StateQos::of(&r);
         let mut stop_at: Option<Instant> = None;
         let mut checked_scenario = false;
-        let inboxes: Vec<&ipc::EventService> = services.events.iter().collect();
-        let code = relay(&cfg, args, zenoh, &inboxes, || {
+        let inboxes: Vec<&transport::EventService> = services.events.iter().collect();
+        let code = relay(&domain, args, zenoh, &inboxes, || {
             if !checked_scenario
                 && let Some(sample) = scenario_sub
                     .receive()
@@ -242,10 +239,10 @@ mod tunnel {
     /// notified (a notification that goes to another host follows a sample that should go with
     /// it), whenever data arrives from a peer, and on a tick.
     fn relay(
-        cfg: &iceoryx2::config::Config,
+        domain: &Domain,
         args: &LinkArgs,
         zenoh: zenoh::Config,
-        inboxes: &[&ipc::EventService],
+        inboxes: &[&transport::EventService],
         mut after_relay: impl FnMut() -> Result<Option<i32>, Failure>,
     ) -> CommandResult {
         // Made before the Zenoh session, which may take a while to open: it installs the
@@ -258,8 +255,9 @@ mod tunnel {
                 "error: cannot open the Zenoh session ({e:?})\n  fix: check the endpoints of --listen/--connect or the Zenoh config (is the port in use?)"
             ))
         })?;
-        let link_node = ipc::node(cfg, &format!("lbcs-tunnel-{}", args.domain))?;
-        let mut link = Link::new(link_node, Tunnel::new(carrier, cfg))
+        let link_node =
+            Participant::new(domain, &format!("lbcs-tunnel-{}", args.domain))?.into_node();
+        let mut link = Link::new(link_node, Tunnel::new(carrier, domain.config()))
             .with_filter(|name: &ServiceName| name.as_str().starts_with("lbcs/"));
         let wake = link
             .listener()
@@ -290,7 +288,7 @@ mod tunnel {
             "link of run {} (domain `{}`, iceoryx2 prefix {}): relaying the run's services over Zenoh",
             args.run_id,
             args.domain,
-            ipc::prefix_for(&args.run_id, Some(&args.domain))
+            transport::prefix_for(&args.run_id, Some(&args.domain))
         );
 
         let started = Instant::now();
@@ -313,7 +311,7 @@ mod tunnel {
                     tracing::warn!("discovery failed: {e:?}");
                 }
                 // Processes of this host that died leave ports that block their successors.
-                ipc::cleanup_dead_nodes(cfg);
+                domain.cleanup_dead_nodes();
             }
             if let Err(e) = link.propagate() {
                 tracing::warn!("propagation failed: {e:?}");

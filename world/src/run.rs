@@ -17,14 +17,14 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lbcs::doorbell;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::integrate;
-use lbcs::ipc::{self, StateQos, Svc, Wake};
 use lbcs::rundir::{Meta, Summary, Verdict, write_json};
 use lbcs::scenario::{FaultTarget, Integrator, Resolved, RestartPolicy};
+use lbcs::transport::{self, Participant, StateQos, Svc, Wake, Wakeups};
 use serde_json::json;
 
 use crate::faults;
 use crate::placement::Placement;
-use lbcs::wire::{
+use lbcs::protocol::{
     Clock, Individual, LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase,
     Progress, StateHeader, StopReason, TrialHeader,
 };
@@ -251,26 +251,25 @@ impl Children {
 }
 
 struct Domain {
-    cfg: Config,
-    node: Node<Svc>,
+    node: Participant,
     clock_pub: iceoryx2::port::publisher::Publisher<Svc, Clock, ()>,
     scenario_pub: iceoryx2::port::publisher::Publisher<Svc, [u8], ()>,
     progress_sub: iceoryx2::port::subscriber::Subscriber<Svc, Progress, ()>,
     state_subs: Vec<iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>>,
-    states: Vec<ipc::StateService>,
+    states: Vec<transport::StateService>,
     /// The latest samples of every swarm, taken from `state_subs` only when an agent is lost
     /// or stalls, for its successor (see [`Domain::hand_over`]).
     recent: Vec<std::collections::VecDeque<(StateHeader, Vec<Individual>)>>,
     history: usize,
     recovery_pubs: Vec<iceoryx2::port::publisher::Publisher<Svc, [Individual], StateHeader>>,
-    _recovery: Vec<ipc::StateService>,
+    _recovery: Vec<transport::StateService>,
     /// dopri5: every swarm's trial checkpoints, handed over like the states.
     trials: Vec<TrialLink>,
-    progress_service: ipc::ProgressService,
-    wake: Vec<ipc::Notifier>,
-    _services: Vec<ipc::EventService>,
-    _clock_service: ipc::ClockService,
-    _scenario_service: ipc::ScenarioService,
+    progress_service: transport::ProgressService,
+    wake: Vec<transport::Notifier>,
+    _services: Vec<transport::EventService>,
+    _clock_service: transport::ClockService,
+    _scenario_service: transport::ScenarioService,
     clock: Clock,
     /// The scenario as published, and when the clock was last sent: a run spread over hosts
     /// gets them again (no history crosses a link; the clock doubles as the heartbeat).
@@ -279,25 +278,25 @@ struct Domain {
 }
 
 /// The world's side of a dopri5 agent's trial checkpoints: it follows them (its buffer holds
-/// the latest [`ipc::TRIAL_HISTORY`]) and republishes them for a successor.
+/// the latest [`transport::TRIAL_HISTORY`]) and republishes them for a successor.
 struct TrialLink {
-    sub: ipc::TrialSubscriber,
+    sub: transport::TrialSubscriber,
     recent: std::collections::VecDeque<(TrialHeader, Vec<Individual>)>,
-    recovery_pub: ipc::TrialPublisher,
-    _services: [ipc::TrialService; 2],
+    recovery_pub: transport::TrialPublisher,
+    _services: [transport::TrialService; 2],
 }
 
 impl TrialLink {
-    fn new(node: &Node<Svc>, k: usize, qos: StateQos, n: usize) -> Result<Self, Failure> {
-        let svc = ipc::trial_service(node, k, qos)?;
+    fn new(node: &Participant, k: usize, qos: StateQos, n: usize) -> Result<Self, Failure> {
+        let svc = node.trial_service(k, qos)?;
         let sub = svc
             .subscriber_builder()
-            .buffer_size(ipc::TRIAL_HISTORY)
+            .buffer_size(transport::TRIAL_HISTORY)
             .create()
             .map_err(|e| {
                 Failure::runtime(format!("cannot follow the trials of swarm {k}: {e:?}"))
             })?;
-        let recovery = ipc::trial_recovery_service(node, k, qos)?;
+        let recovery = node.trial_recovery_service(k, qos)?;
         let recovery_pub = recovery
             .publisher_builder()
             .initial_max_slice_len(n)
@@ -314,13 +313,13 @@ impl TrialLink {
     }
 
     fn stash(&mut self) {
-        ipc::drain_into(&self.sub, &mut self.recent, ipc::TRIAL_HISTORY);
+        transport::drain_into(&self.sub, &mut self.recent, transport::TRIAL_HISTORY);
     }
 
     fn hand_over(&mut self, k: usize) -> Result<(), Failure> {
         self.stash();
         for (header, payload) in &self.recent {
-            ipc::send_copy(
+            transport::send_copy(
                 &self.recovery_pub,
                 header,
                 payload,
@@ -383,7 +382,7 @@ impl Domain {
         if let Some(trials) = self.trials.get_mut(k) {
             trials.stash();
         }
-        ipc::drain_into(&self.state_subs[k], &mut self.recent[k], self.history);
+        transport::drain_into(&self.state_subs[k], &mut self.recent[k], self.history);
     }
 
     /// Latest round each agent has published.
@@ -404,7 +403,7 @@ impl Domain {
             trials.hand_over(k)?;
         }
         for (header, payload) in &self.recent[k] {
-            ipc::send_copy(
+            transport::send_copy(
                 &self.recovery_pubs[k],
                 header,
                 payload,
@@ -446,33 +445,32 @@ fn publish_scenario(
 
 fn create_domain(
     r: &Resolved,
-    run_id: &str,
-    domain: Option<&str>,
-) -> Result<(Domain, ipc::Inbox), Failure> {
-    let cfg = ipc::config_for(run_id, domain)?;
-    ipc::cleanup_dead_nodes(&cfg);
-    if ipc::node_alive(&cfg, ipc::WORLD_NODE) {
+    domain: &transport::Domain,
+) -> Result<(Domain, transport::Inbox), Failure> {
+    let run_id = domain.run_id();
+    domain.cleanup_dead_nodes();
+    if domain.node_alive(transport::WORLD_NODE) {
         return Err(Failure::bad_input(format!(
             "error: flag `--run-id`: run `{run_id}` is already in progress\n  fix: choose another run id, or leave it out to get a fresh one"
         )));
     }
-    let node = ipc::node(&cfg, ipc::WORLD_NODE)?;
+    let node = Participant::new(domain, transport::WORLD_NODE)?;
     let swarms = r.model.swarm_count();
     let qos = StateQos::of(r);
     let text = r.to_toml();
-    let scenario_service = ipc::create_scenario_service(&node)?;
+    let scenario_service = node.create_scenario_service()?;
     let scenario_pub = scenario_service
         .publisher_builder()
         .initial_max_slice_len(text.len())
         .create()
         .map_err(|e| Failure::runtime(format!("cannot publish the scenario: {e:?}")))?;
     publish_scenario(&scenario_pub, &text)?;
-    let clock_service = ipc::clock_service(&node)?;
+    let clock_service = node.clock_service()?;
     let clock_pub = clock_service
         .publisher_builder()
         .create()
         .map_err(|e| Failure::runtime(format!("cannot publish the clock: {e:?}")))?;
-    let progress_service = ipc::progress_service(&node)?;
+    let progress_service = node.progress_service()?;
     let progress_sub = progress_service
         .subscriber_builder()
         .create()
@@ -482,7 +480,7 @@ fn create_domain(
     let mut recovery = Vec::new();
     let mut recovery_pubs = Vec::new();
     for k in 0..swarms {
-        let s = ipc::state_service(&node, k, qos)?;
+        let s = node.state_service(k, qos)?;
         state_subs.push(
             s.subscriber_builder()
                 .buffer_size(qos.history())
@@ -490,7 +488,7 @@ fn create_domain(
                 .map_err(|e| Failure::runtime(format!("cannot follow swarm {k}: {e:?}")))?,
         );
         states.push(s);
-        let rs = ipc::recovery_service(&node, k, qos)?;
+        let rs = node.recovery_service(k, qos)?;
         recovery_pubs.push(
             rs.publisher_builder()
                 .initial_max_slice_len(r.start[k].len())
@@ -501,17 +499,20 @@ fn create_domain(
         );
         recovery.push(rs);
     }
-    let world_events = ipc::event_service(&node, ipc::names::WORLD_EVENTS)?;
-    let inbox = ipc::Inbox::new(&world_events, ipc::Bell::None)?;
+    let world_events = node.event_service(transport::names::WORLD_EVENTS)?;
+    let inbox = node.inbox(&world_events, transport::Bell::None)?;
     let mut services = vec![world_events];
     let mut wake = Vec::new();
-    let mut inboxes: Vec<(String, ipc::Bell)> = (0..swarms)
-        .map(|k| (ipc::names::agent_events(k), ipc::Bell::Agent(k)))
+    let mut inboxes: Vec<(String, transport::Bell)> = (0..swarms)
+        .map(|k| (transport::names::agent_events(k), transport::Bell::Agent(k)))
         .collect();
-    inboxes.push((ipc::names::MONITOR_EVENTS.to_string(), ipc::Bell::Monitor));
+    inboxes.push((
+        transport::names::MONITOR_EVENTS.to_string(),
+        transport::Bell::Monitor,
+    ));
     for (name, bell) in inboxes {
-        let svc = ipc::event_service(&node, &name)?;
-        wake.push(ipc::notifier(&svc, bell)?);
+        let svc = node.event_service(&name)?;
+        wake.push(node.notifier(&svc, bell)?);
         services.push(svc);
     }
     let method = r.scenario.time.integrator;
@@ -544,7 +545,6 @@ fn create_domain(
         window: r.scenario.lockstep.window as u32,
     };
     let mut domain = Domain {
-        cfg,
         node,
         clock_pub,
         scenario_pub,
@@ -740,31 +740,26 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
             std::process::id()
         ),
     };
-    ipc::validate_run_id(&run_id)?;
     let out = &opts.out;
     std::fs::create_dir_all(out)
         .map_err(|e| lbcs::error::io_failure("create directory", out, e))?;
     // A stale summary from an earlier run in the same place must not be taken for this one.
     let summary_path = out.join("summary.json");
     let _ = std::fs::remove_file(&summary_path);
-    let domain = opts.domain.as_deref();
-    if let Some(d) = domain {
-        ipc::validate_domain(d)?;
-        ipc::set_spread_over_hosts();
-    }
-    let prefix = ipc::prefix_for(&run_id, domain);
-    // One host and every process spawned here: they share a doorbell page, which must be in
-    // place before the first notifier (see lbcs::doorbell).
-    let bells = match !opts.doorbells
+    let prefix = transport::prefix_for(&run_id, opts.domain.as_deref());
+    let domain = transport::Domain::new(&run_id, opts.domain.as_deref())?;
+    // One host and every process spawned here: they share a doorbell page, handed to each
+    // child (see lbcs::doorbell).
+    let wakeups = match !opts.doorbells
         || opts.no_spawn
-        || ipc::spread_over_hosts()
+        || domain.is_spread_over_hosts()
         || !opts.remote.is_empty()
     {
-        true => None,
-        false => Some(doorbell::Doorbells::create()?),
+        true => Wakeups::Events,
+        false => Wakeups::fresh_doorbells()?,
     };
-    let bells_fd = bells.as_ref().map(doorbell::Doorbells::fd);
-    doorbell::install(bells)?;
+    let bells_fd = wakeups.doorbells().map(doorbell::Doorbells::fd);
+    let domain = domain.with_wakeups(wakeups);
     let meta = Meta {
         iceoryx2_prefix: Some(prefix.clone()),
         wake_ups: Some(
@@ -780,7 +775,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     write_json(&out.join("meta.json"), &meta)?;
 
     let started = Instant::now();
-    let (mut domain, inbox) = create_domain(r, &run_id, opts.domain.as_deref())?;
+    let (mut domain, inbox) = create_domain(r, &domain)?;
     let swarms = r.model.swarm_count();
     // Lets `lbcs-monitor watch` find the run; a run it cannot list still runs.
     let _listed = lbcs::runs::register(&lbcs::runs::RunEntry {
@@ -856,12 +851,12 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     domain.clock.phase = Phase::Stop as u32;
     domain.clock.stop_reason = ending.reason as u32;
     domain.publish_clock()?;
-    if ipc::spread_over_hosts() {
+    if domain.node.is_spread_over_hosts() {
         // The stop must reach the other hosts, and a link relays only what is sent while
         // both ends are bridged: say it a few more times.
         let until = Instant::now() + STOP_REPEAT;
         while Instant::now() < until {
-            let _ = domain.node.wait(lbcs::join::ANNOUNCE_PERIOD);
+            let _ = domain.node.node().wait(lbcs::join::ANNOUNCE_PERIOD);
             domain.publish_clock()?;
         }
     }
@@ -869,14 +864,14 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     if opts.no_spawn {
         // Processes started by hand: give them the grace period to write their files.
         let until = Instant::now() + STOP_GRACE;
-        while ipc::node_alive(&domain.cfg, ipc::MONITOR_NODE) && Instant::now() < until {
-            let _ = domain.node.wait(Duration::from_millis(10));
+        while domain.node.domain().node_alive(transport::MONITOR_NODE) && Instant::now() < until {
+            let _ = domain.node.node().wait(Duration::from_millis(10));
         }
     }
-    let cfg = domain.cfg.clone();
+    let run_domain = domain.node.domain().clone();
     drop(inbox);
     drop(domain);
-    ipc::cleanup_dead_nodes(&cfg);
+    run_domain.cleanup_dead_nodes();
     // The monitor owns events.jsonl while the run goes; the world's own events (faults,
     // losses, restarts) go after it, once every child has exited.
     append_events(&out.join("events.jsonl"), &events)?;
@@ -931,7 +926,7 @@ fn supervise(
     r: &Resolved,
     opts: &RunOptions,
     d: &mut Domain,
-    inbox: &ipc::Inbox,
+    inbox: &transport::Inbox,
     children: &mut Children,
     launcher: &Launcher,
     events: &mut Vec<serde_json::Value>,
@@ -969,7 +964,7 @@ fn supervise(
     let startup = Duration::from_millis(sup.startup_timeout_ms);
     let join_deadline = Instant::now() + startup;
     let mut progress: Option<Progress> = None;
-    let spread = ipc::spread_over_hosts();
+    let spread = d.node.is_spread_over_hosts();
     // A run spread over hosts: who announced itself, and since when everyone has.
     let mut announced = vec![false; swarms];
     let mut ready_since: Option<Instant> = None;
@@ -1194,7 +1189,7 @@ fn supervise(
                 d.stash_recent(k);
             }
             // The dead process's ports block its successor (one publisher per service).
-            ipc::cleanup_dead_nodes(&d.cfg);
+            d.node.domain().cleanup_dead_nodes();
             if let Role::Agent(k) = role {
                 d.hand_over(k)?;
             }

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 use lbcs::error::{CommandResult, Failure, exit};
-use lbcs::ipc::{self, Svc, Wake};
 use lbcs::join::Recheck;
+use lbcs::transport::{self, Domain, Participant, Svc, Wake};
 
 use super::stats::{Latency, Recorder};
 use super::{PeerArgs, Spawned};
@@ -31,12 +31,13 @@ const PROBE: u64 = u64::MAX;
 /// sample in the tunnel.
 const IDLE: Duration = Duration::from_secs(1);
 
-fn channel(node: &Node<Svc>, name: &str) -> Result<PubSub<Svc, u64, ()>, Failure> {
+fn channel(node: &Participant, name: &str) -> Result<PubSub<Svc, u64, ()>, Failure> {
     let service_name = ServiceName::new(name)
         .map_err(|e| Failure::runtime(format!("invalid service name `{name}`: {e:?}")))?;
     // Across domains the tunnel has a publisher and a subscriber of its own in each.
-    let ports = if ipc::spread_over_hosts() { 2 } else { 1 };
-    node.service_builder(&service_name)
+    let ports = if node.is_spread_over_hosts() { 2 } else { 1 };
+    node.node()
+        .service_builder(&service_name)
         .publish_subscribe::<u64>()
         .max_publishers(ports)
         .max_subscribers(ports)
@@ -53,23 +54,23 @@ fn channel(node: &Node<Svc>, name: &str) -> Result<PubSub<Svc, u64, ()>, Failure
 pub(crate) struct Services {
     _ping: PubSub<Svc, u64, ()>,
     _pong: PubSub<Svc, u64, ()>,
-    main_events: ipc::EventService,
-    peer_events: ipc::EventService,
+    main_events: transport::EventService,
+    peer_events: transport::EventService,
 }
 
 #[cfg(feature = "tunnel")]
 impl Services {
-    pub(crate) fn create(node: &Node<Svc>) -> Result<Self, Failure> {
+    pub(crate) fn create(node: &Participant) -> Result<Self, Failure> {
         Ok(Services {
             _ping: channel(node, PING)?,
             _pong: channel(node, PONG)?,
-            main_events: ipc::event_service(node, MAIN_EVENTS)?,
-            peer_events: ipc::event_service(node, PEER_EVENTS)?,
+            main_events: node.event_service(MAIN_EVENTS)?,
+            peer_events: node.event_service(PEER_EVENTS)?,
         })
     }
 
     /// The inboxes whose notifications the link relays at once.
-    pub(crate) fn inboxes(&self) -> [&ipc::EventService; 2] {
+    pub(crate) fn inboxes(&self) -> [&transport::EventService; 2] {
         [&self.main_events, &self.peer_events]
     }
 }
@@ -86,7 +87,6 @@ pub fn measure(run_id: &str, busy: bool, pin: bool, trips: usize) -> Result<Late
 
 /// The event-driven floor between domain `a` (this process) and domain `b` (the peer) of
 /// `run_id`, joined by the tunnel of two links the caller runs: the tunnel's one-way latency.
-/// Call it only after `ipc::set_spread_over_hosts`.
 #[cfg(feature = "tunnel")]
 pub fn measure_across_tunnel(run_id: &str, trips: usize) -> Result<Latency, Failure> {
     measure_in(run_id, Some(("a", "b")), false, false, trips)
@@ -101,8 +101,8 @@ fn measure_in(
     trips: usize,
 ) -> Result<Latency, Failure> {
     let across = domains.is_some();
-    let cfg = ipc::config_for(run_id, domains.map(|d| d.0))?;
-    let node = ipc::node(&cfg, MAIN_NODE)?;
+    let domain = Domain::new(run_id, domains.map(|d| d.0))?;
+    let node = Participant::new(&domain, MAIN_NODE)?;
     let ping_svc = channel(&node, PING)?;
     let pong_svc = channel(&node, PONG)?;
     let ping = ping_svc
@@ -113,11 +113,11 @@ fn measure_in(
         .subscriber_builder()
         .create()
         .map_err(|e| port_err("pong subscriber", e))?;
-    let main_events = ipc::event_service(&node, MAIN_EVENTS)?;
-    let peer_events = ipc::event_service(&node, PEER_EVENTS)?;
-    let inbox = ipc::Inbox::new(&main_events, ipc::Bell::None)?;
+    let main_events = node.event_service(MAIN_EVENTS)?;
+    let peer_events = node.event_service(PEER_EVENTS)?;
+    let inbox = node.inbox(&main_events, transport::Bell::None)?;
     let guard = inbox.attach()?;
-    let to_peer = ipc::notifier(&peer_events, ipc::Bell::None)?;
+    let to_peer = node.notifier(&peer_events, transport::Bell::None)?;
 
     let warm = super::stats::warmup(trips);
     let total = trips + warm;
@@ -198,9 +198,9 @@ fn measure_in(
 /// Pings [`PROBE`] until the peer across the tunnel echoes it: then both directions carry.
 fn probe(
     ping: &iceoryx2::port::publisher::Publisher<Svc, u64, ()>,
-    to_peer: &ipc::Notifier,
+    to_peer: &transport::Notifier,
     pong: &iceoryx2::port::subscriber::Subscriber<Svc, u64, ()>,
-    inbox: &ipc::Inbox,
+    inbox: &transport::Inbox,
     guard: &WaitSetGuard<'_, '_, Svc>,
     peer: &mut Spawned,
 ) -> Result<(), Failure> {
@@ -258,7 +258,7 @@ fn spin_receive(
 
 fn wait_receive(
     sub: &iceoryx2::port::subscriber::Subscriber<Svc, u64, ()>,
-    inbox: &ipc::Inbox,
+    inbox: &transport::Inbox,
     guard: &WaitSetGuard<'_, '_, Svc>,
     peer: &mut Spawned,
     across: bool,
@@ -295,13 +295,9 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
     if let Some(cpu) = a.cpu {
         pin_to_cpu(cpu);
     }
-    if let Some(d) = &a.domain {
-        ipc::validate_domain(d)?;
-        ipc::set_spread_over_hosts();
-    }
     let across = a.domain.is_some();
-    let cfg = ipc::config_for(&a.run_id, a.domain.as_deref())?;
-    let node = ipc::node(&cfg, "lbcs-bench-peer")?;
+    let domain = Domain::new(&a.run_id, a.domain.as_deref())?;
+    let node = Participant::new(&domain, "lbcs-bench-peer")?;
     let ping_svc = channel(&node, PING)?;
     let pong_svc = channel(&node, PONG)?;
     let ping = ping_svc
@@ -312,11 +308,11 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
         .publisher_builder()
         .create()
         .map_err(|e| port_err("pong publisher", e))?;
-    let main_events = ipc::event_service(&node, MAIN_EVENTS)?;
-    let peer_events = ipc::event_service(&node, PEER_EVENTS)?;
-    let inbox = ipc::Inbox::new(&peer_events, ipc::Bell::None)?;
+    let main_events = node.event_service(MAIN_EVENTS)?;
+    let peer_events = node.event_service(PEER_EVENTS)?;
+    let inbox = node.inbox(&peer_events, transport::Bell::None)?;
     let guard = inbox.attach()?;
-    let to_main = ipc::notifier(&main_events, ipc::Bell::None)?;
+    let to_main = node.notifier(&main_events, transport::Bell::None)?;
     to_main.notify();
     let mut answered = 0;
     let mut last = Instant::now();

@@ -81,7 +81,7 @@ impl PeerArgs {
 }
 
 pub fn peer(a: &PeerArgs) -> CommandResult {
-    lbcs::ipc::validate_run_id(&a.run_id)?;
+    lbcs::cli::validate_run_id(&a.run_id)?;
     if a.swarms < 2 || a.index >= a.swarms || a.individuals == 0 {
         return Err(Failure::bad_input(
             "error: flags `--swarms`, `--index`, `--individuals`: need 2 ≤ swarms, index < swarms, individuals ≥ 1",
@@ -405,7 +405,7 @@ pub fn bench(opts: &BenchOptions) -> CommandResult {
             std::process::id()
         ),
     };
-    lbcs::ipc::validate_run_id(&base)?;
+    lbcs::cli::validate_run_id(&base)?;
     if base.len() > 80 {
         return Err(Failure::bad_input(
             "error: flag `--run-id`: at most 80 characters for a bench (its domains add a suffix)",
@@ -433,7 +433,7 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
     };
     let check = |id: &str, leftovers: &mut Vec<String>| {
         leftovers.extend(
-            shm_leftovers(&lbcs::ipc::prefix_for(id, None))
+            lbcs::transport::leftovers::leftovers(&lbcs::transport::prefix_for(id, None))
                 .into_iter()
                 .map(|p| p.display().to_string()),
         );
@@ -516,8 +516,8 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         check(&id, &mut leftovers);
         Ok::<_, Failure>(PayloadPoint {
             individuals_per_swarm: n,
-            bytes_per_state: n * std::mem::size_of::<lbcs::wire::Individual>()
-                + std::mem::size_of::<lbcs::wire::StateHeader>(),
+            bytes_per_state: n * std::mem::size_of::<lbcs::protocol::Individual>()
+                + std::mem::size_of::<lbcs::protocol::StateHeader>(),
             rounds,
             speedup: over.uds.median_us / over.lbcs.median_us,
             speedup_mean: over.uds.mean_us / over.lbcs.mean_us,
@@ -668,29 +668,6 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
         )));
     }
     Ok(exit::OK)
-}
-
-/// Files of a domain in /dev/shm and under iceoryx2's root, except iceoryx2's per-version
-/// management file, which stays by design.
-fn shm_leftovers(prefix: &str) -> Vec<PathBuf> {
-    let mut found = Vec::new();
-    for dir in [
-        "/dev/shm",
-        "/tmp/iceoryx2",
-        "/tmp/iceoryx2/nodes",
-        "/tmp/iceoryx2/services",
-    ] {
-        if let Ok(rd) = std::fs::read_dir(dir) {
-            for e in rd.flatten() {
-                let name = e.file_name().to_string_lossy().into_owned();
-                if name.starts_with(prefix) && !name.ends_with(".global_mgmt") && !e.path().is_dir()
-                {
-                    found.push(e.path());
-                }
-            }
-        }
-    }
-    found
 }
 
 /// The section on a run across hosts, from `bench.json`'s `across_hosts`.

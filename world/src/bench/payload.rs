@@ -14,9 +14,9 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 use lbcs::error::{CommandResult, Failure, exit};
-use lbcs::ipc::{self, StateQos, Wake};
 use lbcs::model::SwarmPositions;
-use lbcs::wire::{LAYOUT_HASH, StateHeader};
+use lbcs::protocol::{LAYOUT_HASH, StateHeader};
+use lbcs::transport::{self, Domain, Participant, StateQos, Wake, Wakeups};
 
 use super::stats::{Lap, LapSplit, Latency, Recorder, SplitRecorder, read_laps};
 use super::{PeerArgs, Spawned};
@@ -214,37 +214,38 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
         lbcs::affinity::pin_to_cpu(cpu);
     }
     let (k, swarms, n) = (a.index, a.swarms, a.individuals);
-    let cfg = ipc::config_for(&a.run_id, None)?;
-    let node = ipc::node(&cfg, &format!("lbcs-bench-peer-{k}"))?;
+    // The doorbell page the bench handed down, as the world hands it to an agent.
+    let domain = Domain::new(&a.run_id, None)?.with_wakeups(Wakeups::inherited()?);
+    let node = Participant::new(&domain, &format!("lbcs-bench-peer-{k}"))?;
     // Sized like the state services of an rk4 run.
     let qos = StateQos {
         swarms,
         window: WINDOW,
         rounds_per_step: 4,
     };
-    let own_events = ipc::event_service(&node, &ipc::names::agent_events(k))?;
-    let inbox = ipc::Inbox::new(&own_events, ipc::Bell::Agent(k))?;
+    let own_events = node.event_service(&transport::names::agent_events(k))?;
+    let inbox = node.inbox(&own_events, transport::Bell::Agent(k))?;
     let guard = inbox.attach()?;
     let mut peers = Vec::new();
     for l in (0..swarms).filter(|&l| l != k) {
-        let svc = ipc::state_service(&node, l, qos)?;
+        let svc = node.state_service(l, qos)?;
         let sub = svc
             .subscriber_builder()
             .buffer_size(qos.buffer().min(4))
             .create()
             .map_err(|e| Failure::runtime(format!("bench: subscribe to {l}: {e:?}")))?;
-        let events = ipc::event_service(&node, &ipc::names::agent_events(l))?;
-        let notifier = ipc::notifier(&events, ipc::Bell::Agent(l))?;
+        let events = node.event_service(&transport::names::agent_events(l))?;
+        let notifier = node.notifier(&events, transport::Bell::Agent(l))?;
         peers.push((l, svc, sub, notifier, events));
     }
-    let own = ipc::state_service(&node, k, qos)?;
+    let own = node.state_service(k, qos)?;
     let publisher = own
         .publisher_builder()
         .initial_max_slice_len(n)
         .allocation_strategy(AllocationStrategy::Static)
         .create()
         .map_err(|e| Failure::runtime(format!("bench: publisher: {e:?}")))?;
-    let wake_all = |peers: &[(usize, _, _, ipc::Notifier, _)]| {
+    let wake_all = |peers: &[(usize, _, _, transport::Notifier, _)]| {
         for p in peers {
             p.3.notify();
         }
@@ -279,7 +280,7 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
             count: n as u32,
             ..StateHeader::default()
         };
-        ipc::write_state(sample, &pos, &vel)?
+        transport::write_state(sample, &pos, &vel)?
             .send()
             .map_err(|e| Failure::runtime(format!("bench: send: {e:?}")))?;
         wake_all(&peers);
@@ -295,7 +296,8 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
         loop {
             for (p, got) in peers.iter().zip(have.iter_mut()) {
                 if !*got {
-                    *got = ipc::receive_label(&p.2, p.0, round, Some(&mut theirs[p.0]))?.is_some()
+                    *got = transport::receive_label(&p.2, p.0, round, Some(&mut theirs[p.0]))?
+                        .is_some()
                         || (or_gone && p.1.dynamic_config().number_of_publishers() == 0);
                 }
             }

@@ -35,8 +35,6 @@ pub fn measure(
     t_end: f64,
     scratch: &Path,
 ) -> Result<AcrossHosts, Failure> {
-    // Every service this process opens from here on leaves room for the tunnel's ports.
-    lbcs::ipc::set_spread_over_hosts();
     Ok(AcrossHosts {
         transport: "Zenoh 1.9.0 over TCP on loopback, iceoryx2-link-tunnel 0.10.0",
         floor: floor(floor_id, floor_trips, scratch)?,

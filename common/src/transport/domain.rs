@@ -1,0 +1,267 @@
+//! A run's iceoryx2 domain and this process's node in it.
+
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+
+use super::Svc;
+use crate::cli::{validate_domain, validate_run_id};
+use crate::doorbell::{Bell, Doorbell, Doorbells};
+use crate::error::{Context, Failure};
+use crate::protocol::fnv1a;
+
+/// Name of the world's node; agents and the monitor watch for it to know the world is alive.
+pub const WORLD_NODE: &str = "lbcs-world";
+pub const MONITOR_NODE: &str = "lbcs-monitor";
+
+pub fn agent_node(k: usize) -> String {
+    format!("lbcs-agent-{k}")
+}
+
+/// How the inboxes of a run are woken: through iceoryx2's event services, or through the
+/// doorbell page its world handed to every process it spawned on one host (see
+/// [`crate::doorbell`]). The page lives as long as the process.
+#[derive(Debug, Clone, Copy)]
+pub enum Wakeups {
+    Events,
+    Doorbells(&'static Doorbells),
+}
+
+impl Wakeups {
+    /// The doorbell page a parent handed to this process (see [`crate::doorbell::ENV`]), else
+    /// iceoryx2's events.
+    pub fn inherited() -> Result<Wakeups, Failure> {
+        Ok(match Doorbells::inherited()? {
+            Some(page) => Wakeups::Doorbells(Box::leak(Box::new(page))),
+            None => Wakeups::Events,
+        })
+    }
+
+    /// A fresh doorbell page for the processes this one spawns (see [`Doorbells::fd`]).
+    pub fn fresh_doorbells() -> Result<Wakeups, Failure> {
+        Ok(Wakeups::Doorbells(Box::leak(
+            Box::new(Doorbells::create()?),
+        )))
+    }
+
+    pub fn doorbells(&self) -> Option<&'static Doorbells> {
+        match *self {
+            Wakeups::Events => None,
+            Wakeups::Doorbells(page) => Some(page),
+        }
+    }
+}
+
+/// One iceoryx2 domain of a run: everything the run creates in /dev/shm and under iceoryx2's
+/// root path carries its prefix. A run on one host has one domain; a run spread over hosts has
+/// one per host, each named, which `lbcs-world link` joins to the others. A process of a
+/// spread run opens every service differently: the tunnel needs a publisher slot of its own
+/// on every service, no node crosses a tunnel (liveness goes by deadlines), and no history
+/// crosses either (joining goes by announcements).
+#[derive(Debug, Clone)]
+pub struct Domain {
+    run_id: String,
+    config: Config,
+    spread_over_hosts: bool,
+    wakeups: Wakeups,
+}
+
+impl Domain {
+    /// The domain of run `run_id` on this host; `host` names it in a run spread over hosts
+    /// (`--domain`). Checks both names as the command line gave them. Wakes through iceoryx2's
+    /// events until [`Domain::with_wakeups`] says otherwise.
+    pub fn new(run_id: &str, host: Option<&str>) -> Result<Domain, Failure> {
+        validate_run_id(run_id)?;
+        if let Some(h) = host {
+            validate_domain(h)?;
+        }
+        Ok(Domain {
+            run_id: run_id.to_string(),
+            config: config_for(run_id, host)?,
+            spread_over_hosts: host.is_some(),
+            wakeups: Wakeups::Events,
+        })
+    }
+
+    /// The same domain, as a part of a run spread over hosts although it has no name of its
+    /// own (the bench's tunnel row, tests of a link's services).
+    pub fn spread_over_hosts(mut self) -> Domain {
+        self.spread_over_hosts = true;
+        self
+    }
+
+    /// The same domain, woken as `wakeups` says. A run spread over hosts never rings
+    /// doorbells: the tunnel carries iceoryx2's notifications only.
+    pub fn with_wakeups(mut self, wakeups: Wakeups) -> Domain {
+        self.wakeups = wakeups;
+        self
+    }
+
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    pub fn is_spread_over_hosts(&self) -> bool {
+        self.spread_over_hosts
+    }
+
+    pub fn wakeups(&self) -> Wakeups {
+        self.wakeups
+    }
+
+    /// The doorbell of `bell`'s owner, if this domain rings doorbells.
+    pub(super) fn doorbell(&self, bell: Bell) -> Option<&'static Doorbell> {
+        if self.spread_over_hosts {
+            return None;
+        }
+        self.wakeups.doorbells().and_then(|page| page.get(bell))
+    }
+
+    /// Whether a live node of that name exists in the domain (dead ones are cleaned up on
+    /// the way).
+    pub fn node_alive(&self, name: &str) -> bool {
+        node_alive(&self.config, name)
+    }
+
+    /// Removes the stale resources of every dead node of the domain; returns how many.
+    pub fn cleanup_dead_nodes(&self) -> usize {
+        cleanup_dead_nodes(&self.config)
+    }
+}
+
+/// This process in a run's domain: its iceoryx2 node and the domain's settings, from which
+/// it opens services, inboxes and notifiers (see [`super::services`]).
+#[derive(Debug)]
+pub struct Participant {
+    node: Node<Svc>,
+    domain: Domain,
+}
+
+impl Participant {
+    /// Enters `domain` as the node `name`. iceoryx2's own handling of SIGINT/SIGTERM stays
+    /// on: waits report a termination request, which every process turns into an orderly stop.
+    pub fn new(domain: &Domain, name: &str) -> Result<Participant, Failure> {
+        let node_name = NodeName::new(name).or_runtime_with(|| format!("node name `{name}`"))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&domain.config)
+            .create::<Svc>()
+            .or_runtime_with(|| format!("cannot create iceoryx2 node `{name}`"))?;
+        Ok(Participant {
+            node,
+            domain: domain.clone(),
+        })
+    }
+
+    /// How every lbcs process but the world starts: its files private to its user, the run
+    /// id and domain name checked, the doorbell page its parent handed down (if any), and its
+    /// node in the run's domain.
+    pub fn start(run_id: &str, host: Option<&str>, name: &str) -> Result<Participant, Failure> {
+        crate::cli::private_files();
+        let domain = Domain::new(run_id, host)?.with_wakeups(Wakeups::inherited()?);
+        Participant::new(&domain, name)
+    }
+
+    pub fn node(&self) -> &Node<Svc> {
+        &self.node
+    }
+
+    /// The node alone, for a part of iceoryx2 that takes one (a link's tunnel).
+    pub fn into_node(self) -> Node<Svc> {
+        self.node
+    }
+
+    pub fn domain(&self) -> &Domain {
+        &self.domain
+    }
+
+    pub fn is_spread_over_hosts(&self) -> bool {
+        self.domain.spread_over_hosts
+    }
+}
+
+/// iceoryx2 prefix of a run: everything the run creates in /dev/shm and under iceoryx2's root
+/// path starts with it. A run spread over hosts has one domain per host, each named (see
+/// [`Domain`]); the name joins the prefix so that two domains of one run can share
+/// a machine (the tests do).
+pub fn prefix_for(run_id: &str, domain: Option<&str>) -> String {
+    let hash = fnv1a(run_id.as_bytes());
+    match domain {
+        None => format!("lbcs_{hash:016x}_"),
+        Some(d) => format!("lbcs_{hash:016x}_{d}_"),
+    }
+}
+
+/// The iceoryx2 configuration of a run's domain: the defaults with the domain's prefix.
+fn config_for(run_id: &str, domain: Option<&str>) -> Result<Config, Failure> {
+    let mut cfg = Config::default();
+    cfg.global.prefix = FileName::new(prefix_for(run_id, domain).as_bytes()).map_err(|e| {
+        Failure::bad_input(format!(
+            "error: run id `{run_id}` gives no valid iceoryx2 prefix: {e:?}"
+        ))
+    })?;
+    cfg.defaults
+        .publish_subscribe
+        .subscriber_expired_connection_buffer = EXPIRED_CONNECTIONS;
+    Ok(cfg)
+}
+
+/// Connections a subscriber keeps after their publisher left, until it has read what they
+/// still hold. A state service has one publisher, so each is a restart of its agent that the
+/// subscriber has not read past yet; the supervision restarts an agent only once it is found
+/// dead, and its successor publishes only after its start-up, so a live subscriber reads in
+/// between (a lost state would not pass unseen: `receive_label` refuses a gap). Beyond this
+/// many, iceoryx2 first drops connections with nothing left to read. Its default of 128 made
+/// every `receive` scan 129 slots: at 8 individuals an eighth of a bench peer's instructions
+/// a round (callgrind: 4,190 → 3,700, of which `receive_label` 1,315 → 802).
+pub const EXPIRED_CONNECTIONS: usize = 8;
+
+/// Installs iceoryx2's handling of SIGINT and SIGTERM now (it turns them into a termination
+/// request that waits report) rather than at the first wait: for a process that may take a
+/// while before it waits (`lbcs-world link` opening its Zenoh session).
+pub fn catch_termination_signals() {
+    // Installs the handler as a side effect; no signal can be pending this early.
+    let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
+}
+
+/// Whether a live node of that name exists in the domain (dead ones are cleaned up on the way).
+pub fn node_alive(cfg: &Config, name: &str) -> bool {
+    let mut alive = false;
+    let _ = Node::<Svc>::list(cfg, |state| {
+        match state {
+            NodeState::Alive(view) => {
+                if view
+                    .details()
+                    .as_ref()
+                    .is_some_and(|d| d.name().as_str() == name)
+                {
+                    alive = true;
+                    return CallbackProgression::Stop;
+                }
+            }
+            NodeState::Dead(view) => {
+                let _ = view.try_remove_stale_resources();
+            }
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}
+
+/// Removes the stale resources of every dead node of the domain; returns how many it removed.
+pub fn cleanup_dead_nodes(cfg: &Config) -> usize {
+    let mut removed = 0;
+    let _ = Node::<Svc>::list(cfg, |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            removed += 1;
+        }
+        CallbackProgression::Continue
+    });
+    removed
+}
