@@ -9,8 +9,10 @@ use crate::error::{Context, Failure, exit};
 use crate::protocol::{Clock, LAYOUT_HASH, Phase};
 use crate::scenario::{self, Overrides, Resolved, Source};
 use crate::transport::{
-    self, Bell, ClockService, Domain, EventService, Inbox, Notifier, Participant, Svc, Wake,
+    self, Bell, ClockService, Domain, EventService, Inbox, Notifier, Participant, ScenarioService,
+    Svc, Wake,
 };
+use iceoryx2::port::subscriber::Subscriber;
 
 /// How often a waiting process looks whether the world is still alive.
 pub const LIVENESS_PERIOD: Duration = Duration::from_millis(250);
@@ -85,39 +87,21 @@ impl std::fmt::Debug for WorldLink {
     }
 }
 
-/// Opens the run `run_id`, waits (up to `timeout`) for the scenario and the first clock sample,
-/// and checks the layout hash (`layout_hash` replaces ours, for tests of the refusal).
+/// Opens the run of `me`'s domain, waits (up to `timeout`) for the scenario and the first
+/// clock sample, and checks the layout hash (`layout_hash` replaces ours, for tests of the
+/// refusal).
 pub fn join(
     me: &Participant,
     timeout: Duration,
     layout_hash: Option<u64>,
 ) -> Result<(WorldLink, Resolved), Failure> {
     let run_id = me.domain().run_id();
-    let node = me.node();
-    let deadline = Instant::now() + timeout;
-    let no_run = || {
-        Failure::runtime(format!(
-            "error: no run `{run_id}` answered within {} ms\n  fix: start it with `lbcs-world run --run-id {run_id} --no-spawn`, or check the run id",
-            timeout.as_millis()
-        ))
+    let deadline = Deadline {
+        at: Instant::now() + timeout,
+        timeout,
+        run_id,
     };
-    // The world creates every service; opening (not creating) tells a missing run apart.
-    let scenario_service = loop {
-        match me.open_scenario_service() {
-            Ok(s) => break s,
-            Err(_) if Instant::now() < deadline => {
-                if let Err(NodeWaitFailure::TerminationRequest) =
-                    node.wait(Duration::from_millis(20))
-                {
-                    return Err(Failure {
-                        code: exit::INTERRUPTED,
-                        message: "interrupted while joining".into(),
-                    });
-                }
-            }
-            Err(_) => return Err(no_run()),
-        }
-    };
+    let scenario_service = open_scenario(me, &deadline)?;
     let scenario_sub = scenario_service
         .subscriber_builder()
         .create()
@@ -129,45 +113,8 @@ pub fn join(
         .or_runtime("cannot subscribe to the clock")?;
     let world_events = me.event_service(transport::names::WORLD_EVENTS)?;
     let world_notifier = me.notifier(&world_events, Bell::None)?;
-
-    // History reaches a new subscriber when the publisher next updates its connections; the
-    // world does so whenever it is notified while processes join.
-    let mut text: Option<String> = None;
-    let mut clock: Option<Clock> = None;
-    loop {
-        world_notifier.notify();
-        if text.is_none()
-            && let Some(s) = scenario_sub
-                .receive()
-                .or_runtime("cannot read the scenario")?
-        {
-            text = Some(String::from_utf8_lossy(s.payload()).into_owned());
-        }
-        while let Some(c) = clock_sub.receive().or_runtime("cannot read the clock")? {
-            clock = Some(*c.payload());
-        }
-        if let (Some(_), Some(_)) = (&text, &clock) {
-            break;
-        }
-        if Instant::now() >= deadline {
-            return Err(no_run());
-        }
-        if let Err(NodeWaitFailure::TerminationRequest) = node.wait(Duration::from_millis(10)) {
-            return Err(Failure {
-                code: exit::INTERRUPTED,
-                message: "interrupted while joining".into(),
-            });
-        }
-    }
-    let (text, clock) = (text.unwrap_or_default(), clock.unwrap_or_default());
-    let ours = layout_hash.unwrap_or(LAYOUT_HASH);
-    if clock.layout_hash != ours {
-        return Err(Failure::bad_input(format!(
-            "error: run `{run_id}` uses wire layout {:016x} but this binary speaks {ours:016x}\n  fix: use lbcs-world, lbcs-agent and lbcs-monitor from the same build (lbcs {})",
-            clock.layout_hash,
-            env!("CARGO_PKG_VERSION")
-        )));
-    }
+    let (text, clock) = first_samples(me, &deadline, &scenario_sub, &clock_sub, &world_notifier)?;
+    check_layout(run_id, &clock, layout_hash.unwrap_or(LAYOUT_HASH))?;
     let resolved = scenario::parse(
         &text,
         Source::File(format!("scenario of run {run_id}")),
@@ -188,6 +135,95 @@ pub fn join(
         },
         resolved,
     ))
+}
+
+/// How long a joining process looks for its run.
+struct Deadline<'a> {
+    at: Instant,
+    timeout: Duration,
+    run_id: &'a str,
+}
+
+impl Deadline<'_> {
+    fn passed(&self) -> bool {
+        Instant::now() >= self.at
+    }
+
+    fn no_run(&self) -> Failure {
+        let run_id = self.run_id;
+        Failure::runtime(format!(
+            "error: no run `{run_id}` answered within {} ms\n  fix: start it with `lbcs-world run --run-id {run_id} --no-spawn`, or check the run id",
+            self.timeout.as_millis()
+        ))
+    }
+}
+
+/// Sleeps `period` on the node; a termination request ends the joining.
+fn pause(me: &Participant, period: Duration) -> Result<(), Failure> {
+    match me.node().wait(period) {
+        Err(NodeWaitFailure::TerminationRequest) => Err(Failure {
+            code: exit::INTERRUPTED,
+            message: "interrupted while joining".into(),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// The world creates every service; opening (not creating) tells a missing run apart.
+fn open_scenario(me: &Participant, deadline: &Deadline) -> Result<ScenarioService, Failure> {
+    loop {
+        match me.open_scenario_service() {
+            Ok(s) => return Ok(s),
+            Err(_) if !deadline.passed() => pause(me, Duration::from_millis(20))?,
+            Err(_) => return Err(deadline.no_run()),
+        }
+    }
+}
+
+/// The scenario's text and the latest clock, once both have come. History reaches a new
+/// subscriber when the publisher next updates its connections; the world does so whenever it
+/// is notified while processes join.
+fn first_samples(
+    me: &Participant,
+    deadline: &Deadline,
+    scenario_sub: &Subscriber<Svc, [u8], ()>,
+    clock_sub: &Subscriber<Svc, Clock, ()>,
+    world: &Notifier,
+) -> Result<(String, Clock), Failure> {
+    let mut text: Option<String> = None;
+    let mut clock: Option<Clock> = None;
+    loop {
+        world.notify();
+        if text.is_none()
+            && let Some(s) = scenario_sub
+                .receive()
+                .or_runtime("cannot read the scenario")?
+        {
+            text = Some(String::from_utf8_lossy(s.payload()).into_owned());
+        }
+        while let Some(c) = clock_sub.receive().or_runtime("cannot read the clock")? {
+            clock = Some(*c.payload());
+        }
+        if let (Some(text), Some(clock)) = (&text, clock) {
+            return Ok((text.clone(), clock));
+        }
+        if deadline.passed() {
+            return Err(deadline.no_run());
+        }
+        pause(me, Duration::from_millis(10))?;
+    }
+}
+
+/// Refuses a run whose processes speak another wire layout than `ours`.
+fn check_layout(run_id: &str, clock: &Clock, ours: u64) -> Result<(), Failure> {
+    if clock.layout_hash == ours {
+        return Ok(());
+    }
+    Err(Failure::bad_input(format!(
+        "error: run `{run_id}` uses wire layout {:016x} but this binary speaks {ours:016x}\n  fix: use lbcs-world, lbcs-agent and lbcs-monitor from the same build (lbcs {})",
+        clock.layout_hash,
+        env!("CARGO_PKG_VERSION")
+    )))
 }
 
 impl WorldLink {
