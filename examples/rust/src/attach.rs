@@ -96,7 +96,12 @@ impl Run {
             services.push(service);
         }
         Ok(Run {
-            swarm_names: resolved.scenario.swarm.iter().map(|s| s.name.clone()).collect(),
+            swarm_names: resolved
+                .scenario
+                .swarm
+                .iter()
+                .map(|s| s.name.clone())
+                .collect(),
             states,
             _services: services,
             world,

@@ -2,8 +2,8 @@
 //! sees, each swarm's centroid, as CSV on stdout:
 //!
 //! ```text
-//! step,round,t,swarm,cx,cy
-//! 0,0,0,red,7.3504...,7.0312...
+//! step,round,t,swarm,cx,cy,individuals
+//! 0,0,0.0,red,8.771970082155779,6.756877745652741,8
 //! ```
 //!
 //! Usage: `lbcs-example-watch [--run RUN_ID] [--every N] [--timeout-ms MS]`. Without `--run`
@@ -117,9 +117,9 @@ impl Follow {
         let expected = last.map_or(s.step, |l| l + 1);
         self.missed += s.step.saturating_sub(expected);
         *last = Some(s.step);
-        (s.step % self.every == 0 || s.last).then(|| {
+        (s.step.is_multiple_of(self.every) || s.last).then(|| {
             format!(
-                "{},{},{},{name},{},{},{}\n",
+                "{},{},{:?},{name},{:?},{:?},{}\n",
                 s.step, s.round, s.t, s.cx, s.cy, s.individuals
             )
         })
@@ -167,7 +167,10 @@ fn watch(args: &Args) -> Result<i32, Failure> {
             RunStatus::Running => {}
             RunStatus::Stopped(how) => {
                 if follow.missed > 0 {
-                    eprintln!("this watcher fell behind and missed {} step(s)", follow.missed);
+                    eprintln!(
+                        "this watcher fell behind: {} step(s) of the swarms were overwritten between two sweeps",
+                        follow.missed
+                    );
                 }
                 eprintln!("run {run_id} {how}");
                 return Ok(exit::OK);
