@@ -6,7 +6,7 @@
 
 The run's processes talk through iceoryx2 0.10.0; this script reads the same shared memory
 with the official Python binding (`pip install -r requirements.txt`), through ctypes mirrors of
-the Rust wire types in `common/src/wire.rs`. It only subscribes: it never slows the run down,
+the Rust wire types in `common/src/protocol/`. It only subscribes: it never slows the run down,
 and a watcher that falls behind loses the oldest samples (the state services overwrite them,
 "safe overflow"), never the run's own.
 
@@ -32,7 +32,7 @@ except ImportError:  # only --prefix works without it; main() says what to insta
     iox2 = None
 
 
-# --- Wire types: field by field as in common/src/wire.rs ----------------------------------
+# --- Wire types: field by field as in common/src/protocol/ -------------------------------
 
 
 class Individual(ctypes.Structure):
@@ -155,7 +155,7 @@ LAYOUT_HASH = fnv1a64(LAYOUT_DESCRIPTION.encode())
 
 
 def prefix_for(run_id: str) -> str:
-    """iceoryx2 prefix of a run, as `lbcs::ipc::prefix_for`."""
+    """iceoryx2 prefix of a run, as `lbcs::transport::prefix_for`."""
     return "lbcs_{:016x}_".format(fnv1a64(run_id.encode()))
 
 
@@ -391,7 +391,7 @@ def watch(args, node, out) -> int:
     if layout_hash != LAYOUT_HASH:
         raise Fatal(
             f"error: the run's wire layout {layout_hash:016x} is not this script's "
-            f"{LAYOUT_HASH:016x}\n  fix: update the ctypes mirrors from common/src/wire.rs",
+            f"{LAYOUT_HASH:016x}\n  fix: update the ctypes mirrors from common/src/protocol/",
             EXIT_BAD_INPUT,
         )
 
@@ -516,7 +516,7 @@ def main(argv=None) -> int:
             print(e, file=sys.stderr)
             return e.code
     iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
-    # The run's domain: iceoryx2's defaults with the run's prefix (as lbcs::ipc::config_for).
+    # The run's domain: iceoryx2's defaults with the run's prefix (as lbcs::transport::Domain).
     cfg = iox2.config.default()
     cfg.global_cfg.prefix = iox2.FileName.new(prefix_for(args.run_id))
     out = sys.stdout

@@ -108,7 +108,7 @@ fn iox2_lists_the_services_and_nodes_of_a_live_run() {
             "`iox2 node list` shows the live world (pid {world_pid}): {nodes}"
         );
 
-        // The swarm state's types, as `common/src/wire.rs` declares them.
+        // The swarm state's types, as `common/src/protocol/` declares them.
         let state = iox2_json(&dir, &["service", "details", "lbcs/swarm/0/state"]);
         let types = &state["pattern"]["PublishSubscribe"]["message_type_details"];
         assert_eq!(types["payload"]["type_name"], "lbcs::Individual", "{state}");

@@ -110,7 +110,7 @@ fn watch_py_reads_the_positions_the_monitor_logs() {
         assert_eq!(
             String::from_utf8_lossy(&o.stdout).trim(),
             lbcs::protocol::LAYOUT_HASH.to_string(),
-            "LAYOUT_DESCRIPTION in examples/python/watch.py must equal the one in common/src/wire.rs"
+            "LAYOUT_DESCRIPTION in examples/python/watch.py must equal the one in common/src/protocol/"
         );
 
         let scenario = iso

@@ -8,10 +8,9 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeWaitFailure;
-use iceoryx2::prelude::*;
 use lbcs::error::{Context, Failure};
-use lbcs::ipc::{self, StateQos};
-use lbcs::wire::{Phase, StopReason};
+use lbcs::protocol::{Phase, StopReason};
+use lbcs::transport::{self, Participant, StateQos};
 
 /// How often to look whether the run's world still exists (a look lists the domain's nodes).
 const LIVENESS_PERIOD: Duration = Duration::from_millis(250);
@@ -62,30 +61,31 @@ pub enum RunStatus {
 /// A read-only attachment to one run. Fields drop in order: ports before the node.
 pub struct Run {
     pub swarm_names: Vec<String>,
-    states: Vec<ipc::StateSubscriber>,
-    _services: Vec<ipc::StateService>,
+    states: Vec<transport::StateSubscriber>,
+    _services: Vec<transport::StateService>,
     world: lbcs::join::WorldLink,
-    cfg: Config,
     liveness_checked: Instant,
-    node: Node<ipc::Svc>,
+    node: Participant,
 }
 
 impl Run {
     /// Joins run `run_id` (waiting up to `timeout` for it to appear), reads its resolved
     /// scenario from the world, checks the wire layout, and subscribes to every swarm's state.
     pub fn attach(run_id: &str, timeout: Duration) -> Result<Run, Failure> {
-        ipc::validate_run_id(run_id)?;
-        // The run's domain: iceoryx2's defaults with the run's own prefix.
-        let cfg = ipc::config_for(run_id, None)?;
-        let node = ipc::node(&cfg, &format!("lbcs-example-watch-{}", std::process::id()))?;
-        let (world, resolved) = lbcs::join::join(&node, &cfg, run_id, timeout, None)?;
+        // The run's domain (iceoryx2's defaults with the run's own prefix) and a node in it.
+        let node = Participant::start(
+            run_id,
+            None,
+            &format!("lbcs-example-watch-{}", std::process::id()),
+        )?;
+        let (world, resolved) = lbcs::join::join(&node, timeout, None)?;
         // Open (never create) each state service with the run's own sizes; a subscriber with
         // the largest buffer the service allows loses the fewest samples when it falls behind.
         let qos = StateQos::of(&resolved);
         let mut services = Vec::new();
         let mut states = Vec::new();
         for k in 0..resolved.model.swarm_count() {
-            let service = ipc::open_state_service(&node, k, qos)?;
+            let service = node.open_state_service(k, qos)?;
             states.push(
                 service
                     .subscriber_builder()
@@ -105,7 +105,6 @@ impl Run {
             states,
             _services: services,
             world,
-            cfg,
             liveness_checked: Instant::now(),
             node,
         })
@@ -151,7 +150,7 @@ impl Run {
         }
         if self.liveness_checked.elapsed() >= LIVENESS_PERIOD {
             self.liveness_checked = Instant::now();
-            if !ipc::node_alive(&self.cfg, ipc::WORLD_NODE) {
+            if !self.node.domain().node_alive(transport::WORLD_NODE) {
                 return Ok(RunStatus::Gone);
             }
         }
@@ -162,7 +161,7 @@ impl Run {
     /// services wake only the run's own processes, so an outside watcher polls.
     pub fn nap(&self, period: Duration) -> bool {
         !matches!(
-            self.node.wait(period),
+            self.node.node().wait(period),
             Err(NodeWaitFailure::TerminationRequest)
         )
     }
