@@ -8,11 +8,11 @@ use clap::Parser;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use lbcs::error::{CommandResult, Failure, exit};
-use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, TrialEnd};
+use lbcs::fault::{AgentFault, FaultAction};
+use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, Integrator, TrialEnd};
 use lbcs::ipc::{self, StateQos};
 use lbcs::join;
 use lbcs::model::{SwarmEval, SwarmPositions};
-use lbcs::scenario::{FaultAction, Integrator};
 use lbcs::wire::{Individual, LAYOUT_HASH, Phase, StateHeader, TrialHeader};
 
 #[derive(Parser, Debug)]
@@ -40,10 +40,10 @@ struct Cli {
     /// that finds the run under way does so without it).
     #[arg(long)]
     resume: bool,
-    /// A fault this agent carries out itself, `ACTION@STEP[:MS]` (delay, drop, nan, panic);
-    /// the world passes it from the run's fault plan.
-    #[arg(long = "fault", hide = true, value_parser = parse_fault)]
-    faults: Vec<OwnFault>,
+    /// A fault this agent carries out itself, `ACTION TARGET at_step=N [duration_ms=MS]`
+    /// (delay, drop, nan, panic); the world passes it from the run's fault plan.
+    #[arg(long = "fault", hide = true, value_parser = AgentFault::parse_flag)]
+    faults: Vec<AgentFault>,
     /// Pretend to speak another wire layout (hex); only for testing the refusal.
     #[arg(long, hide = true, value_parser = parse_hex)]
     layout_hash: Option<u64>,
@@ -68,25 +68,6 @@ struct Cli {
 
 fn parse_hex(s: &str) -> Result<u64, String> {
     u64::from_str_radix(s.trim_start_matches("0x"), 16).map_err(|e| e.to_string())
-}
-
-/// A fault of the run's plan that this agent carries out on the published state of a step.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct OwnFault {
-    action: FaultAction,
-    step: u64,
-    duration_ms: u64,
-}
-
-fn parse_fault(s: &str) -> Result<OwnFault, String> {
-    let (action, rest) = s.split_once('@').ok_or("expected ACTION@STEP[:MS]")?;
-    let (step, ms) = rest.split_once(':').unwrap_or((rest, "0"));
-    let action = FaultAction::parse(action).ok_or_else(|| format!("unknown action `{action}`"))?;
-    Ok(OwnFault {
-        action,
-        step: step.parse().map_err(|e| format!("step `{step}`: {e}"))?,
-        duration_ms: ms.parse().map_err(|e| format!("duration `{ms}`: {e}"))?,
-    })
 }
 
 fn main() {
@@ -913,7 +894,7 @@ impl Adaptive {
 
 /// The fault due with the state `label`, if any: faults act on the published state of the
 /// step they name (its stage-0 sample), once.
-fn take_fault(faults: &mut Vec<OwnFault>, label: &Label) -> Option<OwnFault> {
+fn take_fault(faults: &mut Vec<AgentFault>, label: &Label) -> Option<AgentFault> {
     if label.stage != 0 {
         return None;
     }
@@ -923,7 +904,7 @@ fn take_fault(faults: &mut Vec<OwnFault>, label: &Label) -> Option<OwnFault> {
 
 /// Carries out an agent's own fault on the state it is about to publish (`drop` is the
 /// caller's: it does not publish).
-fn inject(f: OwnFault, name: &str, state: &mut SwarmPositions) {
+fn inject(f: AgentFault, name: &str, state: &mut SwarmPositions) {
     tracing::warn!(
         "agent `{name}`: fault `{}` at step {}",
         f.action.name(),

@@ -6,8 +6,48 @@
 //! swarm in one process, an agent drives only its own: the arithmetic is the same code, so
 //! the bits are the same.
 
+use serde::{Deserialize, Serialize};
+
 use crate::model::SwarmPositions;
-use crate::scenario::Integrator;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Integrator {
+    Euler,
+    Rk4,
+    Dopri5,
+}
+
+impl Integrator {
+    pub fn name(self) -> &'static str {
+        match self {
+            Integrator::Euler => "euler",
+            Integrator::Rk4 => "rk4",
+            Integrator::Dopri5 => "dopri5",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "euler" => Some(Integrator::Euler),
+            "rk4" => Some(Integrator::Rk4),
+            "dopri5" => Some(Integrator::Dopri5),
+            _ => None,
+        }
+    }
+}
+
+/// One trial step of a dopri5 run: its index, start time and size, the error norm the
+/// controller judged, the verdict, and the accepted steps after it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrialRow {
+    pub trial: u64,
+    pub t: f64,
+    pub dt: f64,
+    pub error: f64,
+    pub accepted: bool,
+    pub step: u64,
+}
 
 /// Stage nodes c_q of classical RK4.
 const RK4_C: [f64; 4] = [0.0, 0.5, 0.5, 1.0];
@@ -560,12 +600,12 @@ impl AdaptiveClock {
     pub fn end_trial_logged(
         &mut self,
         swarm_errors: impl IntoIterator<Item = f64>,
-    ) -> (TrialEnd, crate::rundir::TrialRow) {
+    ) -> (TrialEnd, TrialRow) {
         let (trial, t) = (self.trials(), self.t);
         let dt = self.trial_dt().expect("a trial step in progress");
         let error = error_norm(swarm_errors);
         let end = self.end_trial_norm(error);
-        let row = crate::rundir::TrialRow {
+        let row = TrialRow {
             trial,
             t,
             dt,

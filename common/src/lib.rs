@@ -6,6 +6,7 @@ pub mod affinity;
 pub mod cli;
 pub mod doorbell;
 pub mod error;
+pub mod fault;
 pub mod integrate;
 pub mod ipc;
 pub mod join;

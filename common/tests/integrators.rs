@@ -10,9 +10,9 @@
 //! * dopri5 from a stiff start rejects steps and never accepts one that leaves the domain, at
 //!   a tolerance where the error control alone would.
 
-use lbcs::integrate::{self, Dopri5Stepper, FixedStepper, StepControl};
+use lbcs::integrate::{self, Dopri5Stepper, FixedStepper, Integrator, StepControl};
 use lbcs::model::{Evaluation, Model, SwarmPositions};
-use lbcs::scenario::{self, Integrator, Overrides, PAPER_TOML, Resolved, Source};
+use lbcs::scenario::{self, Overrides, PAPER_TOML, Resolved, Source};
 
 fn paper(t_end: Option<f64>) -> Resolved {
     let o = Overrides {

@@ -13,12 +13,12 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use clap::Parser;
 use lbcs::error::{CommandResult, Failure, exit};
-use lbcs::integrate::{self, AdaptiveClock, TrialEnd};
+use lbcs::integrate::{self, AdaptiveClock, Integrator, TrialEnd};
 use lbcs::ipc::{self, StateQos};
 use lbcs::join;
 use lbcs::model::{Evaluation, Model, SwarmEval, SwarmPositions, lyapunov_from_parts};
+use lbcs::rundir::files::SUMMARY_JSON;
 use lbcs::rundir::{Outcome, ResumePoint, RunEnd, RunLog, write_json};
-use lbcs::scenario::Integrator;
 use lbcs::wire::{
     LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Phase, Progress, StateHeader,
     StopReason,
@@ -434,7 +434,7 @@ fn run(
         restarts: u64::from(clock.restarts),
         faults: u64::from(clock.faults),
     })?;
-    write_json(&out.join("summary.json"), &summary)?;
+    write_json(&out.join(SUMMARY_JSON), &summary)?;
     drop(services);
     if let Err(f) = plot::render(out) {
         tracing::warn!("{}", f.message);

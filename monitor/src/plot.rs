@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use lbcs::error::Failure;
+use lbcs::rundir::files::{EVENTS_JSONL, LYAPUNOV_CSV, SCENARIO_TOML, TRAJECTORY_CSV};
 use lbcs::scenario::{self, Overrides, Resolved};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -79,7 +80,7 @@ fn field<T: std::str::FromStr>(
 }
 
 fn load(dir: &Path) -> Result<RunData, Failure> {
-    let scenario_path = dir.join("scenario.toml");
+    let scenario_path = dir.join(SCENARIO_TOML);
     let resolved = scenario::load(Some(&scenario_path), &Overrides::default())?;
     let names: Vec<String> = resolved
         .scenario
@@ -89,26 +90,23 @@ fn load(dir: &Path) -> Result<RunData, Failure> {
         .collect();
     let index = |n: &str| names.iter().position(|x| x == n);
     let mut lyapunov = Vec::new();
-    for rec in read_csv(dir, "lyapunov.csv")? {
-        lyapunov.push((
-            field(&rec, 1, "lyapunov.csv")?,
-            field(&rec, 2, "lyapunov.csv")?,
-        ));
+    for rec in read_csv(dir, LYAPUNOV_CSV)? {
+        lyapunov.push((field(&rec, 1, LYAPUNOV_CSV)?, field(&rec, 2, LYAPUNOV_CSV)?));
     }
     let mut trajectory: BTreeMap<u64, Snapshot> = BTreeMap::new();
-    for rec in read_csv(dir, "trajectory.csv")? {
-        let step: u64 = field(&rec, 0, "trajectory.csv")?;
-        let t: f64 = field(&rec, 1, "trajectory.csv")?;
+    for rec in read_csv(dir, TRAJECTORY_CSV)? {
+        let step: u64 = field(&rec, 0, TRAJECTORY_CSV)?;
+        let t: f64 = field(&rec, 1, TRAJECTORY_CSV)?;
         let k = rec.get(2).and_then(index).ok_or_else(|| {
             Failure::bad_input(format!(
                 "error: `trajectory.csv` names an unknown swarm in {rec:?}"
             ))
         })?;
         let (x, y, vx, vy): (f64, f64, f64, f64) = (
-            field(&rec, 4, "trajectory.csv")?,
-            field(&rec, 5, "trajectory.csv")?,
-            field(&rec, 6, "trajectory.csv")?,
-            field(&rec, 7, "trajectory.csv")?,
+            field(&rec, 4, TRAJECTORY_CSV)?,
+            field(&rec, 5, TRAJECTORY_CSV)?,
+            field(&rec, 6, TRAJECTORY_CSV)?,
+            field(&rec, 7, TRAJECTORY_CSV)?,
         );
         let entry = trajectory
             .entry(step)
@@ -116,7 +114,7 @@ fn load(dir: &Path) -> Result<RunData, Failure> {
         entry.1[k].push((x, y, vx.hypot(vy)));
     }
     let mut violations = Vec::new();
-    if let Ok(text) = std::fs::read_to_string(dir.join("events.jsonl")) {
+    if let Ok(text) = std::fs::read_to_string(dir.join(EVENTS_JSONL)) {
         for line in text.lines() {
             let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
                 continue;

@@ -7,7 +7,8 @@
 use std::time::{Duration, Instant};
 
 use lbcs::error::Failure;
-use lbcs::scenario::{FaultAction, FaultSpec, FaultTarget, Resolved};
+use lbcs::fault::{FaultAction, FaultSpec, FaultTarget};
+use lbcs::scenario::Resolved;
 use serde_json::{Value, json};
 
 use crate::run::{Children, Role};
@@ -18,15 +19,6 @@ pub fn in_agent(action: FaultAction) -> bool {
         action,
         FaultAction::Delay | FaultAction::Drop | FaultAction::Nan | FaultAction::Panic
     )
-}
-
-/// The agent's `--fault` value: `ACTION@STEP` or `ACTION@STEP:MS`.
-pub fn agent_flag(f: &FaultSpec) -> String {
-    match f.duration_ms {
-        // Agent faults always have at_step (checked with the scenario).
-        Some(ms) => format!("{}@{}:{ms}", f.action.name(), f.at_step.unwrap_or(0)),
-        None => format!("{}@{}", f.action.name(), f.at_step.unwrap_or(0)),
-    }
 }
 
 /// Refuses what this build cannot carry out, naming the fault.

@@ -76,8 +76,9 @@ mod tunnel {
     use iceoryx2_link::Link;
     use iceoryx2_link_tunnel::Tunnel;
     use lbcs::error::{CommandResult, Failure, exit};
+    use lbcs::integrate::Integrator;
     use lbcs::ipc::{self, StateQos, Svc};
-    use lbcs::scenario::{self, Integrator, Overrides, Resolved, Source};
+    use lbcs::scenario::{self, Overrides, Resolved, Source};
     use lbcs::wire::{Clock, Phase};
 
     use super::LinkArgs;

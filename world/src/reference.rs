@@ -7,10 +7,11 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use lbcs::error::Failure;
-use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, TrialEnd};
+use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, Integrator, TrialEnd};
 use lbcs::model::{Evaluation, SwarmPositions};
+use lbcs::rundir::files::{META_JSON, SUMMARY_JSON};
 use lbcs::rundir::{Meta, Outcome, RunEnd, RunLog, Summary, write_json};
-use lbcs::scenario::{Integrator, Resolved};
+use lbcs::scenario::Resolved;
 
 /// Integrates `r`, writes the run directory `out` and returns the summary (also written).
 pub fn run(r: &Resolved, out: &Path) -> Result<Summary, Failure> {
@@ -18,7 +19,7 @@ pub fn run(r: &Resolved, out: &Path) -> Result<Summary, Failure> {
         .file_name()
         .map_or_else(|| "reference".into(), |n| n.to_string_lossy().into_owned());
     let mut log = RunLog::create(out, r)?;
-    write_json(&out.join("meta.json"), &Meta::new(&run_id, "reference", r))?;
+    write_json(&out.join(META_JSON), &Meta::new(&run_id, "reference", r))?;
     let started = Instant::now();
     let progress = progress_bar(r.scenario.time.t_end);
     let result = match r.scenario.time.integrator {
@@ -41,7 +42,7 @@ pub fn run(r: &Resolved, out: &Path) -> Result<Summary, Failure> {
         faults: 0,
     };
     let summary = log.finish(end)?;
-    write_json(&out.join("summary.json"), &summary)?;
+    write_json(&out.join(SUMMARY_JSON), &summary)?;
     Ok(summary)
 }
 

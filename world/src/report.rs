@@ -2,8 +2,9 @@
 
 use std::path::Path;
 
+use lbcs::integrate::Integrator;
 use lbcs::rundir::{Closest, Summary, Verdict};
-use lbcs::scenario::{Integrator, Resolved};
+use lbcs::scenario::Resolved;
 use serde_json::json;
 
 /// Draws the run directory's plots with `lbcs-monitor plot` (the monitor owns the plotting);

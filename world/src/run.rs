@@ -16,10 +16,12 @@ use iceoryx2::prelude::*;
 use indicatif::{ProgressBar, ProgressStyle};
 use lbcs::doorbell;
 use lbcs::error::{CommandResult, Failure, exit};
-use lbcs::integrate;
+use lbcs::fault::{AgentFault, FaultTarget};
+use lbcs::integrate::{self, Integrator};
 use lbcs::ipc::{self, StateQos, Svc, Wake};
+use lbcs::rundir::files::{EVENTS_JSONL, META_JSON, SUMMARY_JSON};
 use lbcs::rundir::{Meta, Summary, Verdict, write_json};
-use lbcs::scenario::{FaultTarget, Integrator, Resolved, RestartPolicy};
+use lbcs::scenario::{Resolved, RestartPolicy};
 use serde_json::json;
 
 use crate::faults;
@@ -597,7 +599,7 @@ impl Launcher {
             if let (Some(FaultTarget::Agent(k)), true) =
                 (r.fault_target(f), faults::in_agent(f.action))
             {
-                agent_faults[k].push(faults::agent_flag(f));
+                agent_faults[k].push(AgentFault::flag(f));
             }
         }
         Launcher {
@@ -745,7 +747,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     std::fs::create_dir_all(out)
         .map_err(|e| lbcs::error::io_failure("create directory", out, e))?;
     // A stale summary from an earlier run in the same place must not be taken for this one.
-    let summary_path = out.join("summary.json");
+    let summary_path = out.join(SUMMARY_JSON);
     let _ = std::fs::remove_file(&summary_path);
     let domain = opts.domain.as_deref();
     if let Some(d) = domain {
@@ -777,7 +779,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
         placement: Some(opts.placement.name()),
         ..Meta::new(&run_id, "run", r)
     };
-    write_json(&out.join("meta.json"), &meta)?;
+    write_json(&out.join(META_JSON), &meta)?;
 
     let started = Instant::now();
     let (mut domain, inbox) = create_domain(r, &run_id, opts.domain.as_deref())?;
@@ -879,7 +881,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     ipc::cleanup_dead_nodes(&cfg);
     // The monitor owns events.jsonl while the run goes; the world's own events (faults,
     // losses, restarts) go after it, once every child has exited.
-    append_events(&out.join("events.jsonl"), &events)?;
+    append_events(&out.join(EVENTS_JSONL), &events)?;
 
     let summary = match std::fs::read_to_string(&summary_path)
         .ok()

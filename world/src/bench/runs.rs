@@ -7,6 +7,7 @@ use std::process::{Command, Stdio};
 use std::time::Instant;
 
 use lbcs::error::Failure;
+use lbcs::rundir::files::{META_JSON, SUMMARY_JSON};
 use lbcs::rundir::{Meta, Summary};
 use serde::Serialize;
 
@@ -56,16 +57,16 @@ fn read_run_file<T: serde::de::DeserializeOwned>(dir: &Path, name: &str) -> Resu
 }
 
 fn read_summary(dir: &Path) -> Result<Summary, Failure> {
-    read_run_file(dir, "summary.json")
+    read_run_file(dir, SUMMARY_JSON)
 }
 
 /// The placement a run's `meta.json` records.
 fn read_placement(dir: &Path) -> Result<String, Failure> {
-    let meta: Meta = read_run_file(dir, "meta.json")?;
+    let meta: Meta = read_run_file(dir, META_JSON)?;
     meta.placement.ok_or_else(|| {
         Failure::runtime(format!(
             "bench: `{}` has no placement",
-            dir.join("meta.json").display()
+            dir.join(META_JSON).display()
         ))
     })
 }
@@ -315,7 +316,7 @@ pub fn model_speed(
             before
         };
     let reference_steps_per_s = steps_per_s(&ref_summary);
-    let rounds_per_step = lbcs::integrate::rounds_per_step(lbcs::scenario::Integrator::Rk4);
+    let rounds_per_step = lbcs::integrate::rounds_per_step(lbcs::integrate::Integrator::Rk4);
     Ok(ModelSpeed {
         individuals,
         steps,
@@ -400,7 +401,7 @@ fn timed_run(run_id: &str, file: &Path, dir: &Path, pinned: bool) -> Result<Time
     if busy == 0 {
         return Err(Failure::runtime("bench: a run took no measurable time"));
     }
-    let per_step = lbcs::integrate::rounds_per_step(lbcs::scenario::Integrator::Rk4) as f64;
+    let per_step = lbcs::integrate::rounds_per_step(lbcs::integrate::Integrator::Rk4) as f64;
     Ok(TimedRun {
         steps_per_s: rounds as f64 / per_step / (busy as f64 * 1e-9),
         wall_s,
