@@ -448,7 +448,51 @@ impl Model {
         } = own;
         let t_p = centre.t;
 
-        // Inter-swarm pairs, from this swarm's side: the weight λ_p T_p + λ_l T_l.
+        let (inv_w_sum, min_w, gap_w) = self.inter_swarm_pairs(isa, p, all, centres, t_p, grad);
+        let (inv_o_sum, min_o, gap_o) = self.obstacle_terms(p, pos, t_p, grad);
+        let c = centre.centroid;
+        let r_sum = cohesion_sum(pos, c);
+
+        let s_p =
+            2.0 * g.beta * inv_q_sum + g.lambda * inv_w_sum + g.eta * inv_o_sum + g.gamma * r_sum;
+
+        let target_coef = (g.alpha + s_p) / n as f64;
+        let tx = target_coef * (c.x - sp.target.x);
+        let ty = target_coef * (c.y - sp.target.y);
+        let cohesion_coef = g.gamma * t_p;
+        for i in 0..n {
+            grad.xs[i] += tx + cohesion_coef * (pos.xs[i] - c.x);
+            grad.ys[i] += ty + cohesion_coef * (pos.ys[i] - c.y);
+        }
+
+        SwarmEval {
+            centroid: c,
+            t: t_p,
+            s: s_p,
+            min_q,
+            min_w,
+            min_o,
+            gap_q: edge_gap(min_q, 2.0 * sp.radius),
+            gap_w,
+            gap_o,
+        }
+    }
+
+    /// Inter-swarm pairs, from swarm `p`'s side: the weight λ_p T_p + λ_l T_l. Returns
+    /// Σ 1/W, min W and the smallest edge gap; adds the gradient terms into `grad`.
+    #[inline(always)]
+    fn inter_swarm_pairs<I: Isa>(
+        &self,
+        isa: I,
+        p: usize,
+        all: &[SwarmPositions],
+        centres: &[SwarmCentre],
+        t_p: f64,
+        grad: &mut SwarmPositions,
+    ) -> (f64, f64, f64) {
+        let sp = &self.swarms[p];
+        let g = sp.gains;
+        let pos = &all[p];
         let mut inv_w_sum = 0.0;
         let mut min_w = f64::INFINITY;
         let mut gap_w = f64::INFINITY;
@@ -474,12 +518,25 @@ impl Model {
             min_w = min_w.min(m);
             gap_w = min_nan_blind(gap_w, edge_gap(m, rsum));
         }
+        (inv_w_sum, min_w, gap_w)
+    }
 
-        // Obstacles: few, so a plain loop.
+    /// Obstacles (few, so a plain loop): Σ 1/O, min O and the smallest edge gap of swarm `p`;
+    /// adds the gradient terms into `grad`.
+    #[inline(always)]
+    fn obstacle_terms(
+        &self,
+        p: usize,
+        pos: &SwarmPositions,
+        t_p: f64,
+        grad: &mut SwarmPositions,
+    ) -> (f64, f64, f64) {
+        let sp = &self.swarms[p];
+        let n = pos.len();
         let mut inv_o_sum = 0.0;
         let mut min_o = f64::INFINITY;
         let mut gap_o = f64::INFINITY;
-        let obstacle_coef = g.eta * t_p;
+        let obstacle_coef = sp.gains.eta * t_p;
         for ob in &self.obstacles {
             let rsum = sp.radius + ob.radius;
             let half_contact = 0.5 * rsum * rsum;
@@ -498,39 +555,7 @@ impl Model {
             min_o = min_o.min(min_this);
             gap_o = min_nan_blind(gap_o, edge_gap(min_this, rsum));
         }
-
-        // Cohesion Σ_i R_pi.
-        let c = centre.centroid;
-        let mut r_sum = 0.0;
-        for i in 0..n {
-            let dx = pos.xs[i] - c.x;
-            let dy = pos.ys[i] - c.y;
-            r_sum += 0.5 * (dx * dx + dy * dy);
-        }
-
-        let s_p =
-            2.0 * g.beta * inv_q_sum + g.lambda * inv_w_sum + g.eta * inv_o_sum + g.gamma * r_sum;
-
-        let target_coef = (g.alpha + s_p) / n as f64;
-        let tx = target_coef * (c.x - sp.target.x);
-        let ty = target_coef * (c.y - sp.target.y);
-        let cohesion_coef = g.gamma * t_p;
-        for i in 0..n {
-            grad.xs[i] += tx + cohesion_coef * (pos.xs[i] - c.x);
-            grad.ys[i] += ty + cohesion_coef * (pos.ys[i] - c.y);
-        }
-
-        SwarmEval {
-            centroid: c,
-            t: t_p,
-            s: s_p,
-            min_q,
-            min_w,
-            min_o,
-            gap_q: edge_gap(min_q, 2.0 * sp.radius),
-            gap_w,
-            gap_o,
-        }
+        (inv_o_sum, min_o, gap_o)
     }
 
     /// Controller of eq. (13): v = −μ ∂L/∂x, w = −φ ∂L/∂y, in place.
@@ -661,6 +686,18 @@ fn lane_sum(a: &[f64; LANES]) -> f64 {
 #[inline(always)]
 fn lane_min(a: &[f64; LANES]) -> f64 {
     a.iter().copied().fold(f64::INFINITY, min_nan_blind)
+}
+
+/// Cohesion Σ_i R_pi of a swarm around its centroid `c`.
+#[inline(always)]
+fn cohesion_sum(pos: &SwarmPositions, c: Vector2<f64>) -> f64 {
+    let mut r_sum = 0.0;
+    for i in 0..pos.len() {
+        let dx = pos.xs[i] - c.x;
+        let dy = pos.ys[i] - c.y;
+        r_sum += 0.5 * (dx * dx + dy * dy);
+    }
+    r_sum
 }
 
 /// `min` as one compare-and-select (`b < a ? b : a`, what x86 `MINPD b, a` does), so it
