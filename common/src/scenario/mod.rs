@@ -1,6 +1,6 @@
 //! The scenario file of DESIGN §3, from TOML text to the [`Resolved`] scenario that reproduces a
 //! run exactly. Each concern has its own module:
-//! - [`schema`](Scenario): the tables and their defaults, as serde reads and writes them;
+//! - `schema`: the tables and their defaults ([`Scenario`] and its parts), as serde reads them;
 //! - `overrides`: the command-line values that replace the file's ([`Overrides`]);
 //! - `chaos`: the random faults of `--chaos`, drawn from the scenario's seed;
 //! - `validate`: one named check per section, each with a message and a fix;
