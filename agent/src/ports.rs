@@ -1,0 +1,291 @@
+//! Everything an agent opens in the run's domain, in one [`Ports`]: the peers' states and
+//! doorbells, its own state (and dopri5 trial) publisher, the monitor's doorbell, its own
+//! inbox and, for a successor, the world's hand-over; and publishing through them.
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use lbcs::error::{Context, Failure};
+use lbcs::model::{Model, SwarmEval, SwarmPositions};
+use lbcs::protocol::{Individual, LAYOUT_HASH, StateHeader, TrialHeader};
+use lbcs::scenario::{Integrator, Resolved};
+use lbcs::transport::{self, Participant, StateQos};
+
+use crate::integration::Label;
+
+type StatePublisher =
+    iceoryx2::port::publisher::Publisher<transport::Svc, [Individual], StateHeader>;
+
+/// A peer swarm: its states and the doorbell that tells its agent a state of ours is out.
+pub struct Peer {
+    pub index: usize,
+    pub sub: transport::StateSubscriber,
+    pub notifier: transport::Notifier,
+    _svc: transport::StateService,
+    _events: transport::EventService,
+}
+
+/// What the world hands over to a successor: the predecessor's latest states and, for
+/// dopri5, its trial checkpoints.
+pub struct Recovery {
+    pub states: transport::StateSubscriber,
+    pub trials: Option<transport::TrialSubscriber>,
+    _states_svc: transport::StateService,
+    _trials_svc: Option<transport::TrialService>,
+}
+
+/// This agent's ports in the run's domain, and who it is: swarm `k` (`name`) of `n`
+/// individuals.
+pub struct Ports {
+    pub k: usize,
+    pub name: String,
+    pub n: usize,
+    /// The run is spread over hosts (see `lbcs-world link`).
+    pub spread: bool,
+    pid: u32,
+    pub peers: Vec<Peer>,
+    trial_publisher: Option<transport::TrialPublisher>,
+    publisher: StatePublisher,
+    monitor: transport::Notifier,
+    pub inbox: transport::Inbox,
+    /// Some for a successor of a lost agent.
+    pub recovery: Option<Recovery>,
+    _trial_service: Option<transport::TrialService>,
+    _own_service: transport::StateService,
+    _monitor_events: transport::EventService,
+    _own_events: transport::EventService,
+}
+
+impl Ports {
+    /// Opens the ports of swarm `k` in run `run_id`; `resume` also opens the hand-over.
+    pub fn open(
+        me: &Participant,
+        r: &Resolved,
+        k: usize,
+        resume: bool,
+        run_id: &str,
+    ) -> Result<Ports, Failure> {
+        let qos = StateQos::of(r);
+        let name = r.scenario.swarm[k].name.clone();
+        let n = r.start[k].len();
+        let peers = subscribe_to_peers(me, r.model.swarm_count(), k, qos)?;
+        // Subscribed to every peer before publishing: the world starts the run once every state
+        // service has its publisher, and an agent's publisher must imply its subscriptions (a
+        // watcher's subscription may make the subscriber counts look complete early).
+        // dopri5: the trial checkpoints a successor of this agent would need.
+        let trial_service = match r.scenario.time.integrator {
+            Integrator::Dopri5 => Some(me.trial_service(k, qos)?),
+            _ => None,
+        };
+        let trial_publisher = match &trial_service {
+            Some(svc) => Some(
+                svc.publisher_builder()
+                    .initial_max_slice_len(n)
+                    .allocation_strategy(AllocationStrategy::Static)
+                    .create()
+                    .or_runtime_with(|| format!("cannot publish the trials of swarm {k}"))?,
+            ),
+            None => None,
+        };
+        let own_service = me.state_service(k, qos)?;
+        let publisher = own_service
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(|e| {
+                Failure::bad_input(format!(
+                    "error: flag `--swarm`: swarm `{name}` of run `{run_id}` already has an agent ({e:?})\n  fix: each swarm takes exactly one agent; stop the other one first"
+                ))
+            })?;
+        let monitor_events = me.event_service(transport::names::MONITOR_EVENTS)?;
+        let monitor = me.notifier(&monitor_events, transport::Bell::Monitor)?;
+        let own_events = me.event_service(&transport::names::agent_events(k))?;
+        let inbox = me.inbox(&own_events, transport::Bell::Agent(k))?;
+        let recovery = match resume {
+            true => Some(open_recovery(me, k, qos, trial_service.is_some())?),
+            false => None,
+        };
+        Ok(Ports {
+            k,
+            name,
+            n,
+            spread: me.is_spread_over_hosts(),
+            pid: std::process::id(),
+            peers,
+            trial_publisher,
+            publisher,
+            monitor,
+            inbox,
+            recovery,
+            _trial_service: trial_service,
+            _own_service: own_service,
+            _monitor_events: monitor_events,
+            _own_events: own_events,
+        })
+    }
+
+    /// Publishes this swarm's state `pos`, `vel` labelled `round` and `label`, with the
+    /// evaluation that computed it; returns the header it sent, to send the same state again
+    /// on request.
+    pub fn publish_state(
+        &self,
+        model: &Model,
+        round: u64,
+        label: &Label,
+        pos: &SwarmPositions,
+        vel: &SwarmPositions,
+        eval: Option<&SwarmEval>,
+    ) -> Result<StateHeader, Failure> {
+        let centre = model.centre(self.k, pos);
+        let mut header = StateHeader {
+            layout_hash: LAYOUT_HASH,
+            round,
+            step: label.step,
+            swarm: self.k as u32,
+            stage: label.stage,
+            count: self.n as u32,
+            pid: self.pid,
+            t: label.t,
+            dt: label.dt,
+            cx: centre.centroid.x,
+            cy: centre.centroid.y,
+            prev_t: label.prev_t,
+            prev_s: label.prev_s,
+            error: label.error,
+            ..StateHeader::default()
+        };
+        header.carry_sets(eval);
+        self.publish_again(&header, pos, vel)?;
+        Ok(header)
+    }
+
+    /// Publishes a state under `header` (one sent before, on request).
+    pub fn publish_again(
+        &self,
+        header: &StateHeader,
+        pos: &SwarmPositions,
+        vel: &SwarmPositions,
+    ) -> Result<(), Failure> {
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(self.n)
+            .or_runtime("cannot loan a state sample")?;
+        *sample.user_header_mut() = *header;
+        transport::write_state(sample, pos, vel)?
+            .send()
+            .or_runtime_with(|| format!("cannot publish state {}", header.round))?;
+        Ok(())
+    }
+
+    /// Publishes a copy of a state taken from shared memory (the hand-over).
+    pub fn publish_copy(
+        &self,
+        header: &StateHeader,
+        payload: &[Individual],
+    ) -> Result<(), Failure> {
+        let what = format!("state {} again", header.round);
+        transport::send_copy(&self.publisher, header, payload, &what)
+    }
+
+    /// dopri5: publishes the checkpoint of the trial the decision round `round` began
+    /// (header, start positions, k1); nothing for the fixed-step methods.
+    pub fn publish_trial(
+        &self,
+        round: u64,
+        checkpoint: Option<(TrialHeader, &SwarmPositions, &SwarmPositions)>,
+    ) -> Result<(), Failure> {
+        let (Some(publisher), Some((header, x0, k1))) = (&self.trial_publisher, checkpoint) else {
+            return Ok(());
+        };
+        let mut sample = publisher
+            .loan_slice_uninit(self.n)
+            .or_runtime("cannot loan a trial sample")?;
+        *sample.user_header_mut() = header;
+        sample
+            .write_from_fn(|i| Individual {
+                x: x0.xs[i],
+                y: x0.ys[i],
+                vx: k1.xs[i],
+                vy: k1.ys[i],
+            })
+            .send()
+            .or_runtime_with(|| format!("cannot publish trial {round}"))?;
+        Ok(())
+    }
+
+    /// Rings every peer's doorbell: a state of ours is out.
+    pub fn wake_peers(&self) {
+        for p in &self.peers {
+            p.notifier.notify();
+        }
+    }
+
+    /// Rings the monitor's doorbell.
+    pub fn wake_monitor(&self) {
+        self.monitor.notify();
+    }
+
+    /// A restarted peer or monitor gets this agent's history once it connects.
+    pub fn update_connections(&self) {
+        let _ = self.publisher.update_connections();
+    }
+}
+
+fn subscribe_to_peers(
+    me: &Participant,
+    swarms: usize,
+    k: usize,
+    qos: StateQos,
+) -> Result<Vec<Peer>, Failure> {
+    let mut peers = Vec::new();
+    for l in (0..swarms).filter(|&l| l != k) {
+        let svc = me.state_service(l, qos)?;
+        let sub = svc
+            .subscriber_builder()
+            .buffer_size(qos.buffer().min(4))
+            .create()
+            .or_runtime_with(|| format!("cannot subscribe to swarm {l}"))?;
+        let events = me.event_service(&transport::names::agent_events(l))?;
+        let notifier = me.notifier(&events, transport::Bell::Agent(l))?;
+        peers.push(Peer {
+            index: l,
+            sub,
+            notifier,
+            _svc: svc,
+            _events: events,
+        });
+    }
+    Ok(peers)
+}
+
+fn open_recovery(
+    me: &Participant,
+    k: usize,
+    qos: StateQos,
+    with_trials: bool,
+) -> Result<Recovery, Failure> {
+    let states_svc = me.recovery_service(k, qos)?;
+    let states = states_svc
+        .subscriber_builder()
+        .buffer_size(qos.history())
+        .create()
+        .or_runtime_with(|| format!("cannot read the recovery of swarm {k}"))?;
+    let (trials_svc, trials) = match with_trials {
+        true => {
+            let svc = me.trial_recovery_service(k, qos)?;
+            let sub = svc
+                .subscriber_builder()
+                .buffer_size(transport::TRIAL_HISTORY)
+                .create()
+                .or_runtime_with(|| format!("cannot read the trial recovery of swarm {k}"))?;
+            (Some(svc), Some(sub))
+        }
+        false => (None, None),
+    };
+    Ok(Recovery {
+        states,
+        trials,
+        _states_svc: states_svc,
+        _trials_svc: trials_svc,
+    })
+}

@@ -1,0 +1,351 @@
+//! The round loop: each round an agent awaits its inputs (the world's horizon and every
+//! peer's state labelled r), evaluates its swarm's controllers, advances its integration and
+//! publishes its state labelled r + 1.
+//!
+//! # The hot path
+//!
+//! A run is made of rounds, and both the lockstep bit-identity with `reference` and the
+//! bench's numbers hang on what one costs. Inside a round — from
+//! [`Rounds::evaluate_own_part`] to [`Rounds::publish`] — an agent must never:
+//! - allocate: every buffer (the swarms' positions, the next state, the gradient, the
+//!   velocity, the centres, the peers' flags and errors, the round times) is made before the
+//!   first round and reused; publishing writes straight into a loaned shared-memory sample;
+//! - make a syscall beyond the wake-up: the wait in its inbox and the doorbells it rings;
+//!   no file I/O, no sleeping (a `delay` fault of the plan is the exception: it is the test);
+//! - log: not one `tracing` call per round (again only a fault of the plan warns);
+//! - reorder its steps: the evaluation's sums, the stepper's stages and the published labels
+//!   follow the reference's order exactly, and the bench compares the wait with the rest.
+//!
+//! An error (a failed publish, a lost world) ends the process, so only it formats messages.
+
+use std::path::Path;
+use std::time::Instant;
+
+use iceoryx2::waitset::WaitSetGuard;
+use lbcs::error::{CommandResult, Failure, exit};
+use lbcs::join::{ResendRequests, WorldLink};
+use lbcs::model::{Model, OwnPart, SwarmCentre, SwarmEval, SwarmPositions};
+use lbcs::protocol::{Clock, Phase, StateHeader};
+use lbcs::transport::{self, Svc};
+
+use crate::faults::{Fate, Faults};
+use crate::integration::{Integration, Label};
+use crate::ports::Ports;
+use crate::round_times::RoundTimes;
+
+/// Where an agent stands before its first round: from its start state, or from the world's
+/// hand-over of a lost predecessor.
+pub struct Standing {
+    pub integration: Integration,
+    /// Every swarm's positions; this swarm's as last published.
+    pub positions: Vec<SwarmPositions>,
+    /// The velocity published with this swarm's state.
+    pub vel: SwarmPositions,
+    /// The round to compute next.
+    pub round: u64,
+    /// The latest state this agent published, to send again on request.
+    pub last_sent: Option<StateHeader>,
+    /// This agent has published its last state (see [`Rounds`]).
+    pub done: bool,
+}
+
+/// What the rounds go by, fixed before the first.
+pub struct Plan<'a> {
+    pub model: &'a Model,
+    /// The world's clock at the go: the final round and the window.
+    pub go: Clock,
+    /// This agent's faults of the run's plan still to come.
+    pub faults: Faults,
+    /// Skip the model evaluation (benchmarks only).
+    pub null_controller: bool,
+    /// Where to write every round's time (`--round-times`).
+    pub round_times: Option<&'a Path>,
+}
+
+/// The agent's rounds: its ports, the world, and the state one round hands to the next.
+pub struct Rounds<'a> {
+    model: &'a Model,
+    ports: &'a Ports,
+    world: &'a mut WorldLink,
+    /// Keeps the inbox attached to its wait set.
+    guard: WaitSetGuard<'a, 'a, Svc>,
+    faults: Faults,
+    null_controller: bool,
+    round_times_file: Option<&'a Path>,
+    k: usize,
+    final_round: u64,
+    notify_every: u64,
+    integration: Integration,
+    positions: Vec<SwarmPositions>,
+    next: SwarmPositions,
+    grad: SwarmPositions,
+    vel: SwarmPositions,
+    /// Set when this agent has published its last state (the run's end, or a step size
+    /// underflow that the monitor sees too); it then only waits for the world's stop.
+    done: bool,
+    round: u64,
+    /// The latest state this agent published (its positions and velocities are this swarm's
+    /// in `positions` and `vel` until the next round is computed).
+    last_sent: Option<StateHeader>,
+    centres: Vec<SwarmCentre>,
+    round_times: RoundTimes,
+    /// Each peer's error contribution, once its state labelled `round` is in.
+    have: Vec<Option<f64>>,
+    errors: Vec<f64>,
+    horizon_notified: u64,
+    waiting_for_peers_since_resume: bool,
+    resend_requests: ResendRequests,
+    /// This swarm's own share of the round's evaluation (its intra-swarm pairs, see
+    /// `Model::eval_own`), computed before waiting: the peers' states arrive meanwhile, and a
+    /// round of lockstep then costs the slower agent's share of the pairs with the other
+    /// swarms, not the slower agent's whole evaluation.
+    own_part: Option<OwnPart>,
+}
+
+/// How the wait for a round's inputs ended.
+enum Inputs {
+    Ready,
+    /// The world stopped the run.
+    Stop,
+}
+
+impl<'a> Rounds<'a> {
+    pub fn new(
+        ports: &'a Ports,
+        world: &'a mut WorldLink,
+        guard: WaitSetGuard<'a, 'a, Svc>,
+        plan: Plan<'a>,
+        standing: Standing,
+    ) -> Self {
+        let final_round = plan.go.final_round;
+        let window = u64::from(plan.go.window.max(1));
+        let swarms = standing.positions.len();
+        // Reused every round: no allocation on the per-round path.
+        Rounds {
+            model: plan.model,
+            ports,
+            world,
+            guard,
+            faults: plan.faults,
+            null_controller: plan.null_controller,
+            round_times_file: plan.round_times,
+            k: ports.k,
+            final_round,
+            notify_every: (window / 2).max(1),
+            integration: standing.integration,
+            positions: standing.positions,
+            next: SwarmPositions::zeros(ports.n),
+            grad: SwarmPositions::zeros(ports.n),
+            vel: standing.vel,
+            done: standing.done,
+            round: standing.round,
+            last_sent: standing.last_sent,
+            centres: Vec::with_capacity(swarms),
+            round_times: RoundTimes::new(final_round),
+            have: vec![None; ports.peers.len()],
+            errors: vec![0.0; swarms],
+            horizon_notified: u64::MAX,
+            waiting_for_peers_since_resume: ports.recovery.is_some(),
+            resend_requests: ResendRequests::default(),
+            own_part: None,
+        }
+    }
+
+    /// Round after round until the world's stop.
+    pub fn run(mut self) -> CommandResult {
+        loop {
+            self.evaluate_own_part();
+            if let Inputs::Stop = self.await_inputs()? {
+                return self.stop();
+            }
+            let eval = self.evaluate();
+            let label = self.advance(eval.as_ref());
+            self.ports
+                .publish_trial(self.round, self.integration.trial_checkpoint(self.round))?;
+            self.round += 1;
+            let Some(label) = label else {
+                self.done = true;
+                self.ports.wake_monitor();
+                continue;
+            };
+            self.publish(&label, eval.as_ref())?;
+        }
+    }
+
+    /// This swarm's own share of the evaluation, before the peers' states are in.
+    fn evaluate_own_part(&mut self) {
+        let k = self.k;
+        if !self.done
+            && self.round < self.final_round
+            && self.integration.evaluates(self.round)
+            && !self.null_controller
+        {
+            let centre = self.model.centre(k, &self.positions[k]);
+            self.own_part =
+                Some(
+                    self.model
+                        .eval_own(k, &self.positions[k], centre, &mut self.grad),
+                );
+        }
+    }
+
+    /// Waits for permission (the horizon) and for every peer's state labelled `round`.
+    fn await_inputs(&mut self) -> Result<Inputs, Failure> {
+        let waiting_since = Instant::now();
+        loop {
+            let clock = self.world.poll()?;
+            if Phase::from_u32(clock.phase) == Phase::Stop {
+                return Ok(Inputs::Stop);
+            }
+            self.receive_peers()?;
+            let allowed = !self.done && self.round < self.final_round && self.round < clock.horizon;
+            if allowed && self.have.iter().all(Option::is_some) {
+                break;
+            }
+            if !allowed && self.horizon_notified != self.round {
+                // Blocked on the horizon: make sure the monitor knows there is work.
+                self.ports.wake_monitor();
+                self.horizon_notified = self.round;
+            }
+            self.world.wait(&self.ports.inbox, &self.guard)?;
+            self.after_wake()?;
+        }
+        self.waiting_for_peers_since_resume = false;
+        self.round_times.waited(waiting_since.elapsed());
+        Ok(Inputs::Ready)
+    }
+
+    /// Reads the states labelled `round` that have arrived since the last look.
+    fn receive_peers(&mut self) -> Result<(), Failure> {
+        for (p, got) in self.ports.peers.iter().zip(self.have.iter_mut()) {
+            if got.is_none() {
+                *got = transport::receive_label(
+                    &p.sub,
+                    p.index,
+                    self.round,
+                    Some(&mut self.positions[p.index]),
+                )?
+                .map(|h| h.error);
+            }
+        }
+        Ok(())
+    }
+
+    /// What a wake-up may ask besides the inputs: connections, a state again.
+    fn after_wake(&mut self) -> Result<(), Failure> {
+        self.ports.update_connections();
+        if self.ports.inbox.take_resend_request()
+            && let Some(header) = &self.last_sent
+        {
+            self.ports
+                .publish_again(header, &self.positions[self.k], &self.vel)?;
+            self.ports.wake_peers();
+            self.ports.wake_monitor();
+        }
+        // Across hosts a resumed agent's peers may have published their states of its
+        // first round before it subscribed: ask them again until they are here.
+        if self.ports.spread && self.waiting_for_peers_since_resume {
+            self.resend_requests.ask(
+                self.ports
+                    .peers
+                    .iter()
+                    .zip(&self.have)
+                    .filter(|(_, got)| got.is_none())
+                    .map(|(p, _)| &p.notifier),
+            );
+        }
+        Ok(())
+    }
+
+    /// This swarm's evaluation at the round's positions, into `vel` (None in a round that
+    /// evaluates nothing).
+    fn evaluate(&mut self) -> Option<SwarmEval> {
+        if !self.integration.evaluates(self.round) {
+            return None;
+        }
+        let k = self.k;
+        if self.null_controller {
+            // No model work: velocities stay zero; T is O(n) and keeps the header meaningful.
+            let c = self.model.centre(k, &self.positions[k]);
+            return Some(SwarmEval {
+                centroid: c.centroid,
+                t: c.t,
+                s: 0.0,
+                min_q: f64::INFINITY,
+                min_w: f64::INFINITY,
+                min_o: f64::INFINITY,
+                gap_q: f64::INFINITY,
+                gap_w: f64::INFINITY,
+                gap_o: f64::INFINITY,
+            });
+        }
+        self.centres.clear();
+        self.centres.extend(
+            self.positions
+                .iter()
+                .enumerate()
+                .map(|(l, p)| self.model.centre(l, p)),
+        );
+        let own = self.own_part.take().unwrap_or_else(|| {
+            self.model
+                .eval_own(k, &self.positions[k], self.centres[k], &mut self.grad)
+        });
+        let eval = self
+            .model
+            .finish_swarm(k, &self.positions, &self.centres, own, &mut self.grad);
+        self.model
+            .gradient_to_velocity(k, &self.grad, &mut self.vel);
+        Some(eval)
+    }
+
+    /// Advances the integration by the round: the next state into `next`, and its label.
+    fn advance(&mut self, eval: Option<&SwarmEval>) -> Option<Label> {
+        for (p, e) in self.ports.peers.iter().zip(&self.have) {
+            self.errors[p.index] = e.unwrap_or(f64::NAN);
+        }
+        let label = self.integration.advance(
+            self.round,
+            eval,
+            &self.positions[self.k],
+            &mut self.vel,
+            &mut self.errors,
+            &mut self.next,
+        );
+        self.have.fill(None);
+        label
+    }
+
+    /// Publishes the next state (labelled `round`, which has just been counted) unless a
+    /// fault drops it, and wakes whoever waits for it.
+    fn publish(&mut self, label: &Label, eval: Option<&SwarmEval>) -> Result<(), Failure> {
+        if self.faults.on_state(label, &mut self.next) == Fate::Drop {
+            // The publish is lost and this agent hangs as if it never completed: the world
+            // must notice the stall and have the state recomputed from shared memory.
+            self.done = true;
+            return Ok(());
+        }
+        self.last_sent = Some(
+            self.ports
+                .publish_state(self.model, self.round, label, &self.next, &self.vel, eval)?,
+        );
+        self.round_times.lap();
+        std::mem::swap(&mut self.positions[self.k], &mut self.next);
+        self.ports.wake_peers();
+        if self.round.is_multiple_of(self.notify_every)
+            || self.round >= self.world.clock.horizon
+            || self.round == self.final_round
+        {
+            self.ports.wake_monitor();
+        }
+        Ok(())
+    }
+
+    /// The world stopped the run: the round times, if asked for.
+    fn stop(&self) -> CommandResult {
+        self.round_times.report(&self.ports.name);
+        if let Some(path) = self.round_times_file {
+            self.round_times.write(path)?;
+        }
+        Ok(exit::OK)
+    }
+}
