@@ -1,0 +1,354 @@
+//! The monitor's main loop: await each label, collect every swarm's sample of it, hand each
+//! completed step to the [`Logger`], and tell the world how far the logs go, until the run
+//! stops.
+
+use std::time::Instant;
+
+use iceoryx2::waitset::WaitSetGuard;
+use lbcs::error::{Failure, exit};
+use lbcs::integrate::{self, AdaptiveClock, NextTrial, TrialEnd};
+use lbcs::join::{self, ResendRequests, WorldLink};
+use lbcs::model::SwarmPositions;
+use lbcs::protocol::{
+    Clock, PROGRESS_ABORT, PROGRESS_FINISHED, Phase, Progress, StateHeader, StopReason,
+};
+use lbcs::rundir::RunLog;
+use lbcs::scenario::Resolved;
+use lbcs::transport::{self, StateSubscriber, Svc};
+use serde_json::json;
+
+use crate::logger::Logger;
+use crate::ports::Ports;
+use crate::resume::Cursor;
+
+/// Why the monitor stopped following the run.
+pub enum Stop {
+    /// The world stopped the run, for this reason.
+    World(StopReason),
+    /// The monitor was terminated by a signal.
+    Terminated,
+    /// The world went away without stopping the run.
+    WorldLost,
+}
+
+/// What is left when the monitor stops following: for the summary.
+pub struct Followed {
+    pub stop: Stop,
+    pub log: RunLog,
+    pub progress: Progress,
+    /// dopri5 only: the step controller's counts.
+    pub adaptive: Option<AdaptiveClock>,
+    /// Why the run must stop when it is not a violation (a dopri5 step size underflow).
+    pub abort_reason: String,
+    /// The world's latest clock.
+    pub clock: Clock,
+}
+
+/// The samples of the label being collected, and the positions of a step whose evaluation
+/// arrives with the next label.
+struct Samples {
+    positions: Vec<SwarmPositions>,
+    /// The velocities of the sample that carries the evaluation of the step being logged.
+    velocities: Vec<SwarmPositions>,
+    have: Vec<Option<StateHeader>>,
+    pending_positions: Vec<SwarmPositions>,
+}
+
+impl Samples {
+    fn new(start: &[SwarmPositions]) -> Self {
+        Samples {
+            positions: start.to_vec(),
+            velocities: start
+                .iter()
+                .map(|p| SwarmPositions::zeros(p.len()))
+                .collect(),
+            have: vec![None; start.len()],
+            pending_positions: start.to_vec(),
+        }
+    }
+
+    /// Reads the sample labelled `label` of every swarm not yet read; once all are there, their
+    /// headers (and the next label's collection starts afresh). Only step starts are logged:
+    /// other stages need no copy of the positions.
+    fn collect(
+        &mut self,
+        subscribers: &[StateSubscriber],
+        label: u64,
+        step_start: bool,
+        want_velocities: bool,
+    ) -> Result<Option<Vec<StateHeader>>, Failure> {
+        for (k, got) in self.have.iter_mut().enumerate() {
+            if got.is_none() {
+                let (pos, vel) = (&mut self.positions[k], &mut self.velocities[k]);
+                *got = transport::receive_label_with(&subscribers[k], k, label, |_, payload| {
+                    if step_start {
+                        transport::positions_from(payload, pos);
+                    }
+                    if want_velocities {
+                        transport::velocities_from(payload, vel);
+                    }
+                })?;
+            }
+        }
+        if !self.have.iter().all(Option::is_some) {
+            return Ok(None);
+        }
+        let headers: Vec<StateHeader> = self.have.iter().flatten().copied().collect();
+        self.have.fill(None);
+        Ok(Some(headers))
+    }
+}
+
+/// The monitor following a run, round by round.
+pub struct Follower<'a> {
+    ports: &'a Ports,
+    world: WorldLink,
+    logger: Logger<'a>,
+    cursor: Cursor,
+    dt: f64,
+    spread_over_hosts: bool,
+    samples: Samples,
+    /// A step whose evaluation arrives with the next label (the headers of label r + 1 carry
+    /// what the agents computed at the positions of label r): its step and t.
+    pending: Option<(u64, f64)>,
+    /// Why the run must stop when it is not a violation (a dopri5 step size underflow).
+    abort_reason: String,
+    /// The progress the world was last woken for.
+    notified: Progress,
+    /// When the monitor last said it is ready (runs spread over hosts).
+    announced: Instant,
+    resend_requests: ResendRequests,
+}
+
+impl<'a> Follower<'a> {
+    pub fn new(
+        r: &'a Resolved,
+        ports: &'a Ports,
+        world: WorldLink,
+        log: RunLog,
+        cursor: Cursor,
+        spread_over_hosts: bool,
+    ) -> Self {
+        let logger = Logger::new(&r.model, log, &cursor);
+        Follower {
+            ports,
+            world,
+            notified: logger.progress,
+            logger,
+            cursor,
+            dt: r.scenario.time.dt,
+            spread_over_hosts,
+            samples: Samples::new(&r.start),
+            pending: None,
+            abort_reason: String::new(),
+            announced: Instant::now(),
+            resend_requests: ResendRequests::default(),
+        }
+    }
+
+    /// Says the monitor is ready, then logs the run until it stops.
+    pub fn follow(mut self, guard: &WaitSetGuard<'_, '_, Svc>) -> Result<Followed, Failure> {
+        self.ports.publish(self.logger.progress);
+        self.world.notify_world();
+        let stop = loop {
+            let before = self.logger.progress;
+            if !self.logger.is_done() {
+                self.log_rounds()?;
+            }
+            if self.logger.progress != before {
+                self.report_progress()?;
+            }
+            if let Some(reason) = self.look_at_clock()? {
+                break Stop::World(reason);
+            }
+            if self.logger.progress.next_round == self.cursor.first_round {
+                self.resend_requests
+                    .ask(self.ports.missing(&self.samples.have));
+            }
+            match self.world.wait(&self.ports.inbox, guard) {
+                Ok(_) => {}
+                Err(f) if f.code == exit::INTERRUPTED => break Stop::Terminated,
+                Err(f) if f.code == exit::RUNTIME_FAULT => {
+                    let event = json!({"kind": "world_lost", "message": f.message});
+                    let _ = self.logger.log().event(&event);
+                    break Stop::WorldLost;
+                }
+                Err(f) => return Err(f),
+            }
+        };
+        if let Some((step, t)) = self.pending.take() {
+            // Stopped before the next label arrived: evaluate the last step received here.
+            self.logger
+                .log_evaluated(step, t, &self.samples.pending_positions)?;
+            self.logger.flush()?;
+        }
+        let (log, progress) = self.logger.into_parts();
+        Ok(Followed {
+            stop,
+            log,
+            progress,
+            adaptive: self.cursor.adaptive,
+            abort_reason: self.abort_reason,
+            clock: self.world.clock,
+        })
+    }
+
+    /// Logs every round that all swarms have published, in order.
+    fn log_rounds(&mut self) -> Result<(), Failure> {
+        loop {
+            let label = self.logger.progress.next_round;
+            let step_start = label.is_multiple_of(self.cursor.rounds_per_step);
+            // A dopri5 step end (label > 0) carries the evaluation at its own positions:
+            // its velocities are k7, computed there in stage 6.
+            let carries_own = self.cursor.adaptive.is_some() && step_start && label > 0;
+            let want_velocities = self.pending.is_some() || carries_own;
+            let Some(headers) =
+                self.samples
+                    .collect(&self.ports.swarms, label, step_start, want_velocities)?
+            else {
+                return Ok(());
+            };
+            if let Some((step, t)) = self.pending.take() {
+                let s = &self.samples;
+                if self.logger.log_published(
+                    step,
+                    t,
+                    &s.pending_positions,
+                    &headers,
+                    &s.velocities,
+                )? {
+                    // The violation belongs to the previous label: stop there, as when
+                    // the evaluation was the monitor's own.
+                    self.logger.progress.next_round = label;
+                    return Ok(());
+                }
+            }
+            let completed = if step_start {
+                self.step_end(label, &headers)?
+            } else {
+                None
+            };
+            let final_round = self.world.clock.final_round;
+            let last_fixed =
+                self.cursor.adaptive.is_none() && label >= final_round && final_round > 0;
+            if let Some((step, t)) = completed {
+                self.log_completed(step, t, carries_own, last_fixed, &headers)?;
+            }
+            let progress = &mut self.logger.progress;
+            if !self.abort_reason.is_empty() {
+                progress.flags |= PROGRESS_ABORT;
+            }
+            progress.next_round = label + 1;
+            if last_fixed && progress.flags & PROGRESS_ABORT == 0 {
+                progress.flags |= PROGRESS_FINISHED;
+            }
+            if self.logger.is_done() {
+                return Ok(());
+            }
+        }
+    }
+
+    /// The step that `label`, a step start, completes, if any, by the same rules as the
+    /// agents: every label of a fixed-step run; for dopri5 the end of an accepted trial (the
+    /// end of a rejected one completes none), and label 0, where the first trial begins.
+    fn step_end(
+        &mut self,
+        label: u64,
+        headers: &[StateHeader],
+    ) -> Result<Option<(u64, f64)>, Failure> {
+        let Some(clock) = self.cursor.adaptive.as_mut() else {
+            let step = label / self.cursor.rounds_per_step;
+            return Ok(Some((step, integrate::step_time(step, self.dt))));
+        };
+        if label == 0 {
+            if let Err(why) = clock.begin_trial() {
+                self.abort_reason = why;
+            }
+            return Ok(Some((0, 0.0)));
+        }
+        let turn = clock.turn(headers.iter().map(|h| h.error));
+        self.logger.log_trial(&turn)?;
+        match turn.next {
+            NextTrial::Begun(_) => {}
+            NextTrial::Finished => self.logger.progress.flags |= PROGRESS_FINISHED,
+            NextTrial::Underflow(why) => self.abort_reason = why,
+        }
+        Ok(match turn.end {
+            TrialEnd::Accepted { step, t } => Some((step, t)),
+            TrialEnd::Rejected => None,
+        })
+    }
+
+    /// Logs the completed step `step` at t — now if its evaluation is at hand, else once the
+    /// next label brings it.
+    fn log_completed(
+        &mut self,
+        step: u64,
+        t: f64,
+        carries_own: bool,
+        last_fixed: bool,
+        headers: &[StateHeader],
+    ) -> Result<(), Failure> {
+        let s = &mut self.samples;
+        let aborted = if carries_own {
+            self.logger
+                .log_published(step, t, &s.positions, headers, &s.velocities)?
+        } else if last_fixed || !self.abort_reason.is_empty() {
+            // No agent evaluates these positions (the run ends here): the one full
+            // evaluation of the run in the monitor.
+            self.logger.log_evaluated(step, t, &s.positions)?
+        } else {
+            self.pending = Some((step, t));
+            std::mem::swap(&mut s.positions, &mut s.pending_positions);
+            false
+        };
+        if aborted {
+            // A violation outranks whatever the step controller said next.
+            self.abort_reason.clear();
+        }
+        Ok(())
+    }
+
+    /// Publishes the progress and wakes the world when it needs to know.
+    fn report_progress(&mut self) -> Result<(), Failure> {
+        // The world moves the horizon from this progress, but waking it for every few
+        // rounds logged would put it (and its wake-ups) on the agents' critical path. It
+        // needs a wake when half a window more is logged, when the monitor has caught
+        // up with the horizon (agents wait there), or when a flag changed.
+        let progress = self.logger.progress;
+        let clock = &self.world.clock;
+        let half_window = u64::from(clock.window / 2).max(1);
+        if progress.flags != self.notified.flags
+            || progress.next_round >= self.notified.next_round + half_window
+            || progress.next_round > clock.horizon
+        {
+            // A published progress lets the agents run a window past it, so the logs
+            // must be in their files up to it first: a restarted monitor logs on from the
+            // states still in shared memory, which reach back only about a window.
+            self.logger.flush()?;
+            self.ports.publish(progress);
+            self.world.notify_world();
+            self.notified = progress;
+        }
+        Ok(())
+    }
+
+    /// Reads the world's clock: why the run stopped, if it did.
+    fn look_at_clock(&mut self) -> Result<Option<StopReason>, Failure> {
+        let clock = self.world.poll()?;
+        match Phase::from_u32(clock.phase) {
+            Phase::Stop => return Ok(Some(StopReason::from_u32(clock.stop_reason))),
+            // No history crosses a link between hosts: say again that this monitor is ready
+            // until the world starts the run.
+            Phase::Joining
+                if self.spread_over_hosts && self.announced.elapsed() >= join::ANNOUNCE_PERIOD =>
+            {
+                self.ports.publish(self.logger.progress);
+                self.world.notify_world();
+                self.announced = Instant::now();
+            }
+            _ => {}
+        }
+        Ok(None)
+    }
+}
