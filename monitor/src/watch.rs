@@ -7,11 +7,15 @@ use std::io::{IsTerminal, Write};
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeWaitFailure;
-use lbcs::error::{CommandResult, Failure, exit};
-use lbcs::join;
+use iceoryx2::port::subscriber::Subscriber;
+use lbcs::error::{CommandResult, Context, Failure, exit};
+use lbcs::join::{self, WorldLink};
 use lbcs::protocol::{Clock, Phase, Progress, StopReason};
 use lbcs::runs;
-use lbcs::transport::{self, Participant, StateQos};
+use lbcs::scenario::Resolved;
+use lbcs::transport::{
+    self, Participant, ProgressService, StateQos, StateService, StateSubscriber, Svc,
+};
 
 pub struct WatchArgs {
     pub run_id: Option<String>,
@@ -63,8 +67,58 @@ fn list_text(list: &[runs::RunEntry]) -> String {
 }
 
 fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
-    let node = Participant::start(run_id, None, &format!("lbcs-watch-{}", std::process::id()))?;
-    let (mut world, r) = join::join(&node, args.join_timeout, None).map_err(|f| {
+    let me = Participant::start(run_id, None, &format!("lbcs-watch-{}", std::process::id()))?;
+    let (mut world, r) = join_run(&me, run_id, args.join_timeout)?;
+    let view = View::open(&me, &r)?;
+    let names: Vec<&str> = r.scenario.swarm.iter().map(|s| s.name.as_str()).collect();
+    let tty = std::io::stdout().is_terminal();
+    let mut status = Status {
+        rounds: vec![None; view.states.len()],
+        progress: None,
+        rate: RoundRate::default(),
+    };
+    eprintln!(
+        "watching run {run_id}: scenario `{}`, {} swarm(s), t_end {}",
+        r.scenario.name,
+        view.states.len(),
+        r.scenario.time.t_end
+    );
+    loop {
+        let clock = world.poll()?;
+        view.read_into(&mut status);
+        let slowest = status.rounds.iter().flatten().min().copied();
+        let rate = status.rate.update(slowest);
+        let line = status.line(&clock, &names, r.scenario.time.t_end, rate);
+        let shown = if tty {
+            out(&format!("\r\x1b[2K{line}"))
+        } else {
+            out(&format!("{line}\n"))
+        };
+        if shown.is_err() {
+            // The reader went away (`watch RUN | head`): nothing left to show.
+            return Ok(exit::OK);
+        }
+        let phase = Phase::from_u32(clock.phase);
+        if phase == Phase::Stop || args.once {
+            end_line(tty);
+            if phase == Phase::Stop {
+                let _ = out(&format!("run {run_id} {}\n", how_it_stopped(&clock)));
+            }
+            return Ok(exit::OK);
+        }
+        if let Some(code) = wait(&me, run_id, args.interval, tty)? {
+            return Ok(code);
+        }
+    }
+}
+
+/// Joins the run `run_id`, saying which runs there are when it is not one of them.
+fn join_run(
+    me: &Participant,
+    run_id: &str,
+    timeout: Duration,
+) -> Result<(WorldLink, Resolved), Failure> {
+    join::join(me, timeout, None).map_err(|f| {
         if f.code == exit::RUNTIME_FAULT && runs::find(run_id).is_none() {
             let known: Vec<String> = runs::list().into_iter().map(|r| r.run_id).collect();
             Failure::bad_input(format!(
@@ -78,90 +132,96 @@ fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
         } else {
             f
         }
-    })?;
-    let swarms = r.model.swarm_count();
-    let qos = StateQos::of(&r);
-    let mut services = Vec::new();
-    let mut states = Vec::new();
-    for k in 0..swarms {
-        let svc = node.open_state_service(k, qos)?;
-        states.push(
-            svc.subscriber_builder()
-                .buffer_size(1)
-                .create()
-                .map_err(|e| Failure::runtime(format!("cannot subscribe to swarm {k}: {e:?}")))?,
-        );
-        services.push(svc);
-    }
-    let progress_service = node.progress_service()?;
-    let progress_sub = progress_service
-        .subscriber_builder()
-        .buffer_size(1)
-        .create()
-        .map_err(|e| Failure::runtime(format!("cannot subscribe to the progress: {e:?}")))?;
+    })
+}
 
-    let names: Vec<&str> = r.scenario.swarm.iter().map(|s| s.name.as_str()).collect();
-    let tty = std::io::stdout().is_terminal();
-    let mut status = Status {
-        rounds: vec![None; swarms],
-        progress: None,
-        rate: RoundRate::default(),
-    };
-    eprintln!(
-        "watching run {run_id}: scenario `{}`, {swarms} swarm(s), t_end {}",
-        r.scenario.name, r.scenario.time.t_end
-    );
-    loop {
-        let clock = world.poll()?;
-        for (sub, slot) in states.iter().zip(status.rounds.iter_mut()) {
+/// What the watcher subscribes to: every swarm's states and the monitor's progress, each with
+/// a one-sample buffer. The services are kept only so that they live as long as their ports.
+struct View {
+    states: Vec<StateSubscriber>,
+    progress: Subscriber<Svc, Progress, ()>,
+    _state_services: Vec<StateService>,
+    _progress_service: ProgressService,
+}
+
+impl View {
+    fn open(me: &Participant, r: &Resolved) -> Result<View, Failure> {
+        let qos = StateQos::of(r);
+        let mut state_services = Vec::new();
+        let mut states = Vec::new();
+        for k in 0..r.model.swarm_count() {
+            let svc = me.open_state_service(k, qos)?;
+            states.push(
+                svc.subscriber_builder()
+                    .buffer_size(1)
+                    .create()
+                    .or_runtime_with(|| format!("cannot subscribe to swarm {k}"))?,
+            );
+            state_services.push(svc);
+        }
+        let progress_service = me.progress_service()?;
+        let progress = progress_service
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .or_runtime("cannot subscribe to the progress")?;
+        Ok(View {
+            states,
+            progress,
+            _state_services: state_services,
+            _progress_service: progress_service,
+        })
+    }
+
+    /// Takes in every sample that arrived: each swarm's latest round, the latest progress.
+    fn read_into(&self, status: &mut Status) {
+        for (sub, slot) in self.states.iter().zip(status.rounds.iter_mut()) {
             while let Ok(Some(s)) = sub.receive() {
                 *slot = Some(s.user_header().round);
             }
         }
-        while let Ok(Some(p)) = progress_sub.receive() {
+        while let Ok(Some(p)) = self.progress.receive() {
             status.progress = Some(*p.payload());
         }
-        let slowest = status.rounds.iter().flatten().min().copied();
-        let rate = status.rate.update(slowest);
-        let line = status.line(&clock, &names, r.scenario.time.t_end, rate);
-        let phase = Phase::from_u32(clock.phase);
-        let shown = if tty {
-            out(&format!("\r\x1b[2K{line}"))
-        } else {
-            out(&format!("{line}\n"))
-        };
-        if shown.is_err() {
-            // The reader went away (`watch RUN | head`): nothing left to show.
-            return Ok(exit::OK);
+    }
+}
+
+fn how_it_stopped(clock: &Clock) -> &'static str {
+    match StopReason::from_u32(clock.stop_reason) {
+        StopReason::Finished => "finished",
+        StopReason::Aborted => "aborted on a violation",
+        StopReason::Faulted => "stopped after a fault",
+        StopReason::Interrupted => "interrupted",
+    }
+}
+
+/// Waits for the next refresh: the code to exit with when the watcher was terminated, an
+/// error when the run's world is gone.
+fn wait(
+    me: &Participant,
+    run_id: &str,
+    interval: Duration,
+    tty: bool,
+) -> Result<Option<i32>, Failure> {
+    match me.node().wait(interval) {
+        Err(NodeWaitFailure::TerminationRequest) => {
+            end_line(tty);
+            Ok(Some(exit::INTERRUPTED))
         }
-        let end_line = || if tty { out("\n") } else { Ok(()) };
-        if phase == Phase::Stop || args.once {
-            let _ = end_line();
-            if phase == Phase::Stop {
-                let how = match StopReason::from_u32(clock.stop_reason) {
-                    StopReason::Finished => "finished",
-                    StopReason::Aborted => "aborted on a violation",
-                    StopReason::Faulted => "stopped after a fault",
-                    StopReason::Interrupted => "interrupted",
-                };
-                let _ = out(&format!("run {run_id} {how}\n"));
-            }
-            return Ok(exit::OK);
+        _ if !me.domain().node_alive(transport::WORLD_NODE) => {
+            end_line(tty);
+            Err(Failure::runtime(format!(
+                "error: the world of run `{run_id}` is gone"
+            )))
         }
-        match node.node().wait(args.interval) {
-            Err(NodeWaitFailure::TerminationRequest) => {
-                let _ = end_line();
-                return Ok(exit::INTERRUPTED);
-            }
-            _ => {
-                if !node.domain().node_alive(transport::WORLD_NODE) {
-                    let _ = end_line();
-                    return Err(Failure::runtime(format!(
-                        "error: the world of run `{run_id}` is gone"
-                    )));
-                }
-            }
-        }
+        _ => Ok(None),
+    }
+}
+
+/// Ends the status line of a terminal (elsewhere every status has a line of its own).
+fn end_line(tty: bool) {
+    if tty {
+        let _ = out("\n");
     }
 }
 
