@@ -4,6 +4,11 @@
 //! model (it evaluates the O(N²) model itself only for a step no agent evaluates: the last),
 //! writes the run directory's logs, reports violations, and tells the world how far it has
 //! logged so the agents never run more than a window ahead of it.
+//!
+//! A run, step by step: [`ports`] opens what it reads and publishes, [`resume`] finds where
+//! logging starts (or goes on, after a lost monitor), [`follow`] awaits the rounds and hands
+//! every completed step to the [`logger`], and `run` writes the summary and the plots at the
+//! end. [`plot`] and [`watch`] are the subcommands.
 
 mod follow;
 mod logger;

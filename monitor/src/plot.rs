@@ -4,11 +4,13 @@
 //! each also as SVG for papers and slides.
 
 use std::collections::BTreeMap;
+use std::ops::Range;
 use std::path::Path;
 
 use lbcs::error::Failure;
 use lbcs::scenario::{self, Overrides, Resolved};
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -262,11 +264,7 @@ where
     .label("L(x(t))")
     .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
     draw_violation_lines(&mut lin, d, 0.0, l_max)?;
-    lin.configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font((FONT, 16))
-        .draw()?;
+    draw_legend(&mut lin)?;
 
     if positive.is_empty() {
         return Ok(());
@@ -291,7 +289,19 @@ where
     .label("L(x(t))")
     .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
     draw_violation_lines(&mut log, d, lo, hi)?;
-    log.configure_series_labels()
+    draw_legend(&mut log)?;
+    Ok(())
+}
+
+/// The legend of a chart of the lyapunov and velocity plots.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .configure_series_labels()
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .label_font((FONT, 16))
@@ -375,12 +385,7 @@ where
         }
     }
     draw_violation_lines(&mut chart, d, 0.0, v_max)?;
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font((FONT, 16))
-        .draw()?;
+    draw_legend(&mut chart)?;
     Ok(())
 }
 
@@ -420,18 +425,10 @@ fn disk(cx: f64, cy: f64, r: f64) -> Vec<(f64, f64)> {
         .collect()
 }
 
-fn positions_plot<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
-    d: &RunData,
-    steps: &[u64],
-    cols: usize,
-) -> DrawResult
-where
-    DB::ErrorType: 'static,
-{
-    root.fill(&WHITE)?;
+/// The one square view of every panel, so sizes and distances compare across them: every
+/// logged position, target and obstacle, with a margin.
+fn square_view(d: &RunData) -> (Range<f64>, Range<f64>) {
     let sc = &d.resolved.scenario;
-    // One square view for every panel, so sizes and distances compare across them.
     let (mut x0, mut x1, mut y0, mut y1) = (
         f64::INFINITY,
         f64::NEG_INFINITY,
@@ -459,95 +456,29 @@ where
     }
     let half = ((x1 - x0).max(y1 - y0) / 2.0 + 2.0).max(1.0);
     let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-    let (xr, yr) = ((cx - half)..(cx + half), (cy - half)..(cy + half));
+    ((cx - half)..(cx + half), (cy - half)..(cy + half))
+}
 
+fn positions_plot<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    d: &RunData,
+    steps: &[u64],
+    cols: usize,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let view = square_view(d);
     let rows = steps.len().div_ceil(cols).max(1);
     let panels = root.split_evenly((rows, cols));
-    let first_violation = d.violations.first();
     for (panel, step) in panels.iter().zip(steps) {
-        let (t, _) = &d.trajectory[step];
-        let mut chart = ChartBuilder::on(panel)
-            .caption(format!("{} at t = {t}", sc.name), (FONT, 22))
-            .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(xr.clone(), yr.clone())?;
-        chart
-            .configure_mesh()
-            .x_desc("x")
-            .y_desc("y")
-            .label_style((FONT, 14))
-            .draw()?;
-        for (o, ob) in sc.obstacle.iter().enumerate() {
-            let s = chart.draw_series(std::iter::once(Polygon::new(
-                disk(ob.center[0], ob.center[1], ob.radius),
-                RGBColor(120, 120, 120).filled(),
-            )))?;
-            if o == 0 {
-                s.label("obstacle").legend(|(x, y)| {
-                    Rectangle::new(
-                        [(x, y - 5), (x + 14, y + 5)],
-                        RGBColor(120, 120, 120).filled(),
-                    )
-                });
-            }
+        let mut chart = panel_chart(panel, d, *step, &view)?;
+        draw_obstacles(&mut chart, d)?;
+        for k in 0..d.resolved.scenario.swarm.len() {
+            draw_swarm(&mut chart, d, k, *step)?;
         }
-        for (k, sw) in sc.swarm.iter().enumerate() {
-            let c = colour(k);
-            // Paths so far.
-            for i in 0..sw.count {
-                let path = d
-                    .trajectory
-                    .range(..=step)
-                    .filter_map(|(_, (_, s))| s[k].get(i).map(|p| (p.0, p.1)));
-                chart.draw_series(LineSeries::new(path, c.mix(0.35).stroke_width(1)))?;
-            }
-            // Target disk and its centre.
-            let (gx, gy) = (sw.target.center[0], sw.target.center[1]);
-            chart.draw_series(std::iter::once(Polygon::new(
-                disk(gx, gy, sw.target.radius),
-                c.mix(0.15).filled(),
-            )))?;
-            chart.draw_series(std::iter::once(Cross::new((gx, gy), 7, c.stroke_width(2))))?;
-            // Individuals as disks of their true radius, and the centroid.
-            let now = &d.trajectory[step].1[k];
-            let series = chart.draw_series(
-                now.iter()
-                    .map(|p| Polygon::new(disk(p.0, p.1, sw.radius), c.filled())),
-            )?;
-            series
-                .label(format!("swarm {} (target ✕)", sw.name))
-                .legend(move |(x, y)| Circle::new((x + 7, y), 5, c.filled()));
-            if !now.is_empty() {
-                let n = now.len() as f64;
-                let (mx, my) = (
-                    now.iter().map(|p| p.0).sum::<f64>() / n,
-                    now.iter().map(|p| p.1).sum::<f64>() / n,
-                );
-                chart.draw_series(std::iter::once(TriangleMarker::new(
-                    (mx, my),
-                    7,
-                    BLACK.filled(),
-                )))?;
-            }
-        }
-        if let Some(v) = first_violation
-            && v.step == *step
-        {
-            let vt = v.t;
-            let pts: Vec<(f64, f64)> = v
-                .who
-                .iter()
-                .filter_map(|(k, i)| d.trajectory[step].1.get(*k)?.get(*i).map(|p| (p.0, p.1)))
-                .collect();
-            chart
-                .draw_series(
-                    pts.into_iter()
-                        .map(|p| Cross::new(p, 12, VIOLATION.stroke_width(3))),
-                )?
-                .label(format!("violation at t = {vt}"))
-                .legend(|(x, y)| Cross::new((x + 7, y), 6, VIOLATION.stroke_width(2)));
-        }
+        draw_first_violation(&mut chart, d, *step)?;
         chart
             .draw_series(std::iter::once(TriangleMarker::new(
                 (f64::NAN, f64::NAN),
@@ -568,5 +499,139 @@ where
         }
     }
     root.present()?;
+    Ok(())
+}
+
+/// A panel of the positions plot: the chart of `view`, named by the step's time.
+type PanelChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+fn panel_chart<'a, DB: DrawingBackend>(
+    panel: &'a DrawingArea<DB, Shift>,
+    d: &RunData,
+    step: u64,
+    (xr, yr): &(Range<f64>, Range<f64>),
+) -> Result<PanelChart<'a, DB>, Box<dyn std::error::Error>>
+where
+    DB::ErrorType: 'static,
+{
+    let (t, _) = &d.trajectory[&step];
+    let mut chart = ChartBuilder::on(panel)
+        .caption(
+            format!("{} at t = {t}", d.resolved.scenario.name),
+            (FONT, 22),
+        )
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(xr.clone(), yr.clone())?;
+    chart
+        .configure_mesh()
+        .x_desc("x")
+        .y_desc("y")
+        .label_style((FONT, 14))
+        .draw()?;
+    Ok(chart)
+}
+
+fn draw_obstacles<DB: DrawingBackend>(chart: &mut PanelChart<'_, DB>, d: &RunData) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    for (o, ob) in d.resolved.scenario.obstacle.iter().enumerate() {
+        let s = chart.draw_series(std::iter::once(Polygon::new(
+            disk(ob.center[0], ob.center[1], ob.radius),
+            RGBColor(120, 120, 120).filled(),
+        )))?;
+        if o == 0 {
+            s.label("obstacle").legend(|(x, y)| {
+                Rectangle::new(
+                    [(x, y - 5), (x + 14, y + 5)],
+                    RGBColor(120, 120, 120).filled(),
+                )
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Swarm k at `step`: the paths so far, the target, the individuals and their centroid.
+fn draw_swarm<DB: DrawingBackend>(
+    chart: &mut PanelChart<'_, DB>,
+    d: &RunData,
+    k: usize,
+    step: u64,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    let sw = &d.resolved.scenario.swarm[k];
+    let c = colour(k);
+    // Paths so far.
+    for i in 0..sw.count {
+        let path = d
+            .trajectory
+            .range(..=step)
+            .filter_map(|(_, (_, s))| s[k].get(i).map(|p| (p.0, p.1)));
+        chart.draw_series(LineSeries::new(path, c.mix(0.35).stroke_width(1)))?;
+    }
+    // Target disk and its centre.
+    let (gx, gy) = (sw.target.center[0], sw.target.center[1]);
+    chart.draw_series(std::iter::once(Polygon::new(
+        disk(gx, gy, sw.target.radius),
+        c.mix(0.15).filled(),
+    )))?;
+    chart.draw_series(std::iter::once(Cross::new((gx, gy), 7, c.stroke_width(2))))?;
+    // Individuals as disks of their true radius, and the centroid.
+    let now = &d.trajectory[&step].1[k];
+    let series = chart.draw_series(
+        now.iter()
+            .map(|p| Polygon::new(disk(p.0, p.1, sw.radius), c.filled())),
+    )?;
+    series
+        .label(format!("swarm {} (target ✕)", sw.name))
+        .legend(move |(x, y)| Circle::new((x + 7, y), 5, c.filled()));
+    if !now.is_empty() {
+        let n = now.len() as f64;
+        let (mx, my) = (
+            now.iter().map(|p| p.0).sum::<f64>() / n,
+            now.iter().map(|p| p.1).sum::<f64>() / n,
+        );
+        chart.draw_series(std::iter::once(TriangleMarker::new(
+            (mx, my),
+            7,
+            BLACK.filled(),
+        )))?;
+    }
+    Ok(())
+}
+
+/// The individuals of the run's first violation, on the panel of its step.
+fn draw_first_violation<DB: DrawingBackend>(
+    chart: &mut PanelChart<'_, DB>,
+    d: &RunData,
+    step: u64,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    let Some(v) = d.violations.first() else {
+        return Ok(());
+    };
+    if v.step != step {
+        return Ok(());
+    }
+    let vt = v.t;
+    let pts: Vec<(f64, f64)> = v
+        .who
+        .iter()
+        .filter_map(|(k, i)| d.trajectory[&step].1.get(*k)?.get(*i).map(|p| (p.0, p.1)))
+        .collect();
+    chart
+        .draw_series(
+            pts.into_iter()
+                .map(|p| Cross::new(p, 12, VIOLATION.stroke_width(3))),
+        )?
+        .label(format!("violation at t = {vt}"))
+        .legend(|(x, y)| Cross::new((x + 7, y), 6, VIOLATION.stroke_width(2)));
     Ok(())
 }
