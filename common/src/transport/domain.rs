@@ -3,7 +3,7 @@
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
-use super::Svc;
+use super::types::Svc;
 use crate::cli::{validate_domain, validate_run_id};
 use crate::doorbell::{Bell, Doorbell, Doorbells};
 use crate::error::{Context, Failure};

@@ -6,8 +6,9 @@ use std::time::Duration;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 
+use super::domain::{Participant, catch_termination_signals};
 use super::services::{JOINED_EVENT, RESEND_EVENT};
-use super::{EventService, Participant, Svc, catch_termination_signals};
+use super::types::{EventService, Svc};
 use crate::doorbell::{Bell, Doorbell, Sleep};
 use crate::error::{Context, Failure};
 

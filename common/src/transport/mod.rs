@@ -24,11 +24,7 @@ mod inbox;
 pub mod leftovers;
 mod samples;
 mod services;
-
-use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::{event, publish_subscribe};
-
-use crate::protocol::{Clock, Individual, Progress, StateHeader, TrialHeader};
+mod types;
 
 pub use crate::doorbell::Bell;
 pub use domain::{
@@ -41,21 +37,7 @@ pub use samples::{
     velocities_from, write_state,
 };
 pub use services::{EXTRA_SUBSCRIBERS, JOINED_EVENT, RESEND_EVENT, StateQos, TRIAL_HISTORY, names};
-
-pub type Svc = ipc::Service;
-pub type StateService = publish_subscribe::PortFactory<Svc, [Individual], StateHeader>;
-pub type TrialService = publish_subscribe::PortFactory<Svc, [Individual], TrialHeader>;
-pub type TrialPublisher = iceoryx2::port::publisher::Publisher<Svc, [Individual], TrialHeader>;
-pub type TrialSubscriber = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], TrialHeader>;
-pub type StateSubscriber = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>;
-pub type ClockService = publish_subscribe::PortFactory<Svc, Clock, ()>;
-pub type ProgressService = publish_subscribe::PortFactory<Svc, Progress, ()>;
-pub type ScenarioService = publish_subscribe::PortFactory<Svc, [u8], ()>;
-pub type EventService = event::PortFactory<Svc>;
-/// A loaned state sample before its payload is written, and after.
-pub type StateSampleUninit = iceoryx2::sample_mut_uninit::SampleMutUninit<
-    Svc,
-    [std::mem::MaybeUninit<Individual>],
-    StateHeader,
->;
-pub type StateSample = iceoryx2::sample_mut::SampleMut<Svc, [Individual], StateHeader>;
+pub use types::{
+    ClockService, EventService, ProgressService, ScenarioService, StateSample, StateSampleUninit,
+    StateService, StateSubscriber, Svc, TrialPublisher, TrialService, TrialSubscriber,
+};

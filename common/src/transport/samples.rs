@@ -4,7 +4,7 @@
 
 use iceoryx2::prelude::*;
 
-use super::{StateSample, StateSampleUninit, StateSubscriber, Svc};
+use super::types::{StateSample, StateSampleUninit, StateSubscriber, Svc};
 use crate::error::{Context, Failure};
 use crate::model::SwarmPositions;
 use crate::protocol::{Individual, StateHeader, TrialHeader};

@@ -5,9 +5,9 @@
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe;
 
-use super::{
-    ClockService, EventService, Participant, ProgressService, ScenarioService, StateService, Svc,
-    TrialService,
+use super::domain::Participant;
+use super::types::{
+    ClockService, EventService, ProgressService, ScenarioService, StateService, Svc, TrialService,
 };
 use crate::error::{Context, Failure};
 use crate::protocol::{Individual, StateHeader, TrialHeader};
