@@ -8,9 +8,9 @@ use std::time::{Duration, Instant};
 
 use lbcs::error::Failure;
 use lbcs::scenario::{FaultAction, FaultSpec, FaultTarget, Resolved};
-use serde_json::{Value, json};
 
-use crate::run::{Children, Role};
+use crate::children::{Children, Role};
+use crate::events::{EventLog, WorldEvent};
 
 /// Faults an agent carries out itself.
 pub fn in_agent(action: FaultAction) -> bool {
@@ -27,6 +27,17 @@ pub fn agent_flag(f: &FaultSpec) -> String {
         Some(ms) => format!("{}@{}:{ms}", f.action.name(), f.at_step.unwrap_or(0)),
         None => format!("{}@{}", f.action.name(), f.at_step.unwrap_or(0)),
     }
+}
+
+/// The `--fault` values of each swarm's agent: the faults it carries out itself.
+pub fn agent_flags(r: &Resolved) -> Vec<Vec<String>> {
+    let mut flags = vec![Vec::new(); r.model.swarm_count()];
+    for f in &r.scenario.fault {
+        if let (Some(FaultTarget::Agent(k)), true) = (r.fault_target(f), in_agent(f.action)) {
+            flags[k].push(agent_flag(f));
+        }
+    }
+    flags
 }
 
 /// Refuses what this build cannot carry out, naming the fault.
@@ -97,7 +108,7 @@ impl Plan {
         step: u64,
         next_round: u64,
         children: &Children,
-        events: &mut Vec<Value>,
+        events: &mut EventLog,
         count: &mut u32,
     ) -> bool {
         let mut any = false;
@@ -125,13 +136,17 @@ impl Plan {
                 // The agent carried it out itself when it published that step.
                 _ => None,
             };
-            events.push(json!({
-                "wall_ms": crate::run::wall_ms(), "kind": "fault", "action": f.spec.action.name(), "target": f.spec.target,
-                "at_step": f.spec.at_step, "at_round": f.spec.at_round, "step": step,
-                "round": next_round, "pid": pid,
-                "duration_ms": f.spec.duration_ms,
-                "by": if signal.is_some() { "world" } else { "agent" },
-            }));
+            events.push(WorldEvent::Fault {
+                action: f.spec.action.name(),
+                target: f.spec.target.clone(),
+                at_step: f.spec.at_step,
+                at_round: f.spec.at_round,
+                step,
+                round: next_round,
+                pid,
+                duration_ms: f.spec.duration_ms,
+                by: if signal.is_some() { "world" } else { "agent" },
+            });
             *count += 1;
             any = true;
             let Some(signal) = signal else {
@@ -158,7 +173,7 @@ impl Plan {
     }
 
     /// Sends SIGCONT to the stopped processes whose time is up.
-    pub fn resume_stopped(&mut self, events: &mut Vec<Value>) {
+    pub fn resume_stopped(&mut self, events: &mut EventLog) {
         let now = Instant::now();
         self.stopped.retain(|(pid, at, who)| {
             if *at > now {
@@ -169,8 +184,11 @@ impl Plan {
             unsafe {
                 libc::kill(*pid as i32, libc::SIGCONT);
             }
-            events
-                .push(json!({ "wall_ms": crate::run::wall_ms(), "kind": "fault_end", "action": "stop", "process": who, "pid": pid }));
+            events.push(WorldEvent::FaultEnd {
+                action: "stop",
+                process: who.clone(),
+                pid: *pid,
+            });
             false
         });
     }

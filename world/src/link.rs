@@ -179,7 +179,7 @@ mod tunnel {
         let zenoh = zenoh_config(args)?;
         let node = Participant::new(&domain, &format!("lbcs-link-{}", args.domain))?;
         if args.bench_floor {
-            let floor = crate::bench::floor::Services::create(&node)?;
+            let floor = crate::floor_services::Services::create(&node)?;
             return relay(&domain, args, zenoh, &floor.inboxes(), || Ok(None));
         }
         let overrides = Overrides {

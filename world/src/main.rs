@@ -3,12 +3,18 @@
 
 mod bench;
 mod child_exits;
+mod children;
+mod events;
 mod faults;
+mod floor_services;
+mod handover;
 mod link;
 mod placement;
+mod ports;
 mod reference;
 mod report;
 mod run;
+mod supervise;
 
 use std::path::PathBuf;
 

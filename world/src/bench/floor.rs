@@ -6,20 +6,16 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::join::Recheck;
 use lbcs::transport::{self, Domain, Participant, Svc, Wake};
 
 use super::stats::{Latency, Recorder};
 use super::{PeerArgs, Spawned};
+use crate::floor_services::{MAIN_EVENTS, PEER_EVENTS, PING, PONG, channel};
 use lbcs::affinity::pin_to_cpu;
 
 const MAIN_NODE: &str = "lbcs-bench-main";
-const PING: &str = "lbcs/bench/ping";
-const PONG: &str = "lbcs/bench/pong";
-const MAIN_EVENTS: &str = "lbcs/bench/events/main";
-const PEER_EVENTS: &str = "lbcs/bench/events/peer";
 /// A wait longer than this means the other side is gone.
 const STALL: Duration = Duration::from_secs(10);
 /// Across the tunnel the main pings this value until the peer echoes it: the first pings
@@ -30,50 +26,6 @@ const PROBE: u64 = u64::MAX;
 /// lbcs processes' re-check ([`lbcs::join::Recheck`]), as a notification may overtake its
 /// sample in the tunnel.
 const IDLE: Duration = Duration::from_secs(1);
-
-fn channel(node: &Participant, name: &str) -> Result<PubSub<Svc, u64, ()>, Failure> {
-    let service_name = ServiceName::new(name)
-        .map_err(|e| Failure::runtime(format!("invalid service name `{name}`: {e:?}")))?;
-    // Across domains the tunnel has a publisher and a subscriber of its own in each.
-    let ports = if node.is_spread_over_hosts() { 2 } else { 1 };
-    node.node()
-        .service_builder(&service_name)
-        .publish_subscribe::<u64>()
-        .max_publishers(ports)
-        .max_subscribers(ports)
-        .history_size(0)
-        .subscriber_max_buffer_size(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| Failure::runtime(format!("cannot open `{name}`: {e:?}")))
-}
-
-/// The floor's services, as a bench link creates them in its domain before its tunnel
-/// starts (so that the tunnel mirrors them with these settings).
-#[cfg(feature = "tunnel")]
-pub(crate) struct Services {
-    _ping: PubSub<Svc, u64, ()>,
-    _pong: PubSub<Svc, u64, ()>,
-    main_events: transport::EventService,
-    peer_events: transport::EventService,
-}
-
-#[cfg(feature = "tunnel")]
-impl Services {
-    pub(crate) fn create(node: &Participant) -> Result<Self, Failure> {
-        Ok(Services {
-            _ping: channel(node, PING)?,
-            _pong: channel(node, PONG)?,
-            main_events: node.event_service(MAIN_EVENTS)?,
-            peer_events: node.event_service(PEER_EVENTS)?,
-        })
-    }
-
-    /// The inboxes whose notifications the link relays at once.
-    pub(crate) fn inboxes(&self) -> [&transport::EventService; 2] {
-        [&self.main_events, &self.peer_events]
-    }
-}
 
 fn port_err(what: &str, e: impl std::fmt::Debug) -> Failure {
     Failure::runtime(format!("bench: cannot create {what}: {e:?}"))

@@ -5,7 +5,7 @@
 //! Every measurement that uses shared memory runs in its own iceoryx2 domain
 //! (`<run id>-<name>`), and the bench checks afterwards that each domain left nothing behind.
 
-pub(crate) mod floor;
+mod floor;
 mod futex;
 mod payload;
 mod plot;
@@ -14,7 +14,6 @@ mod stats;
 #[cfg(feature = "tunnel")]
 mod tunnel;
 
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::SystemTime;
@@ -125,26 +124,8 @@ impl Spawned {
     /// A descriptor placed at [`lbcs::doorbell::INHERITED_FD`] is the run's doorbell page, and
     /// the process is told so.
     pub(crate) fn spawn(mut cmd: Command, fds: &[(i32, i32)]) -> Result<Self, Failure> {
-        use lbcs::doorbell::{ENV, INHERITED_FD};
-        match fds.iter().any(|&(_, at)| at == INHERITED_FD) {
-            true => cmd.env(ENV, INHERITED_FD.to_string()),
-            false => cmd.env_remove(ENV),
-        };
-        let fds = fds.to_vec();
-        // SAFETY: only async-signal-safe calls (prctl, dup2) run between fork and exec.
-        unsafe {
-            cmd.pre_exec(move || {
-                // A peer must not outlive the bench, however the bench ends.
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                for &(fd, target) in &fds {
-                    // dup2 clears close-on-exec on the copy: the peer inherits it.
-                    if libc::dup2(fd, target) < 0 {
-                        return Err(std::io::Error::last_os_error());
-                    }
-                }
-                Ok(())
-            });
-        }
+        // A peer must not outlive the bench, however the bench ends.
+        crate::children::guard_child(&mut cmd, fds, false);
         let child = cmd.spawn().map_err(|e| {
             Failure::runtime(format!(
                 "bench: cannot start {}: {e}",

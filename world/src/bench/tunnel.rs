@@ -76,7 +76,7 @@ fn round(run_id: &str, t_end: f64, scratch: &Path) -> Result<Lockstep, Failure> 
         .stderr(log_file(&world_log)?);
     let mut world = Spawned::spawn(world, &[])?;
     let agent_log = dir.join("agent-blue.log");
-    let mut agent = Command::new(crate::run::sibling_binary("lbcs-agent"));
+    let mut agent = Command::new(crate::children::sibling_binary("lbcs-agent"));
     agent
         .args(["--run", run_id, "--swarm", "blue", "--domain", "b", "-q"])
         .arg("--null-controller")
