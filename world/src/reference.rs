@@ -7,7 +7,9 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use lbcs::error::Failure;
-use lbcs::integrate::{self, AdaptiveClock, Dopri5Stepper, FixedStepper, TrialEnd};
+use lbcs::integrate::{
+    self, AdaptiveClock, Dopri5Stepper, FixedStepper, NextTrial, SwarmTrial, TrialEnd,
+};
 use lbcs::model::{Evaluation, SwarmPositions};
 use lbcs::rundir::{Meta, Outcome, RunEnd, RunLog, Summary, write_json};
 use lbcs::scenario::{Integrator, Resolved};
@@ -163,52 +165,87 @@ fn adaptive(r: &Resolved, log: &mut RunLog, bar: &ProgressBar) -> Result<Tally, 
         st.advance(0, v, 0.0, nx);
     }
 
-    while !clock.finished() {
-        let h = match clock.begin_trial() {
-            Ok(h) => h,
-            Err(why) => return Ok(tally(&clock, Outcome::Aborted, why, rounds)),
+    let mut trial = match clock.finished() {
+        true => NextTrial::Finished,
+        false => match clock.begin_trial() {
+            Ok(h) => NextTrial::Begun(h),
+            Err(why) => NextTrial::Underflow(why),
+        },
+    };
+    loop {
+        let h = match trial {
+            NextTrial::Begun(h) => h,
+            NextTrial::Finished => break,
+            NextTrial::Underflow(why) => return Ok(tally(&clock, Outcome::Aborted, why, rounds)),
         };
-        for (st, sp) in steppers.iter().zip(stage_pos.iter_mut()) {
-            st.first_stage_positions(h, sp);
-        }
-        let mut in_domain = vec![true; steppers.len()];
-        let mut end_eval = None;
-        for stage in 1..=6u32 {
-            let eval = r.model.evaluate(&stage_pos);
-            rounds += 1;
-            for (ok, sw) in in_domain.iter_mut().zip(&eval.swarms) {
-                *ok &= sw.min_q > 0.0 && sw.min_w > 0.0 && sw.min_o > 0.0;
-            }
-            for (st, (v, nx)) in steppers
-                .iter_mut()
-                .zip(eval.velocities.iter().zip(&mut next))
-            {
-                st.advance(stage, v, h, nx);
-            }
-            if stage < 6 {
-                std::mem::swap(&mut stage_pos, &mut next);
-            } else {
-                end_eval = Some(eval);
-            }
-        }
-        let errors = steppers.iter().zip(&in_domain).map(|(st, &ok)| {
-            integrate::swarm_trial_error(st.scaled_error(h, time.rtol, time.atol), ok)
-        });
-        let (end, row) = clock.end_trial_logged(errors);
-        log.log_trial(&row)?;
-        if let TrialEnd::Accepted { step, t } = end {
+        let stages = Stages {
+            r,
+            steppers: &mut steppers,
+            stage_pos: &mut stage_pos,
+            next: &mut next,
+        };
+        let (end_eval, swarm_trials) = stages.run(h);
+        rounds += 6;
+        let errors = steppers
+            .iter()
+            .zip(&swarm_trials)
+            .map(|(st, trial)| trial.error(st, h, time.rtol, time.atol));
+        let turn = clock.turn(errors);
+        log.log_trial(&turn.row)?;
+        if let TrialEnd::Accepted { step, t } = turn.end {
             for st in &mut steppers {
                 st.accept();
             }
-            let eval = end_eval.expect("stage 6 ran");
-            let check = log.log_step(step, t, &stage_pos, &eval)?;
+            let check = log.log_step(step, t, &stage_pos, &end_eval)?;
             if step.is_multiple_of(16) {
-                tick(bar, t, t_end, eval.lyapunov);
+                tick(bar, t, t_end, end_eval.lyapunov);
             }
             if check.abort {
                 return Ok(tally(&clock, Outcome::Aborted, String::new(), rounds));
             }
         }
+        trial = turn.next;
     }
     Ok(tally(&clock, Outcome::Finished, String::new(), rounds))
+}
+
+/// The stages 1 to 6 of one dopri5 trial step, every swarm at once.
+struct Stages<'a> {
+    r: &'a Resolved,
+    steppers: &'a mut [Dopri5Stepper],
+    stage_pos: &'a mut Vec<SwarmPositions>,
+    next: &'a mut Vec<SwarmPositions>,
+}
+
+impl Stages<'_> {
+    /// Runs the trial of size `h`: the evaluation at its end (the accepted step's, if it is
+    /// accepted; `stage_pos` then holds its positions) and every swarm's trial-end rule.
+    fn run(mut self, h: f64) -> (Evaluation, Vec<SwarmTrial>) {
+        for (st, sp) in self.steppers.iter().zip(self.stage_pos.iter_mut()) {
+            st.first_stage_positions(h, sp);
+        }
+        let mut trials = vec![SwarmTrial::default(); self.steppers.len()];
+        for stage in 1..6u32 {
+            self.stage(stage, h, &mut trials);
+            std::mem::swap(self.stage_pos, self.next);
+        }
+        let end = self.stage(6, h, &mut trials);
+        (end, trials)
+    }
+
+    /// Evaluates the model at `stage_pos` and advances every swarm into `next`.
+    fn stage(&mut self, stage: u32, h: f64, trials: &mut [SwarmTrial]) -> Evaluation {
+        let eval = self.r.model.evaluate(self.stage_pos);
+        for (trial, sw) in trials.iter_mut().zip(&eval.swarms) {
+            trial.observe(sw);
+        }
+        for (st, (v, nx)) in self
+            .steppers
+            .iter_mut()
+            .zip(eval.velocities.iter().zip(self.next.iter_mut()))
+        {
+            st.advance(stage, v, h, nx);
+        }
+        eval
+    }
 }
