@@ -73,24 +73,9 @@ fn measure_in(
 
     let warm = super::stats::warmup(trips);
     let total = trips + warm;
-    let mode = if busy { "floor-busy" } else { "floor-event" };
-    let mut args = vec![
-        "--kind".to_string(),
-        mode.into(),
-        "--run-id".into(),
-        run_id.into(),
-        "--rounds".into(),
-        total.to_string(),
-    ];
-    if let Some((_, theirs)) = domains {
-        args.extend(["--domain".into(), theirs.into()]);
-    }
     // Two spinning processes on two cores: one core each, so neither preempts the other.
-    let cores = super::cores();
-    let pin = (busy || pin) && cores >= 2;
-    if pin {
-        args.extend(["--cpu".into(), "1".into()]);
-    }
+    let pin = (busy || pin) && super::cores() >= 2;
+    let args = peer_args(run_id, busy, total, domains.map(|d| d.1), pin);
     let mut peer = Spawned::peer(&args)?;
     // Ready when the peer's ports exist (it notifies us once it has created them); across
     // the tunnel, whose ports are there from the start, when the peer answers.
@@ -101,15 +86,8 @@ fn measure_in(
     if across {
         probe(&ping, &to_peer, &pong, &inbox, &guard, &mut peer)?;
     }
-    let deadline = Instant::now() + STALL;
-    while !(across || connected()) {
-        peer.check_alive()?;
-        if Instant::now() >= deadline {
-            return Err(Failure::runtime("bench: the floor peer did not connect"));
-        }
-        if inbox.wait(&guard, Duration::from_millis(100))? == Wake::Terminate {
-            return Err(interrupted());
-        }
+    if !across {
+        await_peer(connected, &inbox, &guard, &mut peer)?;
     }
     let saved = if pin { pin_to_cpu(0) } else { None };
     let mut rec = Recorder::new();
@@ -145,6 +123,53 @@ fn measure_in(
     peer.wait_ok()?;
     rec.summary()
         .ok_or_else(|| Failure::runtime("bench: no floor samples"))
+}
+
+/// The floor peer's command line: `total` trips, `theirs` its domain across the tunnel,
+/// `pin` it on CPU 1.
+fn peer_args(
+    run_id: &str,
+    busy: bool,
+    total: usize,
+    theirs: Option<&str>,
+    pin: bool,
+) -> Vec<String> {
+    let mode = if busy { "floor-busy" } else { "floor-event" };
+    let mut args = vec![
+        "--kind".to_string(),
+        mode.into(),
+        "--run-id".into(),
+        run_id.into(),
+        "--rounds".into(),
+        total.to_string(),
+    ];
+    if let Some(theirs) = theirs {
+        args.extend(["--domain".into(), theirs.into()]);
+    }
+    if pin {
+        args.extend(["--cpu".into(), "1".into()]);
+    }
+    args
+}
+
+/// Waits until `connected` (the peer's ports exist), as long as the peer lives.
+fn await_peer(
+    connected: impl Fn() -> bool,
+    inbox: &transport::Inbox,
+    guard: &WaitSetGuard<'_, '_, Svc>,
+    peer: &mut Spawned,
+) -> Result<(), Failure> {
+    let deadline = Instant::now() + STALL;
+    while !connected() {
+        peer.check_alive()?;
+        if Instant::now() >= deadline {
+            return Err(Failure::runtime("bench: the floor peer did not connect"));
+        }
+        if inbox.wait(guard, Duration::from_millis(100))? == Wake::Terminate {
+            return Err(interrupted());
+        }
+    }
+    Ok(())
 }
 
 /// Pings [`PROBE`] until the peer across the tunnel echoes it: then both directions carry.

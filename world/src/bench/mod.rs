@@ -16,7 +16,7 @@ mod tunnel;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::SystemTime;
+use std::time::{Instant, SystemTime};
 
 use lbcs::error::{CommandResult, Failure, exit};
 use serde::Serialize;
@@ -404,98 +404,223 @@ pub fn bench(opts: &BenchOptions) -> CommandResult {
 }
 
 fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandResult {
-    let plan = Plan::new(quick);
-    let started = std::time::Instant::now();
-    let mut domains: Vec<String> = Vec::new();
-    let mut leftovers: Vec<String> = Vec::new();
-    let mut domain = |name: String| {
-        domains.push(name.clone());
-        format!("{base}-{name}")
+    let mut bench = Bench {
+        plan: Plan::new(quick),
+        base,
+        scratch,
+        started: Instant::now(),
+        domains: Vec::new(),
+        leftovers: Vec::new(),
     };
-    let check = |id: &str, leftovers: &mut Vec<String>| {
-        leftovers.extend(
+    let results = bench.measure()?;
+    let targets = targets(&results);
+    let report = bench.report(quick, &results, &targets);
+    lbcs::rundir::write_json(&out.join("bench.json"), &report)?;
+    let mut md = markdown(&report, &results, &targets);
+    md.push_str(&across_markdown(&report["across_hosts"], &results.lockstep));
+    let md_path = out.join("bench.md");
+    std::fs::write(&md_path, &md).map_err(|e| lbcs::error::io_failure("write", &md_path, e))?;
+    plot::latency_png(&out.join("latency.png"), &results.points)?;
+    lbcs::cli::print_stdout(&md);
+    lbcs::cli::print_stdout(&format!("results: {}\n", out.display()));
+    if !bench.leftovers.is_empty() {
+        return Err(Failure::runtime(format!(
+            "bench: shared memory was left behind: {}",
+            bench.leftovers.join(", ")
+        )));
+    }
+    Ok(exit::OK)
+}
+
+#[cfg(feature = "tunnel")]
+type Across = tunnel::AcrossHosts;
+#[cfg(not(feature = "tunnel"))]
+type Across = serde_json::Value;
+
+/// The three floors, and the one the others are held against.
+struct Floors {
+    /// The faster of the two event-driven placements: the stricter reference.
+    event: Latency,
+    free: Latency,
+    pinned: Latency,
+    busy: Latency,
+}
+
+/// Everything the bench measured.
+struct Results {
+    floors: Floors,
+    lockstep: Vec<runs::Lockstep>,
+    exchange: Vec<BareExchange>,
+    points: Vec<PayloadPoint>,
+    one_cpu: Vec<PayloadPoint>,
+    model: Vec<runs::ModelSpeed>,
+    paper: runs::EndToEnd,
+    across: Option<Across>,
+}
+
+impl Results {
+    /// The median round of the pinned lockstep run with doorbells of `k` swarms.
+    fn pinned(&self, k: usize) -> f64 {
+        self.lockstep
+            .iter()
+            .find(|l| l.swarms == k && l.pinned && l.doorbells)
+            .map_or(f64::NAN, |l| l.latency.median_us)
+    }
+}
+
+/// The bench as it goes: every measurement in its own domain, checked afterwards for
+/// shared memory left behind.
+struct Bench<'a> {
+    plan: Plan,
+    base: &'a str,
+    scratch: &'a Path,
+    started: Instant,
+    domains: Vec<String>,
+    leftovers: Vec<String>,
+}
+
+impl Bench<'_> {
+    /// The run id of the measurement `name`.
+    fn domain(&mut self, name: String) -> String {
+        self.domains.push(name.clone());
+        format!("{}-{name}", self.base)
+    }
+
+    fn check(&mut self, id: &str) {
+        self.leftovers.extend(
             lbcs::transport::leftovers::leftovers(&lbcs::transport::prefix_for(id, None))
                 .into_iter()
                 .map(|p| p.display().to_string()),
         );
-    };
-    let say =
-        |what: &str| tracing::info!("bench: {what} ({:.1} s)", started.elapsed().as_secs_f64());
+    }
 
-    say("floor, event-driven");
-    let id = domain("floor-event".into());
-    let floor_free = floor::measure(&id, false, false, plan.floor_trips)?;
-    check(&id, &mut leftovers);
-    say("floor, event-driven, pinned");
-    let id = domain("floor-event-pinned".into());
-    let floor_pinned = floor::measure(&id, false, true, plan.floor_trips)?;
-    check(&id, &mut leftovers);
-    say("floor, busy-poll");
-    let id = domain("floor-busy".into());
-    let floor_busy = floor::measure(&id, true, true, plan.floor_trips)?;
-    check(&id, &mut leftovers);
-    // The floor is the faster of the two event-driven placements: the stricter reference.
-    let floor_event = if floor_pinned.median_us < floor_free.median_us {
-        floor_pinned
-    } else {
-        floor_free
-    };
+    fn say(&self, what: &str) {
+        tracing::info!(
+            "bench: {what} ({:.1} s)",
+            self.started.elapsed().as_secs_f64()
+        );
+    }
 
-    let mut lockstep = Vec::new();
-    for k in [2, 4] {
-        // Pinned also with iceoryx2's events instead of the doorbells: what they gain.
-        for (pinned, doorbells) in [(false, true), (true, true), (true, false)] {
-            let tag = match (pinned, doorbells) {
-                (false, _) => "",
-                (true, true) => "-pinned",
-                (true, false) => "-pinned-events",
-            };
-            say(&format!("lockstep K = {k}{tag}"));
-            let id = domain(format!("lockstep-k{k}{tag}"));
-            lockstep.push(runs::lockstep(
-                &id,
-                k,
-                pinned,
-                doorbells,
-                plan.lockstep_t_end,
-                scratch,
-            )?);
-            check(&id, &mut leftovers);
+    fn measure(&mut self) -> Result<Results, Failure> {
+        let floors = self.floors()?;
+        let lockstep = self.lockstep()?;
+        let exchange = self.exchanges()?;
+        let points = self.payload_points(self.plan.payload_sizes.clone(), PeerCpus::OnePerPeer)?;
+        let one_cpu = self.payload_points(self.plan.one_cpu_sizes.clone(), PeerCpus::Shared)?;
+        let model = self.models()?;
+        let paper = self.paper()?;
+        let across = self.across()?;
+        Ok(Results {
+            floors,
+            lockstep,
+            exchange,
+            points,
+            one_cpu,
+            model,
+            paper,
+            across,
+        })
+    }
+
+    fn floor(&mut self, what: &str, name: &str, busy: bool, pin: bool) -> Result<Latency, Failure> {
+        self.say(what);
+        let id = self.domain(name.into());
+        let latency = floor::measure(&id, busy, pin, self.plan.floor_trips)?;
+        self.check(&id);
+        Ok(latency)
+    }
+
+    fn floors(&mut self) -> Result<Floors, Failure> {
+        let free = self.floor("floor, event-driven", "floor-event", false, false)?;
+        let pinned = self.floor(
+            "floor, event-driven, pinned",
+            "floor-event-pinned",
+            false,
+            true,
+        )?;
+        let busy = self.floor("floor, busy-poll", "floor-busy", true, true)?;
+        // The floor is the faster of the two event-driven placements: the stricter reference.
+        let event = if pinned.median_us < free.median_us {
+            pinned
+        } else {
+            free
+        };
+        Ok(Floors {
+            event,
+            free,
+            pinned,
+            busy,
+        })
+    }
+
+    fn lockstep(&mut self) -> Result<Vec<runs::Lockstep>, Failure> {
+        let mut lockstep = Vec::new();
+        for k in [2, 4] {
+            // Pinned also with iceoryx2's events instead of the doorbells: what they gain.
+            for (pinned, doorbells) in [(false, true), (true, true), (true, false)] {
+                let tag = match (pinned, doorbells) {
+                    (false, _) => "",
+                    (true, true) => "-pinned",
+                    (true, false) => "-pinned-events",
+                };
+                self.say(&format!("lockstep K = {k}{tag}"));
+                let id = self.domain(format!("lockstep-k{k}{tag}"));
+                lockstep.push(runs::lockstep(
+                    &id,
+                    k,
+                    pinned,
+                    doorbells,
+                    self.plan.lockstep_t_end,
+                    self.scratch,
+                )?);
+                self.check(&id);
+            }
         }
+        Ok(lockstep)
     }
-    let mut exchange = Vec::new();
-    for k in [2, 4] {
-        say(&format!("bare exchange K = {k}"));
-        let n = runs::null_controller_individuals(&scratch.join(format!("exchange-k{k}")), k)?;
-        let rounds = (plan.payload_rounds)(n);
-        let id = domain(format!("exchange-k{k}"));
-        let over = Transports::measure(&id, k, n, rounds, PeerCpus::OnePerPeer, scratch)?;
-        check(&id, &mut leftovers);
-        exchange.push(BareExchange {
-            swarms: k,
-            individuals_per_swarm: n,
-            rounds,
-            over,
-        });
-    }
-    let pinned = |k: usize| {
-        lockstep
-            .iter()
-            .find(|l| l.swarms == k && l.pinned && l.doorbells)
-            .map_or(f64::NAN, |l| l.latency.median_us)
-    };
 
-    let mut payload_point = |n: usize, cpus: PeerCpus| {
+    fn exchanges(&mut self) -> Result<Vec<BareExchange>, Failure> {
+        let mut exchange = Vec::new();
+        for k in [2, 4] {
+            self.say(&format!("bare exchange K = {k}"));
+            let dir = self.scratch.join(format!("exchange-k{k}"));
+            let n = runs::null_controller_individuals(&dir, k)?;
+            let rounds = (self.plan.payload_rounds)(n);
+            let id = self.domain(format!("exchange-k{k}"));
+            let over = Transports::measure(&id, k, n, rounds, PeerCpus::OnePerPeer, self.scratch)?;
+            self.check(&id);
+            exchange.push(BareExchange {
+                swarms: k,
+                individuals_per_swarm: n,
+                rounds,
+                over,
+            });
+        }
+        Ok(exchange)
+    }
+
+    fn payload_points(
+        &mut self,
+        sizes: Vec<usize>,
+        cpus: PeerCpus,
+    ) -> Result<Vec<PayloadPoint>, Failure> {
+        sizes
+            .into_iter()
+            .map(|n| self.payload_point(n, cpus))
+            .collect()
+    }
+
+    fn payload_point(&mut self, n: usize, cpus: PeerCpus) -> Result<PayloadPoint, Failure> {
         let tag = match cpus {
             PeerCpus::OnePerPeer => "",
             PeerCpus::Shared => "-one-cpu",
         };
-        say(&format!("payload {n} per swarm{tag}"));
-        let rounds = (plan.payload_rounds)(n);
-        let id = domain(format!("payload-{n}{tag}"));
-        let over = Transports::measure(&id, 2, n, rounds, cpus, scratch)?;
-        check(&id, &mut leftovers);
-        Ok::<_, Failure>(PayloadPoint {
+        self.say(&format!("payload {n} per swarm{tag}"));
+        let rounds = (self.plan.payload_rounds)(n);
+        let id = self.domain(format!("payload-{n}{tag}"));
+        let over = Transports::measure(&id, 2, n, rounds, cpus, self.scratch)?;
+        self.check(&id);
+        Ok(PayloadPoint {
             individuals_per_swarm: n,
             bytes_per_state: n * std::mem::size_of::<lbcs::protocol::Individual>()
                 + std::mem::size_of::<lbcs::protocol::StateHeader>(),
@@ -504,62 +629,93 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
             speedup_mean: over.uds.mean_us / over.lbcs.mean_us,
             over,
         })
-    };
-    let points = plan
-        .payload_sizes
-        .iter()
-        .map(|&n| payload_point(n, PeerCpus::OnePerPeer))
-        .collect::<Result<Vec<_>, _>>()?;
-    let one_cpu = plan
-        .one_cpu_sizes
-        .iter()
-        .map(|&n| payload_point(n, PeerCpus::Shared))
-        .collect::<Result<Vec<_>, _>>()?;
-
-    let mut model = Vec::new();
-    for &(n, steps) in &plan.model {
-        say(&format!("model N = {n}"));
-        let id = domain(format!("model-{n}"));
-        model.push(runs::model_speed(&id, n, steps, scratch)?);
-        check(&id, &mut leftovers);
     }
 
-    say("paper scenario end to end");
-    let ids: Vec<String> = (0..plan.paper_runs)
-        .map(|i| domain(format!("paper-{i}")))
-        .collect();
-    let paper = runs::paper_end_to_end(&ids, scratch)?;
-    for id in &ids {
-        check(id, &mut leftovers);
+    fn models(&mut self) -> Result<Vec<runs::ModelSpeed>, Failure> {
+        let mut model = Vec::new();
+        for (n, steps) in self.plan.model.clone() {
+            self.say(&format!("model N = {n}"));
+            let id = self.domain(format!("model-{n}"));
+            model.push(runs::model_speed(&id, n, steps, self.scratch)?);
+            self.check(&id);
+        }
+        Ok(model)
     }
 
-    // Last: from here on this process opens services for a run spread over hosts.
+    fn paper(&mut self) -> Result<runs::EndToEnd, Failure> {
+        self.say("paper scenario end to end");
+        let ids: Vec<String> = (0..self.plan.paper_runs)
+            .map(|i| self.domain(format!("paper-{i}")))
+            .collect();
+        let paper = runs::paper_end_to_end(&ids, self.scratch)?;
+        for id in &ids {
+            self.check(id);
+        }
+        Ok(paper)
+    }
+
+    /// Last: from here on this process opens services for a run spread over hosts.
     #[cfg(feature = "tunnel")]
-    let across = {
-        say("across two domains through the Zenoh tunnel");
-        let floor_id = domain("tunnel-floor".into());
-        let round_id = domain("tunnel-round".into());
-        let (trips, t_end) = plan.tunnel;
-        let across = tunnel::measure(&floor_id, &round_id, trips, t_end, scratch)?;
-        check(&floor_id, &mut leftovers);
-        check(&round_id, &mut leftovers);
-        Some(across)
-    };
-    #[cfg(not(feature = "tunnel"))]
-    let across: Option<serde_json::Value> = None;
+    fn across(&mut self) -> Result<Option<Across>, Failure> {
+        self.say("across two domains through the Zenoh tunnel");
+        let floor_id = self.domain("tunnel-floor".into());
+        let round_id = self.domain("tunnel-round".into());
+        let (trips, t_end) = self.plan.tunnel;
+        let across = tunnel::measure(&floor_id, &round_id, trips, t_end, self.scratch)?;
+        self.check(&floor_id);
+        self.check(&round_id);
+        Ok(Some(across))
+    }
 
-    let floor = floor_event.median_us;
-    let at = |n: usize| points.iter().find(|p| p.individuals_per_swarm == n);
+    #[cfg(not(feature = "tunnel"))]
+    fn across(&mut self) -> Result<Option<Across>, Failure> {
+        Ok(None)
+    }
+
+    /// `bench.json`.
+    fn report(&self, quick: bool, r: &Results, targets: &[Target]) -> serde_json::Value {
+        json!({
+            "lbcs_version": env!("CARGO_PKG_VERSION"),
+            "iceoryx2": "0.10.0",
+            "quick": quick,
+            "run_id": self.base,
+            "machine": machine(),
+            "unix_time": SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
+            "bench_wall_s": self.started.elapsed().as_secs_f64(),
+            "floor": {
+                "event": r.floors.event,
+                "event_unpinned": r.floors.free,
+                "event_pinned": r.floors.pinned,
+                "busy": r.floors.busy,
+                "trips": self.plan.floor_trips,
+            },
+            "lockstep": r.lockstep,
+            "bare_exchange": r.exchange,
+            "payload": r.points,
+            "payload_one_cpu": r.one_cpu,
+            "model": r.model,
+            "paper_end_to_end": r.paper,
+            "across_hosts": r.across,
+            "targets": targets,
+            "domains": self.domains,
+            "leftovers": self.leftovers,
+        })
+    }
+}
+
+fn targets(r: &Results) -> Vec<Target> {
+    let floor = r.floors.event.median_us;
+    let at = |n: usize| r.points.iter().find(|p| p.individuals_per_swarm == n);
     let mut targets = vec![
         Target::new(
             "lockstep K=2 (run --pin) median / floor event-driven one-way median",
-            pinned(2) / floor,
+            r.pinned(2) / floor,
             1.5,
             true,
         ),
         Target::new(
             "lockstep K=4 (run --pin) median / floor event-driven one-way median",
-            pinned(4) / floor,
+            r.pinned(4) / floor,
             3.0,
             true,
         ),
@@ -580,7 +736,7 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
             false,
         ));
     }
-    if let Some(m) = model.iter().find(|m| m.individuals == 4_096) {
+    if let Some(m) = r.model.iter().find(|m| m.individuals == 4_096) {
         targets.push(Target::new(
             "model N=2x2,048: run --pin / reference steps/s",
             m.ratio_pinned,
@@ -590,65 +746,11 @@ fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandRe
     }
     targets.push(Target::new(
         "paper scenario end to end, wall s (median)",
-        paper.median_s,
+        r.paper.median_s,
         2.0,
         true,
     ));
-
-    let report = json!({
-        "lbcs_version": env!("CARGO_PKG_VERSION"),
-        "iceoryx2": "0.10.0",
-        "quick": quick,
-        "run_id": base,
-        "machine": machine(),
-        "unix_time": SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
-        "bench_wall_s": started.elapsed().as_secs_f64(),
-        "floor": {
-            "event": floor_event,
-            "event_unpinned": floor_free,
-            "event_pinned": floor_pinned,
-            "busy": floor_busy,
-            "trips": plan.floor_trips,
-        },
-        "lockstep": lockstep,
-        "bare_exchange": exchange,
-        "payload": points,
-        "payload_one_cpu": one_cpu,
-        "model": model,
-        "paper_end_to_end": paper,
-        "across_hosts": across,
-        "targets": targets,
-        "domains": domains,
-        "leftovers": leftovers,
-    });
-    lbcs::rundir::write_json(&out.join("bench.json"), &report)?;
-    let floors = [
-        (
-            "floor: iceoryx2 one-way, event-driven, unpinned",
-            &floor_free,
-        ),
-        (
-            "floor: iceoryx2 one-way, event-driven, pinned to CPUs 0 and 1",
-            &floor_pinned,
-        ),
-        ("floor: iceoryx2 one-way, busy-poll, pinned", &floor_busy),
-    ];
-    let mut md = markdown(
-        &report, floor, &floors, &lockstep, &exchange, &points, &one_cpu, &model, &paper, &targets,
-    );
-    md.push_str(&across_markdown(&report["across_hosts"], &lockstep));
-    let md_path = out.join("bench.md");
-    std::fs::write(&md_path, &md).map_err(|e| lbcs::error::io_failure("write", &md_path, e))?;
-    plot::latency_png(&out.join("latency.png"), &points)?;
-    lbcs::cli::print_stdout(&md);
-    lbcs::cli::print_stdout(&format!("results: {}\n", out.display()));
-    if !leftovers.is_empty() {
-        return Err(Failure::runtime(format!(
-            "bench: shared memory was left behind: {}",
-            leftovers.join(", ")
-        )));
-    }
-    Ok(exit::OK)
+    targets
 }
 
 /// The section on a run across hosts, from `bench.json`'s `across_hosts`.
@@ -953,19 +1055,7 @@ fn lat_row(name: &str, l: &Latency, floor: f64) -> String {
     )
 }
 
-#[allow(clippy::too_many_arguments)]
-fn markdown(
-    report: &serde_json::Value,
-    floor: f64,
-    floors: &[(&str, &Latency)],
-    lockstep: &[runs::Lockstep],
-    exchange: &[BareExchange],
-    points: &[PayloadPoint],
-    one_cpu: &[PayloadPoint],
-    model: &[runs::ModelSpeed],
-    paper: &runs::EndToEnd,
-    targets: &[Target],
-) -> String {
+fn markdown(report: &serde_json::Value, r: &Results, targets: &[Target]) -> String {
     let m = &report["machine"];
     let mut s = format!(
         "## lbcs-world bench{}\n\nMachine: {}, {} cores, {:.0} GiB, Linux {}; lbcs {}, iceoryx2 0.10.0.\n\n",
@@ -980,16 +1070,53 @@ fn markdown(
         m["kernel"].as_str().unwrap_or("?"),
         env!("CARGO_PKG_VERSION"),
     );
+    s.push_str(&latency_markdown(r));
+    s.push_str(&payload_markdown(&r.points));
+    let small = small_exchanges(&r.exchange, &r.points);
+    s.push_str(&wake_bound_markdown(&small));
+    s.push_str(&split_markdown(&small));
+    s.push_str(&one_cpu_markdown(&r.one_cpu));
+    s.push_str(&model_markdown(&r.model));
+    s.push_str(&agent_rounds_markdown(&r.model));
+    let paper = &r.paper;
     s.push_str(&format!(
-        "### Latency (µs; the last column is the median against the floor, the faster event-driven one: {floor:.2} µs)\n\n"
+        "\nPaper scenario end to end (`lbcs-world run`, spawn to exit): median {:.3} s over {} run(s), \
+         with the default placement (the two agents packed onto one CPU); {:.3} s with \
+         `--placement scheduler` ({:.2}× as long).\n",
+        paper.median_s,
+        paper.runs_s.len(),
+        paper.scheduler_median_s,
+        paper.scheduler_median_s / paper.median_s
     ));
+    s.push_str(&targets_markdown(targets));
+    s.push_str(&notes_markdown(r));
+    s
+}
+
+/// The latency table: the floors, the lockstep rounds and the bare exchanges.
+fn latency_markdown(r: &Results) -> String {
+    let floor = r.floors.event.median_us;
+    let mut s = format!(
+        "### Latency (µs; the last column is the median against the floor, the faster event-driven one: {floor:.2} µs)\n\n"
+    );
     s.push_str(
         "| measurement | median | p99 | p99.9 | max | / floor |\n|---|---:|---:|---:|---:|---:|\n",
     );
+    let floors = [
+        (
+            "floor: iceoryx2 one-way, event-driven, unpinned",
+            &r.floors.free,
+        ),
+        (
+            "floor: iceoryx2 one-way, event-driven, pinned to CPUs 0 and 1",
+            &r.floors.pinned,
+        ),
+        ("floor: iceoryx2 one-way, busy-poll, pinned", &r.floors.busy),
+    ];
     for (name, l) in floors {
         s.push_str(&lat_row(name, l, floor));
     }
-    for l in lockstep {
+    for l in &r.lockstep {
         let placement = match (l.pinned, l.doorbells) {
             (false, true) => "unpinned",
             (true, true) => "`run --pin`",
@@ -1005,7 +1132,7 @@ fn markdown(
             floor,
         ));
     }
-    for e in exchange {
+    for e in &r.exchange {
         for (transport, l) in [
             ("lbcs::ipc", &e.over.lbcs),
             ("copy baseline over Unix sockets", &e.over.uds),
@@ -1020,7 +1147,11 @@ fn markdown(
             ));
         }
     }
-    s.push_str("\n### Round latency against payload, K = 2 (µs)\n\n");
+    s
+}
+
+fn payload_markdown(points: &[PayloadPoint]) -> String {
+    let mut s = String::from("\n### Round latency against payload, K = 2 (µs)\n\n");
     s.push_str("| individuals/swarm | bytes/state | lbcs median | lbcs p99 | lbcs p99.9 | lbcs max | baseline median | baseline p99 | baseline p99.9 | baseline max | baseline / lbcs |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for p in points {
         s.push_str(&format!(
@@ -1038,31 +1169,31 @@ fn markdown(
             p.speedup
         ));
     }
-    let small = small_exchanges(exchange, points);
-    s.push_str(&wake_bound_markdown(&small));
-    s.push_str(&split_markdown(&small));
-    s.push_str(&one_cpu_markdown(one_cpu));
-    s.push_str("\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s (placement) | run / reference | `run --pin` steps/s (both) | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n");
+    s
+}
+
+fn model_markdown(model: &[runs::ModelSpeed]) -> String {
+    let runs_s = |v: &[f64]| {
+        v.iter()
+            .map(|r| format!("{r:.1}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut s = String::from(
+        "\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s (placement) | run / reference | `run --pin` steps/s (both) | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+    );
     for m in model {
         s.push_str(&format!(
             "| {} | {} | {:.1} ({}) | {:.1} ({}) | {:.2}× | {:.1} ({}) | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
             m.individuals,
             m.steps,
             m.reference_steps_per_s,
-            m.reference_runs_steps_per_s
-                .iter()
-                .map(|r| format!("{r:.1}"))
-                .collect::<Vec<_>>()
-                .join(", "),
+            runs_s(&m.reference_runs_steps_per_s),
             m.run_steps_per_s,
             m.run_placement,
             m.ratio,
             m.run_pinned_steps_per_s,
-            m.run_pinned_runs_steps_per_s
-                .iter()
-                .map(|r| format!("{r:.1}"))
-                .collect::<Vec<_>>()
-                .join(", "),
+            runs_s(&m.run_pinned_runs_steps_per_s),
             m.ratio_pinned,
             m.run_wall_s,
             m.reference_wall_s,
@@ -1077,17 +1208,12 @@ fn markdown(
          reference runs once before and once after the runs, and `run --pin` once before and \
          once after `run`; for each the faster of the two is the one the ratios use.\n",
     );
-    s.push_str(&agent_rounds_markdown(model));
-    s.push_str(&format!(
-        "\nPaper scenario end to end (`lbcs-world run`, spawn to exit): median {:.3} s over {} run(s), \
-         with the default placement (the two agents packed onto one CPU); {:.3} s with \
-         `--placement scheduler` ({:.2}× as long).\n",
-        paper.median_s,
-        paper.runs_s.len(),
-        paper.scheduler_median_s,
-        paper.scheduler_median_s / paper.median_s
-    ));
-    s.push_str("\n### Targets\n\n| target | value | limit | met |\n|---|---:|---:|---|\n");
+    s
+}
+
+fn targets_markdown(targets: &[Target]) -> String {
+    let mut s =
+        String::from("\n### Targets\n\n| target | value | limit | met |\n|---|---:|---:|---|\n");
     for t in targets {
         s.push_str(&format!(
             "| {} | {:.3} | {} {} | {} |\n",
@@ -1098,12 +1224,44 @@ fn markdown(
             if t.met { "yes" } else { "**no**" }
         ));
     }
-    if let Some(p) = points.iter().find(|p| p.individuals_per_swarm == 8) {
+    s
+}
+
+/// The notes under the targets: what the small payload, the model, the bounds from below
+/// and the doorbells say.
+fn notes_markdown(r: &Results) -> String {
+    let mut s = String::new();
+    if let Some(p) = r.points.iter().find(|p| p.individuals_per_swarm == 8) {
         s.push_str(&small_payload_note(p));
     }
-    if let Some(m) = model.iter().find(|m| m.individuals == 4_096) {
+    if let Some(m) = r.model.iter().find(|m| m.individuals == 4_096) {
         s.push_str(&model_note(m));
     }
+    s.push_str(&bounds_note(&r.exchange, r.floors.event.median_us));
+    s.push_str(&doorbells_note(&r.lockstep));
+    if let Some(p) = r.points.iter().find(|p| p.individuals_per_swarm == 8) {
+        s.push_str(&format!(
+            "\nPayload 8/swarm against the cheapest event-driven exchange: the baseline over the futex exchange is {:.2}× by medians and {:.2}× by means (lbcs: {:.2}× and {:.2}×).\n",
+            p.over.uds.median_us / p.over.futex.median_us,
+            p.over.uds.mean_us / p.over.futex.mean_us,
+            p.speedup,
+            p.speedup_mean,
+        ));
+    }
+    if let Some(p) = r.one_cpu.iter().find(|p| p.individuals_per_swarm == 8) {
+        s.push_str(&format!(
+            "\nPayload 8/swarm with both peers on one CPU (no CPU woken): baseline / lbcs {:.2}× by medians and {:.2}× by means; baseline / futex exchange {:.2}× and {:.2}×.\n",
+            p.speedup,
+            p.speedup_mean,
+            p.over.uds.median_us / p.over.futex.median_us,
+            p.over.uds.mean_us / p.over.futex.mean_us,
+        ));
+    }
+    s
+}
+
+fn bounds_note(exchange: &[BareExchange], floor: f64) -> String {
+    let mut s = String::new();
     if !exchange.is_empty() {
         s.push_str("\nBounds from below: a lockstep round of K agents does all that their bare exchange does (publish, wake the peers, wait for every peer's state, copy it out) on the same wake-ups, and the world's and the monitor's share on top. Bare exchange over lbcs::ipc against the floor in this run:");
         for e in exchange {
@@ -1116,6 +1274,10 @@ fn markdown(
         s.pop();
         s.push_str(".\n");
     }
+    s
+}
+
+fn doorbells_note(lockstep: &[runs::Lockstep]) -> String {
     let pinned_with = |k: usize, doorbells: bool| {
         lockstep
             .iter()
@@ -1132,29 +1294,11 @@ fn markdown(
             ))
         })
         .collect();
-    if !gains.is_empty() {
-        s.push_str(&format!(
+    match gains.is_empty() {
+        true => String::new(),
+        false => format!(
             "\nDoorbells against iceoryx2's events (`run --pin` with and without `--no-doorbells`, medians): {}.\n",
             gains.join("; ")
-        ));
+        ),
     }
-    if let Some(p) = points.iter().find(|p| p.individuals_per_swarm == 8) {
-        s.push_str(&format!(
-            "\nPayload 8/swarm against the cheapest event-driven exchange: the baseline over the futex exchange is {:.2}× by medians and {:.2}× by means (lbcs: {:.2}× and {:.2}×).\n",
-            p.over.uds.median_us / p.over.futex.median_us,
-            p.over.uds.mean_us / p.over.futex.mean_us,
-            p.speedup,
-            p.speedup_mean,
-        ));
-    }
-    if let Some(p) = one_cpu.iter().find(|p| p.individuals_per_swarm == 8) {
-        s.push_str(&format!(
-            "\nPayload 8/swarm with both peers on one CPU (no CPU woken): baseline / lbcs {:.2}× by medians and {:.2}× by means; baseline / futex exchange {:.2}× and {:.2}×.\n",
-            p.speedup,
-            p.speedup_mean,
-            p.over.uds.median_us / p.over.futex.median_us,
-            p.over.uds.mean_us / p.over.futex.mean_us,
-        ));
-    }
-    s
 }

@@ -13,9 +13,9 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use lbcs::error::{CommandResult, Failure, exit};
+use lbcs::error::{CommandResult, Context, Failure, exit};
 use lbcs::model::SwarmPositions;
-use lbcs::protocol::{LAYOUT_HASH, StateHeader};
+use lbcs::protocol::{Individual, LAYOUT_HASH, StateHeader};
 use lbcs::transport::{self, Domain, Participant, StateQos, Wake, Wakeups};
 
 use super::stats::{Lap, LapSplit, Latency, Recorder, SplitRecorder, read_laps};
@@ -213,121 +213,189 @@ pub fn lbcs_peer(a: &PeerArgs) -> CommandResult {
     if let Some(cpu) = a.cpu {
         lbcs::affinity::pin_to_cpu(cpu);
     }
-    let (k, swarms, n) = (a.index, a.swarms, a.individuals);
+    let k = a.index;
     // The doorbell page the bench handed down, as the world hands it to an agent.
     let domain = Domain::new(&a.run_id, None)?.with_wakeups(Wakeups::inherited()?);
     let node = Participant::new(&domain, &format!("lbcs-bench-peer-{k}"))?;
-    // Sized like the state services of an rk4 run.
-    let qos = StateQos {
-        swarms,
-        window: WINDOW,
-        rounds_per_step: 4,
-    };
     let own_events = node.event_service(&transport::names::agent_events(k))?;
     let inbox = node.inbox(&own_events, transport::Bell::Agent(k))?;
     let guard = inbox.attach()?;
-    let mut peers = Vec::new();
-    for l in (0..swarms).filter(|&l| l != k) {
-        let svc = node.state_service(l, qos)?;
-        let sub = svc
-            .subscriber_builder()
-            .buffer_size(qos.buffer().min(4))
-            .create()
-            .map_err(|e| Failure::runtime(format!("bench: subscribe to {l}: {e:?}")))?;
-        let events = node.event_service(&transport::names::agent_events(l))?;
-        let notifier = node.notifier(&events, transport::Bell::Agent(l))?;
-        peers.push((l, svc, sub, notifier, events));
-    }
-    let own = node.state_service(k, qos)?;
-    let publisher = own
-        .publisher_builder()
-        .initial_max_slice_len(n)
-        .allocation_strategy(AllocationStrategy::Static)
-        .create()
-        .map_err(|e| Failure::runtime(format!("bench: publisher: {e:?}")))?;
-    let wake_all = |peers: &[(usize, _, _, transport::Notifier, _)]| {
-        for p in peers {
-            p.3.notify();
-        }
-    };
-    wake_all(&peers);
-    // Everyone subscribed to everyone before the first state: none is missed.
-    let deadline = Instant::now() + STALL;
-    while !(own.dynamic_config().number_of_subscribers() == swarms - 1
-        && peers
-            .iter()
-            .all(|p| p.1.dynamic_config().number_of_publishers() == 1))
-    {
-        if Instant::now() >= deadline {
-            return Err(Failure::runtime("bench: the lbcs peers did not connect"));
-        }
-        if inbox.wait(&guard, Duration::from_millis(100))? == Wake::Terminate {
-            return Err(interrupted());
-        }
-    }
-
-    let pos = grid(k, n);
-    let vel = SwarmPositions::zeros(n);
-    let mut theirs: Vec<SwarmPositions> = (0..swarms).map(|_| SwarmPositions::zeros(n)).collect();
-    let publish = |round: u64| {
-        let mut sample = publisher
-            .loan_slice_uninit(n)
-            .map_err(|e| Failure::runtime(format!("bench: loan: {e:?}")))?;
-        *sample.user_header_mut() = StateHeader {
-            layout_hash: LAYOUT_HASH,
-            round,
-            swarm: k as u32,
-            count: n as u32,
-            ..StateHeader::default()
-        };
-        transport::write_state(sample, &pos, &vel)?
-            .send()
-            .map_err(|e| Failure::runtime(format!("bench: send: {e:?}")))?;
-        wake_all(&peers);
-        Ok::<(), Failure>(())
-    };
-    // Reused every round, as the agent's: no allocation on the per-round path.
-    let mut have = vec![false; peers.len()];
-    // Waits for every peer's state `round`; with `or_gone`, a peer whose publisher is gone
-    // counts as arrived too.
-    let mut wait_for = |round: u64, or_gone: bool| {
-        have.fill(false);
-        let waited = Instant::now();
-        loop {
-            for (p, got) in peers.iter().zip(have.iter_mut()) {
-                if !*got {
-                    *got = transport::receive_label(&p.2, p.0, round, Some(&mut theirs[p.0]))?
-                        .is_some()
-                        || (or_gone && p.1.dynamic_config().number_of_publishers() == 0);
-                }
-            }
-            if have.iter().all(|&h| h) {
-                return Ok(());
-            }
-            match inbox.wait(&guard, Duration::from_secs(1))? {
-                Wake::Terminate => return Err(interrupted()),
-                _ if waited.elapsed() > STALL => {
-                    return Err(Failure::runtime(format!(
-                        "bench: peer {k} waited in vain for state {round}"
-                    )));
-                }
-                _ => {}
-            }
-        }
-    };
+    let mut exchange = LbcsExchange::open(&node, a, &inbox, &guard)?;
+    exchange.await_connected()?;
     let laps = time_rounds(a.rounds, |round| {
         let sleeps = inbox.sleeps();
-        publish(round)?;
-        wait_for(round, false)?;
+        exchange.publish(round)?;
+        exchange.wait_for(round, false)?;
         Ok(inbox.sleeps() != sleeps)
     })?;
     write_laps(&a.out_file()?, &laps)?;
     // One more label says "I have every state I need": a peer leaves only when all others
     // said so (or already left), so no one's last state vanishes with its publisher unread.
     let done = a.rounds as u64 + 1;
-    publish(done)?;
-    wait_for(done, true)?;
+    exchange.publish(done)?;
+    exchange.wait_for(done, true)?;
     Ok(exit::OK)
+}
+
+/// Another lbcs peer as this one follows it: its state service, subscription and inbox.
+struct LbcsPeer {
+    index: usize,
+    svc: transport::StateService,
+    sub: transport::StateSubscriber,
+    notifier: transport::Notifier,
+    _events: transport::EventService,
+}
+
+/// One lbcs peer's side of the exchange: its own state, what it received, and the ports.
+struct LbcsExchange<'g, 'i> {
+    k: usize,
+    n: usize,
+    swarms: usize,
+    inbox: &'i transport::Inbox,
+    guard: &'g WaitSetGuard<'i, 'i, transport::Svc>,
+    peers: Vec<LbcsPeer>,
+    own: transport::StateService,
+    publisher: iceoryx2::port::publisher::Publisher<transport::Svc, [Individual], StateHeader>,
+    pos: SwarmPositions,
+    vel: SwarmPositions,
+    theirs: Vec<SwarmPositions>,
+    /// Reused every round, as the agent's: no allocation on the per-round path.
+    have: Vec<bool>,
+}
+
+impl<'g, 'i> LbcsExchange<'g, 'i> {
+    fn open(
+        node: &Participant,
+        a: &PeerArgs,
+        inbox: &'i transport::Inbox,
+        guard: &'g WaitSetGuard<'i, 'i, transport::Svc>,
+    ) -> Result<Self, Failure> {
+        let (k, swarms, n) = (a.index, a.swarms, a.individuals);
+        // Sized like the state services of an rk4 run.
+        let qos = StateQos {
+            swarms,
+            window: WINDOW,
+            rounds_per_step: 4,
+        };
+        let mut peers = Vec::new();
+        for l in (0..swarms).filter(|&l| l != k) {
+            let svc = node.state_service(l, qos)?;
+            let sub = svc
+                .subscriber_builder()
+                .buffer_size(qos.buffer().min(4))
+                .create()
+                .or_runtime_with(|| format!("bench: subscribe to {l}"))?;
+            let events = node.event_service(&transport::names::agent_events(l))?;
+            let notifier = node.notifier(&events, transport::Bell::Agent(l))?;
+            peers.push(LbcsPeer {
+                index: l,
+                svc,
+                sub,
+                notifier,
+                _events: events,
+            });
+        }
+        let own = node.state_service(k, qos)?;
+        let publisher = own
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .or_runtime("bench: publisher")?;
+        Ok(LbcsExchange {
+            k,
+            n,
+            swarms,
+            inbox,
+            guard,
+            have: vec![false; peers.len()],
+            peers,
+            own,
+            publisher,
+            pos: grid(k, n),
+            vel: SwarmPositions::zeros(n),
+            theirs: (0..swarms).map(|_| SwarmPositions::zeros(n)).collect(),
+        })
+    }
+
+    fn wake_all(&self) {
+        for p in &self.peers {
+            p.notifier.notify();
+        }
+    }
+
+    /// Everyone subscribed to everyone before the first state: none is missed.
+    fn await_connected(&self) -> Result<(), Failure> {
+        self.wake_all();
+        let deadline = Instant::now() + STALL;
+        while !(self.own.dynamic_config().number_of_subscribers() == self.swarms - 1
+            && self
+                .peers
+                .iter()
+                .all(|p| p.svc.dynamic_config().number_of_publishers() == 1))
+        {
+            if Instant::now() >= deadline {
+                return Err(Failure::runtime("bench: the lbcs peers did not connect"));
+            }
+            if self.inbox.wait(self.guard, Duration::from_millis(100))? == Wake::Terminate {
+                return Err(interrupted());
+            }
+        }
+        Ok(())
+    }
+
+    fn publish(&self, round: u64) -> Result<(), Failure> {
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(self.n)
+            .or_runtime("bench: loan")?;
+        *sample.user_header_mut() = StateHeader {
+            layout_hash: LAYOUT_HASH,
+            round,
+            swarm: self.k as u32,
+            count: self.n as u32,
+            ..StateHeader::default()
+        };
+        transport::write_state(sample, &self.pos, &self.vel)?
+            .send()
+            .or_runtime("bench: send")?;
+        self.wake_all();
+        Ok(())
+    }
+
+    /// Waits for every peer's state `round`; with `or_gone`, a peer whose publisher is gone
+    /// counts as arrived too.
+    fn wait_for(&mut self, round: u64, or_gone: bool) -> Result<(), Failure> {
+        self.have.fill(false);
+        let waited = Instant::now();
+        loop {
+            for (p, got) in self.peers.iter().zip(self.have.iter_mut()) {
+                if !*got {
+                    *got = transport::receive_label(
+                        &p.sub,
+                        p.index,
+                        round,
+                        Some(&mut self.theirs[p.index]),
+                    )?
+                    .is_some()
+                        || (or_gone && p.svc.dynamic_config().number_of_publishers() == 0);
+                }
+            }
+            if self.have.iter().all(|&h| h) {
+                return Ok(());
+            }
+            match self.inbox.wait(self.guard, Duration::from_secs(1))? {
+                Wake::Terminate => return Err(interrupted()),
+                _ if waited.elapsed() > STALL => {
+                    return Err(Failure::runtime(format!(
+                        "bench: peer {} waited in vain for state {round}",
+                        self.k
+                    )));
+                }
+                _ => {}
+            }
+        }
+    }
 }
 
 /// A peer of the copy-based baseline: the same rounds over Unix-domain sockets, each state
