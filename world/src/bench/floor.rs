@@ -10,8 +10,8 @@ use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::join::Recheck;
 use lbcs::transport::{self, Domain, Participant, Svc, Wake};
 
+use super::common::{PeerArgs, Spawned, cores};
 use super::stats::{Latency, Recorder};
-use super::{PeerArgs, Spawned};
 use crate::floor_services::{MAIN_EVENTS, PEER_EVENTS, PING, PONG, channel};
 use lbcs::affinity::pin_to_cpu;
 
@@ -74,7 +74,7 @@ fn measure_in(
     let warm = super::stats::warmup(trips);
     let total = trips + warm;
     // Two spinning processes on two cores: one core each, so neither preempts the other.
-    let pin = (busy || pin) && super::cores() >= 2;
+    let pin = (busy || pin) && cores() >= 2;
     let args = peer_args(run_id, busy, total, domains.map(|d| d.1), pin);
     let mut peer = Spawned::peer(&args)?;
     // Ready when the peer's ports exist (it notifies us once it has created them); across

@@ -15,7 +15,7 @@ use lbcs::doorbell::{futex_wait, futex_wake, map_shared, memfd};
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::model::SwarmPositions;
 
-use super::PeerArgs;
+use super::common::{PeerArgs, grid, time_rounds, write_laps};
 
 /// Where a peer finds the shared mapping.
 pub const SHM_FD: i32 = 99;
@@ -90,7 +90,7 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
     }
     let (k, swarms, n) = (a.index, a.swarms, a.individuals);
     let map = Mapping::open(SHM_FD, swarms, n)?;
-    let pos = super::payload::grid(k, n);
+    let pos = grid(k, n);
     let vel = SwarmPositions::zeros(n);
     let mut theirs: Vec<SwarmPositions> = (0..swarms).map(|_| SwarmPositions::zeros(n)).collect();
     let publish = |round: u64| {
@@ -145,11 +145,11 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
         }
         Ok::<bool, Failure>(slept)
     };
-    let laps = super::payload::time_rounds(a.rounds, |round| {
+    let laps = time_rounds(a.rounds, |round| {
         publish(round);
         wait_for(round)
     })?;
     std::hint::black_box(&theirs);
-    super::payload::write_laps(&a.out_file()?, &laps)?;
+    write_laps(&a.out_file()?, &laps)?;
     Ok(exit::OK)
 }

@@ -5,6 +5,7 @@
 //! Every measurement that uses shared memory runs in its own iceoryx2 domain
 //! (`<run id>-<name>`), and the bench checks afterwards that each domain left nothing behind.
 
+mod common;
 mod floor;
 mod futex;
 mod payload;
@@ -15,13 +16,14 @@ mod stats;
 mod tunnel;
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::{Instant, SystemTime};
 
 use lbcs::error::{CommandResult, Failure, exit};
 use serde::Serialize;
 use serde_json::json;
 
+pub use common::PeerArgs;
+use common::{PayloadPoint, Splits, Transports, cores};
 use payload::{PeerCpus, Transport};
 use stats::{LapSplit, Latency};
 
@@ -31,52 +33,6 @@ pub struct BenchOptions {
     pub out: PathBuf,
     /// Base of the run ids of the bench's domains; default `bench-<UTC time>-<pid>`.
     pub run_id: Option<String>,
-}
-
-/// The hidden `lbcs-world bench-peer`: the other process of a measurement.
-#[derive(clap::Args, Debug)]
-pub struct PeerArgs {
-    /// floor-event | floor-busy | lbcs | uds | futex
-    #[arg(long)]
-    pub kind: String,
-    #[arg(long)]
-    pub run_id: String,
-    #[arg(long, default_value_t = 0)]
-    pub index: usize,
-    #[arg(long, default_value_t = 2)]
-    pub swarms: usize,
-    #[arg(long, default_value_t = 8)]
-    pub individuals: usize,
-    #[arg(long)]
-    pub rounds: usize,
-    /// Where to write the laps (ns, one per line).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Pin this process to one CPU.
-    #[arg(long)]
-    pub cpu: Option<usize>,
-    /// The peer's domain, when it answers across the tunnel (floor-event only).
-    #[arg(long)]
-    pub domain: Option<String>,
-    /// `PEER:FD`: the baseline's socket to that peer (repeatable).
-    #[arg(long = "fd", value_parser = parse_fd)]
-    pub fds: Vec<(usize, i32)>,
-}
-
-fn parse_fd(s: &str) -> Result<(usize, i32), String> {
-    let (a, b) = s.split_once(':').ok_or("expected PEER:FD")?;
-    Ok((
-        a.parse().map_err(|e| format!("{e}"))?,
-        b.parse().map_err(|e| format!("{e}"))?,
-    ))
-}
-
-impl PeerArgs {
-    fn out_file(&self) -> Result<PathBuf, Failure> {
-        self.out
-            .clone()
-            .ok_or_else(|| Failure::bad_input("error: flag `--out`: the peer needs a file"))
-    }
 }
 
 pub fn peer(a: &PeerArgs) -> CommandResult {
@@ -96,104 +52,6 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
             "error: flag `--kind`: `{other}` is no bench peer\n  fix: floor-event, floor-busy, lbcs, uds or futex"
         ))),
     }
-}
-
-/// A bench peer process, killed if the bench gives up on it.
-#[derive(Debug)]
-pub(crate) struct Spawned {
-    child: Option<Child>,
-}
-
-impl Spawned {
-    fn peer(args: &[String]) -> Result<Self, Failure> {
-        Self::peer_with_fds(args, &[])
-    }
-
-    /// Starts `lbcs-world bench-peer ARGS` with each `(fd, target)` of `fds` at `target`.
-    fn peer_with_fds(args: &[String], fds: &[(i32, i32)]) -> Result<Self, Failure> {
-        let mut cmd = Command::new(world_exe()?);
-        cmd.arg("bench-peer")
-            .args(args)
-            .arg("-q")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null());
-        Self::spawn(cmd, fds)
-    }
-
-    /// Starts `cmd` with each `(fd, target)` of `fds` at `target`.
-    /// A descriptor placed at [`lbcs::doorbell::INHERITED_FD`] is the run's doorbell page, and
-    /// the process is told so.
-    pub(crate) fn spawn(mut cmd: Command, fds: &[(i32, i32)]) -> Result<Self, Failure> {
-        // A peer must not outlive the bench, however the bench ends.
-        crate::children::guard_child(&mut cmd, fds, false);
-        let child = cmd.spawn().map_err(|e| {
-            Failure::runtime(format!(
-                "bench: cannot start {}: {e}",
-                cmd.get_program().to_string_lossy()
-            ))
-        })?;
-        Ok(Spawned { child: Some(child) })
-    }
-
-    /// Waits for the end; the exit status (`None` if it was already reaped).
-    pub(crate) fn wait(&mut self) -> Result<Option<std::process::ExitStatus>, Failure> {
-        match self.child.take() {
-            Some(mut c) => c
-                .wait()
-                .map(Some)
-                .map_err(|e| Failure::runtime(format!("bench: waiting for a process: {e}"))),
-            None => Ok(None),
-        }
-    }
-
-    /// Asks the process to end (SIGTERM) and waits for it.
-    #[cfg(feature = "tunnel")]
-    pub(crate) fn terminate(&mut self) -> Result<Option<std::process::ExitStatus>, Failure> {
-        if let Some(c) = &self.child
-            && let Ok(pid) = i32::try_from(c.id())
-        {
-            // SAFETY: kill with a pid of our own unreaped child and a valid signal.
-            unsafe {
-                libc::kill(pid, libc::SIGTERM);
-            }
-        }
-        self.wait()
-    }
-
-    fn check_alive(&mut self) -> Result<(), Failure> {
-        if let Some(c) = self.child.as_mut()
-            && let Ok(Some(s)) = c.try_wait()
-        {
-            self.child = None;
-            return Err(Failure::runtime(format!("bench: a peer ended early ({s})")));
-        }
-        Ok(())
-    }
-
-    fn wait_ok(&mut self) -> Result<(), Failure> {
-        match self.wait()? {
-            Some(s) if !s.success() => Err(Failure::runtime(format!("bench: a peer failed ({s})"))),
-            _ => Ok(()),
-        }
-    }
-}
-
-impl Drop for Spawned {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-fn world_exe() -> Result<PathBuf, Failure> {
-    std::env::current_exe()
-        .map_err(|e| Failure::runtime(format!("bench: cannot find lbcs-world itself: {e}")))
-}
-
-pub(crate) fn cores() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -228,29 +86,6 @@ fn machine() -> Machine {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
-pub struct PayloadPoint {
-    pub individuals_per_swarm: usize,
-    pub bytes_per_state: usize,
-    pub rounds: usize,
-    #[serde(flatten)]
-    pub over: Transports,
-    /// Baseline median over lbcs median.
-    pub speedup: f64,
-    /// Baseline mean over lbcs mean: the ratio of the rates.
-    pub speedup_mean: f64,
-}
-
-/// One exchange measured over each transport, with how its rounds split.
-#[derive(Debug, Clone, Serialize)]
-pub struct Transports {
-    pub lbcs: Latency,
-    pub uds: Latency,
-    /// The cheapest event-driven exchange of the same states (see `futex`).
-    pub futex: Latency,
-    pub splits: Splits,
-}
-
 impl Transports {
     /// Runs the exchange of `swarms` peers of `n` individuals over lbcs, the socket baseline
     /// and the futex exchange, in domain `run_id`.
@@ -277,14 +112,6 @@ impl Transports {
             },
         })
     }
-}
-
-/// How each transport's rounds split between those that slept and those that did not.
-#[derive(Debug, Clone, Serialize)]
-pub struct Splits {
-    pub lbcs: LapSplit,
-    pub uds: LapSplit,
-    pub futex: LapSplit,
 }
 
 /// The bare exchange of K processes in lockstep, as in the payload rows but at K = 2 and 4 at the

@@ -18,8 +18,8 @@ use lbcs::model::SwarmPositions;
 use lbcs::protocol::{Individual, LAYOUT_HASH, StateHeader};
 use lbcs::transport::{self, Domain, Participant, StateQos, Wake, Wakeups};
 
-use super::stats::{Lap, LapSplit, Latency, Recorder, SplitRecorder, read_laps};
-use super::{PeerArgs, Spawned};
+use super::common::{PeerArgs, Spawned, cores, grid, time_rounds, write_laps};
+use super::stats::{LapSplit, Latency, Recorder, SplitRecorder, read_laps};
 
 /// Window of the state services' QoS, as in a default run.
 const WINDOW: usize = 16;
@@ -58,7 +58,7 @@ pub enum PeerCpus {
 impl PeerCpus {
     fn cpu(self, k: usize) -> usize {
         match self {
-            PeerCpus::OnePerPeer => k % super::cores(),
+            PeerCpus::OnePerPeer => k % cores(),
             PeerCpus::Shared => 0,
         }
     }
@@ -155,50 +155,6 @@ pub fn measure(
         rec.summary().ok_or_else(none)?,
         split.summary().ok_or_else(none)?,
     ))
-}
-
-/// Start positions on a grid 3 apart, one row block per swarm (only their bytes matter).
-pub(super) fn grid(k: usize, n: usize) -> SwarmPositions {
-    let side = (n as f64).sqrt().ceil() as usize;
-    let mut p = SwarmPositions::zeros(n);
-    for i in 0..n {
-        p.xs[i] = 3.0 * (i % side) as f64;
-        p.ys[i] = 3.0 * (i / side + k * (side + 2)) as f64;
-    }
-    p
-}
-
-/// Runs rounds 0 to `rounds` of a peer, each returning whether it slept; the laps, each the
-/// time from the start of one round to the start of the next (from publication to
-/// publication) and whether that round slept.
-pub(super) fn time_rounds(
-    rounds: usize,
-    mut round: impl FnMut(u64) -> Result<bool, Failure>,
-) -> Result<Vec<Lap>, Failure> {
-    let mut laps = Vec::with_capacity(rounds);
-    let mut last = Instant::now();
-    let mut slept = false;
-    for r in 0..=rounds as u64 {
-        let now = Instant::now();
-        if r > 0 {
-            laps.push(Lap {
-                ns: now.duration_since(last).as_nanos() as u64,
-                slept,
-            });
-        }
-        last = now;
-        slept = round(r)?;
-    }
-    Ok(laps)
-}
-
-/// One lap per line: nanoseconds, and 1 if its round slept, else 0 (see `stats::read_laps`).
-pub(super) fn write_laps(path: &Path, laps: &[Lap]) -> Result<(), Failure> {
-    let text: String = laps
-        .iter()
-        .map(|l| format!("{} {}\n", l.ns, u8::from(l.slept)))
-        .collect();
-    std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
 }
 
 fn interrupted() -> Failure {

@@ -7,7 +7,7 @@ use lbcs::error::Failure;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
-use super::PayloadPoint;
+use super::common::PayloadPoint;
 
 const FONT: &str = "sans-serif";
 

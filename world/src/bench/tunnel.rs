@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use lbcs::error::{Failure, exit};
 use serde::Serialize;
 
-use super::Spawned;
+use super::common::{Spawned, world_exe};
 use super::runs::{self, Lockstep};
 use super::stats::Latency;
 
@@ -147,7 +147,7 @@ impl Links {
         };
         for (domain, flag) in [("a", "--listen"), ("b", "--connect")] {
             let log = scratch.join(format!("{run_id}-link-{domain}.log"));
-            let mut cmd = Command::new(super::world_exe()?);
+            let mut cmd = Command::new(world_exe()?);
             cmd.args([
                 "link", "--run-id", run_id, "--domain", domain, flag, &endpoint,
             ])
