@@ -75,7 +75,7 @@ mod tunnel {
     use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
     use iceoryx2_link::Link;
     use iceoryx2_link_tunnel::Tunnel;
-    use lbcs::error::{CommandResult, Failure, exit};
+    use lbcs::error::{CommandResult, Context, Failure, exit};
     use lbcs::protocol::{Clock, Phase};
     use lbcs::scenario::{self, Integrator, Overrides, Resolved, Source};
     use lbcs::transport::{self, Domain, Participant, StateQos, Svc};
@@ -193,12 +193,12 @@ mod tunnel {
             .clock
             .subscriber_builder()
             .create()
-            .map_err(|e| Failure::runtime(format!("cannot follow the clock: {e:?}")))?;
+            .or_runtime("cannot follow the clock")?;
         let scenario_sub = services
             .scenario
             .subscriber_builder()
             .create()
-            .map_err(|e| Failure::runtime(format!("cannot follow the scenario: {e:?}")))?;
+            .or_runtime("cannot follow the scenario")?;
         let qos = StateQos::of(&r);
         let mut stop_at: Option<Instant> = None;
         let mut checked_scenario = false;
@@ -207,7 +207,7 @@ mod tunnel {
             if !checked_scenario
                 && let Some(sample) = scenario_sub
                     .receive()
-                    .map_err(|e| Failure::runtime(format!("cannot read the scenario: {e:?}")))?
+                    .or_runtime("cannot read the scenario")?
             {
                 checked_scenario = true;
                 let text = String::from_utf8_lossy(sample.payload()).into_owned();
@@ -217,10 +217,7 @@ mod tunnel {
                     return Ok(Some(f.code));
                 }
             }
-            while let Some(c) = clock_sub
-                .receive()
-                .map_err(|e| Failure::runtime(format!("cannot read the clock: {e:?}")))?
-            {
+            while let Some(c) = clock_sub.receive().or_runtime("cannot read the clock")? {
                 let c: Clock = *c.payload();
                 if Phase::from_u32(c.phase) == Phase::Stop && stop_at.is_none() {
                     stop_at = Some(Instant::now() + Duration::from_millis(args.linger_ms));
@@ -249,7 +246,7 @@ mod tunnel {
         // handling of SIGINT and SIGTERM that ends the loop below in order.
         let waitset = WaitSetBuilder::new()
             .create::<Svc>()
-            .map_err(|e| Failure::runtime(format!("cannot create waitset: {e:?}")))?;
+            .or_runtime("cannot create waitset")?;
         let carrier = ZenohCarrier::create(zenoh).map_err(|e| {
             Failure::runtime(format!(
                 "error: cannot open the Zenoh session ({e:?})\n  fix: check the endpoints of --listen/--connect or the Zenoh config (is the port in use?)"
@@ -261,16 +258,16 @@ mod tunnel {
             .with_filter(|name: &ServiceName| name.as_str().starts_with("lbcs/"));
         let wake = link
             .listener()
-            .map_err(|e| Failure::runtime(format!("cannot create the tunnel's wake-up: {e:?}")))?;
+            .or_runtime("cannot create the tunnel's wake-up")?;
         let _wake_guard = waitset
             .attach_notification(&wake)
-            .map_err(|e| Failure::runtime(format!("cannot attach the wake-up: {e:?}")))?;
+            .or_runtime("cannot attach the wake-up")?;
         let listeners = inboxes
             .iter()
             .map(|svc| {
                 svc.listener_builder()
                     .create()
-                    .map_err(|e| Failure::runtime(format!("cannot listen to an inbox: {e:?}")))
+                    .or_runtime("cannot listen to an inbox")
             })
             .collect::<Result<Vec<_>, _>>()?;
         let _listener_guards = listeners
@@ -278,12 +275,12 @@ mod tunnel {
             .map(|l| {
                 waitset
                     .attach_notification(l)
-                    .map_err(|e| Failure::runtime(format!("cannot attach an inbox: {e:?}")))
+                    .or_runtime("cannot attach an inbox")
             })
             .collect::<Result<Vec<_>, _>>()?;
         let _tick_guard = waitset
             .attach_interval(TICK)
-            .map_err(|e| Failure::runtime(format!("cannot attach the tick: {e:?}")))?;
+            .or_runtime("cannot attach the tick")?;
         eprintln!(
             "link of run {} (domain `{}`, iceoryx2 prefix {}): relaying the run's services over Zenoh",
             args.run_id,
@@ -297,7 +294,7 @@ mod tunnel {
         let code = loop {
             let result = waitset
                 .wait_and_process_once(|_| CallbackProgression::Continue)
-                .map_err(|e| Failure::runtime(format!("wait failed: {e:?}")))?;
+                .or_runtime("wait failed")?;
             if matches!(result, WaitSetRunResult::TerminationRequest) {
                 break exit::INTERRUPTED;
             }

@@ -6,7 +6,7 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use lbcs::error::{CommandResult, Failure, exit};
+use lbcs::error::{CommandResult, Context, Failure, exit};
 use lbcs::join::Recheck;
 use lbcs::transport::{self, Domain, Participant, Svc, Wake};
 
@@ -94,8 +94,7 @@ fn measure_in(
     let result = (|| {
         for i in 0..total as u64 {
             let t0 = Instant::now();
-            ping.send_copy(i)
-                .map_err(|e| Failure::runtime(format!("bench: ping failed: {e:?}")))?;
+            ping.send_copy(i).or_runtime("bench: ping failed")?;
             if !busy {
                 to_peer.notify();
             }
@@ -183,16 +182,12 @@ fn probe(
 ) -> Result<(), Failure> {
     let deadline = Instant::now() + STALL;
     loop {
-        ping.send_copy(PROBE)
-            .map_err(|e| Failure::runtime(format!("bench: ping failed: {e:?}")))?;
+        ping.send_copy(PROBE).or_runtime("bench: ping failed")?;
         to_peer.notify();
         if inbox.wait(guard, Duration::from_millis(50))? == Wake::Terminate {
             return Err(interrupted());
         }
-        while let Some(s) = pong
-            .receive()
-            .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
-        {
+        while let Some(s) = pong.receive().or_runtime("bench: receive failed")? {
             if *s.payload() == PROBE {
                 return Ok(());
             }
@@ -219,10 +214,7 @@ fn spin_receive(
     let start = Instant::now();
     let mut polls = 0u32;
     loop {
-        if let Some(s) = sub
-            .receive()
-            .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
-        {
+        if let Some(s) = sub.receive().or_runtime("bench: receive failed")? {
             return Ok(*s.payload());
         }
         polls = polls.wrapping_add(1);
@@ -243,10 +235,7 @@ fn wait_receive(
     let start = Instant::now();
     let mut waits = Recheck::new(IDLE);
     loop {
-        while let Some(s) = sub
-            .receive()
-            .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
-        {
+        while let Some(s) = sub.receive().or_runtime("bench: receive failed")? {
             // A late echo of the probe, still in the tunnel when the rounds began.
             if *s.payload() != PROBE {
                 return Ok(*s.payload());
@@ -297,17 +286,13 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
     while answered < a.rounds {
         if busy {
             let v = spin_receive(&ping)?;
-            pong.send_copy(v)
-                .map_err(|e| Failure::runtime(format!("bench: pong failed: {e:?}")))?;
+            pong.send_copy(v).or_runtime("bench: pong failed")?;
             answered += 1;
             continue;
         }
-        while let Some(s) = ping
-            .receive()
-            .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
-        {
+        while let Some(s) = ping.receive().or_runtime("bench: receive failed")? {
             pong.send_copy(*s.payload())
-                .map_err(|e| Failure::runtime(format!("bench: pong failed: {e:?}")))?;
+                .or_runtime("bench: pong failed")?;
             to_main.notify();
             if *s.payload() != PROBE {
                 answered += 1;
