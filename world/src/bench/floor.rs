@@ -6,20 +6,16 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSub;
-use lbcs::error::{CommandResult, Failure, exit};
+use lbcs::error::{CommandResult, Context, Failure, exit};
 use lbcs::join::Recheck;
 use lbcs::transport::{self, Domain, Participant, Svc, Wake};
 
+use super::common::{PeerArgs, Spawned, cores};
 use super::stats::{Latency, Recorder};
-use super::{PeerArgs, Spawned};
+use crate::floor_services::{MAIN_EVENTS, PEER_EVENTS, PING, PONG, channel};
 use lbcs::affinity::pin_to_cpu;
 
 const MAIN_NODE: &str = "lbcs-bench-main";
-const PING: &str = "lbcs/bench/ping";
-const PONG: &str = "lbcs/bench/pong";
-const MAIN_EVENTS: &str = "lbcs/bench/events/main";
-const PEER_EVENTS: &str = "lbcs/bench/events/peer";
 /// A wait longer than this means the other side is gone.
 const STALL: Duration = Duration::from_secs(10);
 /// Across the tunnel the main pings this value until the peer echoes it: the first pings
@@ -30,50 +26,6 @@ const PROBE: u64 = u64::MAX;
 /// lbcs processes' re-check ([`lbcs::join::Recheck`]), as a notification may overtake its
 /// sample in the tunnel.
 const IDLE: Duration = Duration::from_secs(1);
-
-fn channel(node: &Participant, name: &str) -> Result<PubSub<Svc, u64, ()>, Failure> {
-    let service_name = ServiceName::new(name)
-        .map_err(|e| Failure::runtime(format!("invalid service name `{name}`: {e:?}")))?;
-    // Across domains the tunnel has a publisher and a subscriber of its own in each.
-    let ports = if node.is_spread_over_hosts() { 2 } else { 1 };
-    node.node()
-        .service_builder(&service_name)
-        .publish_subscribe::<u64>()
-        .max_publishers(ports)
-        .max_subscribers(ports)
-        .history_size(0)
-        .subscriber_max_buffer_size(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| Failure::runtime(format!("cannot open `{name}`: {e:?}")))
-}
-
-/// The floor's services, as a bench link creates them in its domain before its tunnel
-/// starts (so that the tunnel mirrors them with these settings).
-#[cfg(feature = "tunnel")]
-pub(crate) struct Services {
-    _ping: PubSub<Svc, u64, ()>,
-    _pong: PubSub<Svc, u64, ()>,
-    main_events: transport::EventService,
-    peer_events: transport::EventService,
-}
-
-#[cfg(feature = "tunnel")]
-impl Services {
-    pub(crate) fn create(node: &Participant) -> Result<Self, Failure> {
-        Ok(Services {
-            _ping: channel(node, PING)?,
-            _pong: channel(node, PONG)?,
-            main_events: node.event_service(MAIN_EVENTS)?,
-            peer_events: node.event_service(PEER_EVENTS)?,
-        })
-    }
-
-    /// The inboxes whose notifications the link relays at once.
-    pub(crate) fn inboxes(&self) -> [&transport::EventService; 2] {
-        [&self.main_events, &self.peer_events]
-    }
-}
 
 fn port_err(what: &str, e: impl std::fmt::Debug) -> Failure {
     Failure::runtime(format!("bench: cannot create {what}: {e:?}"))
@@ -121,24 +73,9 @@ fn measure_in(
 
     let warm = super::stats::warmup(trips);
     let total = trips + warm;
-    let mode = if busy { "floor-busy" } else { "floor-event" };
-    let mut args = vec![
-        "--kind".to_string(),
-        mode.into(),
-        "--run-id".into(),
-        run_id.into(),
-        "--rounds".into(),
-        total.to_string(),
-    ];
-    if let Some((_, theirs)) = domains {
-        args.extend(["--domain".into(), theirs.into()]);
-    }
     // Two spinning processes on two cores: one core each, so neither preempts the other.
-    let cores = super::cores();
-    let pin = (busy || pin) && cores >= 2;
-    if pin {
-        args.extend(["--cpu".into(), "1".into()]);
-    }
+    let pin = (busy || pin) && cores() >= 2;
+    let args = peer_args(run_id, busy, total, domains.map(|d| d.1), pin);
     let mut peer = Spawned::peer(&args)?;
     // Ready when the peer's ports exist (it notifies us once it has created them); across
     // the tunnel, whose ports are there from the start, when the peer answers.
@@ -149,23 +86,15 @@ fn measure_in(
     if across {
         probe(&ping, &to_peer, &pong, &inbox, &guard, &mut peer)?;
     }
-    let deadline = Instant::now() + STALL;
-    while !(across || connected()) {
-        peer.check_alive()?;
-        if Instant::now() >= deadline {
-            return Err(Failure::runtime("bench: the floor peer did not connect"));
-        }
-        if inbox.wait(&guard, Duration::from_millis(100))? == Wake::Terminate {
-            return Err(interrupted());
-        }
+    if !across {
+        await_peer(connected, &inbox, &guard, &mut peer)?;
     }
     let saved = if pin { pin_to_cpu(0) } else { None };
     let mut rec = Recorder::new();
     let result = (|| {
         for i in 0..total as u64 {
             let t0 = Instant::now();
-            ping.send_copy(i)
-                .map_err(|e| Failure::runtime(format!("bench: ping failed: {e:?}")))?;
+            ping.send_copy(i).or_runtime("bench: ping failed")?;
             if !busy {
                 to_peer.notify();
             }
@@ -195,6 +124,53 @@ fn measure_in(
         .ok_or_else(|| Failure::runtime("bench: no floor samples"))
 }
 
+/// The floor peer's command line: `total` trips, `theirs` its domain across the tunnel,
+/// `pin` it on CPU 1.
+fn peer_args(
+    run_id: &str,
+    busy: bool,
+    total: usize,
+    theirs: Option<&str>,
+    pin: bool,
+) -> Vec<String> {
+    let mode = if busy { "floor-busy" } else { "floor-event" };
+    let mut args = vec![
+        "--kind".to_string(),
+        mode.into(),
+        "--run-id".into(),
+        run_id.into(),
+        "--rounds".into(),
+        total.to_string(),
+    ];
+    if let Some(theirs) = theirs {
+        args.extend(["--domain".into(), theirs.into()]);
+    }
+    if pin {
+        args.extend(["--cpu".into(), "1".into()]);
+    }
+    args
+}
+
+/// Waits until `connected` (the peer's ports exist), as long as the peer lives.
+fn await_peer(
+    connected: impl Fn() -> bool,
+    inbox: &transport::Inbox,
+    guard: &WaitSetGuard<'_, '_, Svc>,
+    peer: &mut Spawned,
+) -> Result<(), Failure> {
+    let deadline = Instant::now() + STALL;
+    while !connected() {
+        peer.check_alive()?;
+        if Instant::now() >= deadline {
+            return Err(Failure::runtime("bench: the floor peer did not connect"));
+        }
+        if inbox.wait(guard, Duration::from_millis(100))? == Wake::Terminate {
+            return Err(interrupted());
+        }
+    }
+    Ok(())
+}
+
 /// Pings [`PROBE`] until the peer across the tunnel echoes it: then both directions carry.
 fn probe(
     ping: &iceoryx2::port::publisher::Publisher<Svc, u64, ()>,
@@ -206,16 +182,12 @@ fn probe(
 ) -> Result<(), Failure> {
     let deadline = Instant::now() + STALL;
     loop {
-        ping.send_copy(PROBE)
-            .map_err(|e| Failure::runtime(format!("bench: ping failed: {e:?}")))?;
+        ping.send_copy(PROBE).or_runtime("bench: ping failed")?;
         to_peer.notify();
         if inbox.wait(guard, Duration::from_millis(50))? == Wake::Terminate {
             return Err(interrupted());
         }
-        while let Some(s) = pong
-            .receive()
-            .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
-        {
+        while let Some(s) = pong.receive().or_runtime("bench: receive failed")? {
             if *s.payload() == PROBE {
                 return Ok(());
             }
@@ -242,10 +214,7 @@ fn spin_receive(
     let start = Instant::now();
     let mut polls = 0u32;
     loop {
-        if let Some(s) = sub
-            .receive()
-            .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
-        {
+        if let Some(s) = sub.receive().or_runtime("bench: receive failed")? {
             return Ok(*s.payload());
         }
         polls = polls.wrapping_add(1);
@@ -266,10 +235,7 @@ fn wait_receive(
     let start = Instant::now();
     let mut waits = Recheck::new(IDLE);
     loop {
-        while let Some(s) = sub
-            .receive()
-            .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
-        {
+        while let Some(s) = sub.receive().or_runtime("bench: receive failed")? {
             // A late echo of the probe, still in the tunnel when the rounds began.
             if *s.payload() != PROBE {
                 return Ok(*s.payload());
@@ -320,17 +286,13 @@ pub fn peer(a: &PeerArgs, busy: bool) -> CommandResult {
     while answered < a.rounds {
         if busy {
             let v = spin_receive(&ping)?;
-            pong.send_copy(v)
-                .map_err(|e| Failure::runtime(format!("bench: pong failed: {e:?}")))?;
+            pong.send_copy(v).or_runtime("bench: pong failed")?;
             answered += 1;
             continue;
         }
-        while let Some(s) = ping
-            .receive()
-            .map_err(|e| Failure::runtime(format!("bench: receive failed: {e:?}")))?
-        {
+        while let Some(s) = ping.receive().or_runtime("bench: receive failed")? {
             pong.send_copy(*s.payload())
-                .map_err(|e| Failure::runtime(format!("bench: pong failed: {e:?}")))?;
+                .or_runtime("bench: pong failed")?;
             to_main.notify();
             if *s.payload() != PROBE {
                 answered += 1;

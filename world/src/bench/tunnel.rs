@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use lbcs::error::{Failure, exit};
 use serde::Serialize;
 
-use super::Spawned;
+use super::common::{Spawned, world_exe};
 use super::runs::{self, Lockstep};
 use super::stats::Latency;
 
@@ -76,7 +76,7 @@ fn round(run_id: &str, t_end: f64, scratch: &Path) -> Result<Lockstep, Failure> 
         .stderr(log_file(&world_log)?);
     let mut world = Spawned::spawn(world, &[])?;
     let agent_log = dir.join("agent-blue.log");
-    let mut agent = Command::new(crate::run::sibling_binary("lbcs-agent"));
+    let mut agent = Command::new(crate::children::sibling_binary("lbcs-agent"));
     agent
         .args(["--run", run_id, "--swarm", "blue", "--domain", "b", "-q"])
         .arg("--null-controller")
@@ -147,7 +147,7 @@ impl Links {
         };
         for (domain, flag) in [("a", "--listen"), ("b", "--connect")] {
             let log = scratch.join(format!("{run_id}-link-{domain}.log"));
-            let mut cmd = Command::new(super::world_exe()?);
+            let mut cmd = Command::new(world_exe()?);
             cmd.args([
                 "link", "--run-id", run_id, "--domain", domain, flag, &endpoint,
             ])
