@@ -76,6 +76,10 @@ struct Cli {
     /// and the part of it spent waiting for the horizon and the peers' states (ns).
     #[arg(long, hide = true)]
     round_times: Option<std::path::PathBuf>,
+    /// Write this agent's track of the run's timeline into this directory when it stops
+    /// (`lbcs-world run --trace` passes the run directory's `trace.parts`).
+    #[arg(long, hide = true, value_name = "DIR")]
+    trace: Option<std::path::PathBuf>,
     #[arg(short, long, action = clap::ArgAction::Count)]
     verbose: u8,
     #[arg(short, long, action = clap::ArgAction::Count)]
@@ -126,6 +130,7 @@ fn run(cli: &Cli) -> CommandResult {
         faults,
         null_controller: cli.null_controller,
         round_times: cli.round_times.as_deref(),
+        trace: cli.trace.as_deref(),
     };
     Rounds::new(&ports, &mut world, guard, plan, standing).run()
 }

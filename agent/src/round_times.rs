@@ -1,58 +1,151 @@
-//! `--round-times`: what each round cost, for `lbcs-world bench`.
+//! What each round cost: the timestamps of its phases, kept in memory while the rounds go
+//! and written when the agent stops — as laps for `lbcs-world bench` (`--round-times`) and as
+//! this agent's track of the run's timeline (`--trace`, see `lbcs::trace`).
 
-use std::time::Duration;
+use std::path::Path;
 
 use lbcs::error::Failure;
+use lbcs::trace::{Track, now_ns};
 
-/// Wall time between successive publications (what a round costs, waits included) and the
-/// part of it spent waiting for the horizon and the peers' states: the rest is the agent's
-/// own work, which tells a slow CPU from a slow exchange.
+/// One round's timestamps (CLOCK_MONOTONIC, ns), in the order of the round: its own share of
+/// the evaluation from `begin`, the wait for its inputs from `waiting` to `ready`, the rest of
+/// the evaluation and the integration up to `computed`, the publish up to `end`.
+#[derive(Debug, Clone, Copy, Default)]
+struct RoundStamps {
+    round: u64,
+    begin: u64,
+    waiting: u64,
+    ready: u64,
+    computed: u64,
+    end: u64,
+    /// Whether the round ended with a published state (the last round, a dropped one and a
+    /// round of a finished agent publish none).
+    published: bool,
+}
+
+/// The rounds' timestamps; empty (and free) unless the times are asked for.
 pub struct RoundTimes {
-    last: std::time::Instant,
-    waited_ns: u64,
-    /// (lap, wait in it), ns.
-    laps: Vec<(u64, u64)>,
+    created: u64,
+    current: RoundStamps,
+    rounds: Vec<RoundStamps>,
 }
 
 impl RoundTimes {
-    pub fn new(rounds: u64) -> Self {
+    /// Room for `rounds` rounds if `record`, else for none: an agent whose times nobody
+    /// reads neither allocates nor reads the clock for them.
+    pub fn new(rounds: u64, record: bool) -> Self {
+        let room = if record {
+            rounds.min(1 << 22) as usize
+        } else {
+            0
+        };
         RoundTimes {
-            last: std::time::Instant::now(),
-            waited_ns: 0,
-            laps: Vec::with_capacity(rounds.min(1 << 22) as usize),
+            created: now_ns(),
+            current: RoundStamps::default(),
+            rounds: Vec::with_capacity(room),
         }
     }
 
-    pub fn waited(&mut self, d: Duration) {
-        self.waited_ns += d.as_nanos() as u64;
+    fn recording(&self) -> bool {
+        self.rounds.len() < self.rounds.capacity()
     }
 
-    pub fn lap(&mut self) {
-        let now = std::time::Instant::now();
-        let ns = now.duration_since(self.last).as_nanos() as u64;
-        if self.laps.len() < self.laps.capacity() {
-            self.laps.push((ns, self.waited_ns.min(ns)));
+    /// A round begins (before its own share of the evaluation).
+    pub fn begin(&mut self, round: u64) {
+        if self.recording() {
+            let now = now_ns();
+            self.current = RoundStamps {
+                round,
+                begin: now,
+                waiting: now,
+                ready: now,
+                computed: now,
+                end: now,
+                published: false,
+            };
         }
-        self.waited_ns = 0;
-        self.last = now;
     }
 
-    /// The laps in round order, one per line for `lbcs-world bench`: the lap and the part of
-    /// it spent waiting, both in ns.
-    pub fn write(&self, path: &std::path::Path) -> Result<(), Failure> {
+    /// The wait for the inputs begins.
+    pub fn waiting(&mut self) {
+        if self.recording() {
+            self.current.waiting = now_ns();
+        }
+    }
+
+    /// The inputs are in.
+    pub fn ready(&mut self) {
+        if self.recording() {
+            self.current.ready = now_ns();
+        }
+    }
+
+    /// The evaluation and the integration are done; the publish (if any) follows.
+    pub fn computed(&mut self) {
+        if self.recording() {
+            self.current.computed = now_ns();
+        }
+    }
+
+    /// The round is over, with a published state or without.
+    pub fn end(&mut self, published: bool) {
+        if self.recording() {
+            self.current.end = now_ns();
+            self.current.published = published;
+            self.rounds.push(self.current);
+        }
+    }
+
+    /// The published rounds' laps: the time since the previous publication (the first since
+    /// the agent started its rounds) and the part of it spent waiting for the horizon and the
+    /// peers' states, both in ns.
+    fn laps(&self) -> impl Iterator<Item = (u64, u64)> + '_ {
+        let mut last = self.created;
+        self.rounds.iter().filter(|r| r.published).map(move |r| {
+            let lap = r.end.saturating_sub(last);
+            last = r.end;
+            (lap, r.ready.saturating_sub(r.waiting).min(lap))
+        })
+    }
+
+    /// The laps, one per line, for `lbcs-world bench`: the lap and its wait, both in ns.
+    pub fn write_laps(&self, path: &Path) -> Result<(), Failure> {
         let text: String = self
-            .laps
-            .iter()
-            .map(|(ns, waited)| format!("{ns} {waited}\n"))
+            .laps()
+            .map(|(lap, waited)| format!("{lap} {waited}\n"))
             .collect();
         std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
     }
 
+    /// This agent's track: a `round` span per round, split into `evaluate own`, `wait`,
+    /// `compute` and `publish` (the phases that took any time).
+    pub fn write_trace(&self, dir: &Path, swarm: &str, order: u32) -> Result<(), Failure> {
+        let mut track = Track::new(&format!("agent {swarm}"), order);
+        // About 5 events of under 100 bytes a round: one allocation for them all.
+        track.reserve(self.rounds.len() * 5 * 100);
+        for r in &self.rounds {
+            track.span("round", r.begin, r.end, Some(("round", r.round)));
+            let phases = [
+                ("evaluate own", r.begin, r.waiting),
+                ("wait", r.waiting, r.ready),
+                ("compute", r.ready, r.computed),
+                ("publish", r.computed, r.end),
+            ];
+            for (name, from, to) in phases {
+                if to > from && (name != "publish" || r.published) {
+                    track.span(name, from, to, None);
+                }
+            }
+        }
+        track.write_part(dir, &format!("agent-{swarm}"))?;
+        Ok(())
+    }
+
     pub fn report(&self, name: &str) {
-        if self.laps.is_empty() {
+        let mut sorted: Vec<u64> = self.laps().map(|(lap, _)| lap).collect();
+        if sorted.is_empty() {
             return;
         }
-        let mut sorted: Vec<u64> = self.laps.iter().map(|&(ns, _)| ns).collect();
         sorted.sort_unstable();
         let q = |f: f64| sorted[((sorted.len() - 1) as f64 * f) as usize] / 1000;
         tracing::info!(

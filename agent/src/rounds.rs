@@ -18,15 +18,13 @@
 //!
 //! An error (a failed publish, a lost world) ends the process, so only it formats messages.
 
-use std::path::Path;
-use std::time::Instant;
-
 use iceoryx2::waitset::WaitSetGuard;
 use lbcs::error::{CommandResult, Failure, exit};
 use lbcs::join::{ResendRequests, WorldLink};
 use lbcs::model::{Model, OwnPart, SwarmCentre, SwarmEval, SwarmPositions};
 use lbcs::protocol::{Clock, Phase, StateHeader};
 use lbcs::transport::{self, Svc};
+use std::path::Path;
 
 use crate::faults::{Fate, Faults};
 use crate::integration::{Integration, Label};
@@ -60,6 +58,8 @@ pub struct Plan<'a> {
     pub null_controller: bool,
     /// Where to write every round's time (`--round-times`).
     pub round_times: Option<&'a Path>,
+    /// Where to write this agent's track of the run's timeline (`--trace`).
+    pub trace: Option<&'a Path>,
 }
 
 /// The agent's rounds: its ports, the world, and the state one round hands to the next.
@@ -72,6 +72,7 @@ pub struct Rounds<'a> {
     faults: Faults,
     null_controller: bool,
     round_times_file: Option<&'a Path>,
+    trace_dir: Option<&'a Path>,
     k: usize,
     final_round: u64,
     notify_every: u64,
@@ -129,6 +130,7 @@ impl<'a> Rounds<'a> {
             faults: plan.faults,
             null_controller: plan.null_controller,
             round_times_file: plan.round_times,
+            trace_dir: plan.trace,
             k: ports.k,
             final_round,
             notify_every: (window / 2).max(1),
@@ -141,7 +143,13 @@ impl<'a> Rounds<'a> {
             round: standing.round,
             last_sent: standing.last_sent,
             centres: Vec::with_capacity(swarms),
-            round_times: RoundTimes::new(final_round),
+            // Kept when asked for, or for the statistics an info-level log reports at the end.
+            round_times: RoundTimes::new(
+                final_round,
+                plan.round_times.is_some()
+                    || plan.trace.is_some()
+                    || tracing::enabled!(tracing::Level::INFO),
+            ),
             have: vec![None; ports.peers.len()],
             errors: vec![0.0; swarms],
             horizon_notified: u64::MAX,
@@ -154,6 +162,7 @@ impl<'a> Rounds<'a> {
     /// Round after round until the world's stop.
     pub fn run(mut self) -> CommandResult {
         loop {
+            self.round_times.begin(self.round);
             self.evaluate_own_part();
             if let Inputs::Stop = self.await_inputs()? {
                 return self.stop();
@@ -163,12 +172,15 @@ impl<'a> Rounds<'a> {
             self.ports
                 .publish_trial(self.round, self.integration.trial_checkpoint(self.round))?;
             self.round += 1;
+            self.round_times.computed();
             let Some(label) = label else {
                 self.done = true;
                 self.ports.wake_monitor();
+                self.round_times.end(false);
                 continue;
             };
-            self.publish(&label, eval.as_ref())?;
+            let published = self.publish(&label, eval.as_ref())?;
+            self.round_times.end(published);
         }
     }
 
@@ -191,7 +203,7 @@ impl<'a> Rounds<'a> {
 
     /// Waits for permission (the horizon) and for every peer's state labelled `round`.
     fn await_inputs(&mut self) -> Result<Inputs, Failure> {
-        let waiting_since = Instant::now();
+        self.round_times.waiting();
         loop {
             let clock = self.world.poll()?;
             if Phase::from_u32(clock.phase) == Phase::Stop {
@@ -211,7 +223,7 @@ impl<'a> Rounds<'a> {
             self.after_wake()?;
         }
         self.waiting_for_peers_since_resume = false;
-        self.round_times.waited(waiting_since.elapsed());
+        self.round_times.ready();
         Ok(Inputs::Ready)
     }
 
@@ -316,19 +328,18 @@ impl<'a> Rounds<'a> {
     }
 
     /// Publishes the next state (labelled `round`, which has just been counted) unless a
-    /// fault drops it, and wakes whoever waits for it.
-    fn publish(&mut self, label: &Label, eval: Option<&SwarmEval>) -> Result<(), Failure> {
+    /// fault drops it, and wakes whoever waits for it; whether it published.
+    fn publish(&mut self, label: &Label, eval: Option<&SwarmEval>) -> Result<bool, Failure> {
         if self.faults.on_state(label, &mut self.next) == Fate::Drop {
             // The publish is lost and this agent hangs as if it never completed: the world
             // must notice the stall and have the state recomputed from shared memory.
             self.done = true;
-            return Ok(());
+            return Ok(false);
         }
         self.last_sent = Some(
             self.ports
                 .publish_state(self.model, self.round, label, &self.next, &self.vel, eval)?,
         );
-        self.round_times.lap();
         std::mem::swap(&mut self.positions[self.k], &mut self.next);
         self.ports.wake_peers();
         if self.round.is_multiple_of(self.notify_every)
@@ -337,14 +348,19 @@ impl<'a> Rounds<'a> {
         {
             self.ports.wake_monitor();
         }
-        Ok(())
+        Ok(true)
     }
 
-    /// The world stopped the run: the round times, if asked for.
+    /// The world stopped the run: the round times and the trace, if asked for.
     fn stop(&self) -> CommandResult {
         self.round_times.report(&self.ports.name);
         if let Some(path) = self.round_times_file {
-            self.round_times.write(path)?;
+            self.round_times.write_laps(path)?;
+        }
+        if let Some(dir) = self.trace_dir {
+            // Agents after the world and the monitor in the timeline, in swarm order.
+            let order = 2 + self.k as u32;
+            self.round_times.write_trace(dir, &self.ports.name, order)?;
         }
         Ok(exit::OK)
     }

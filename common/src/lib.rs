@@ -30,6 +30,7 @@
 //! - [`error`]: `Failure`, the exit codes and the [`error::Context`] of a failed step.
 //! - [`cli`]: logging, exit codes and the checks of the names users give (run ids, domains).
 //! - [`affinity`]: pinning a process to a CPU.
+//! - [`trace`]: the timeline of a traced run (`trace.json`, Chrome trace events for Perfetto).
 
 pub mod affinity;
 pub mod cli;
@@ -43,4 +44,5 @@ pub mod protocol;
 pub mod rundir;
 pub mod runs;
 pub mod scenario;
+pub mod trace;
 pub mod transport;

@@ -20,6 +20,7 @@ use serde_json::json;
 use crate::logger::Logger;
 use crate::ports::Ports;
 use crate::resume::Cursor;
+use crate::timeline::Timeline;
 
 /// Why the monitor stopped following the run.
 pub enum Stop {
@@ -42,6 +43,8 @@ pub struct Followed {
     pub abort_reason: String,
     /// The world's latest clock.
     pub clock: Clock,
+    /// The monitor's track of the timeline (`--trace`).
+    pub timeline: Timeline,
 }
 
 /// The samples of the label being collected, and the positions of a step whose evaluation
@@ -118,6 +121,7 @@ pub struct Follower<'a> {
     /// When the monitor last said it is ready (runs spread over hosts).
     announced: Instant,
     resend_requests: ResendRequests,
+    timeline: Timeline,
 }
 
 impl<'a> Follower<'a> {
@@ -143,7 +147,14 @@ impl<'a> Follower<'a> {
             abort_reason: String::new(),
             announced: Instant::now(),
             resend_requests: ResendRequests::default(),
+            timeline: Timeline::new(false),
         }
+    }
+
+    /// A follower that keeps its track of the run's timeline (`--trace`).
+    pub fn traced(mut self, traced: bool) -> Self {
+        self.timeline = Timeline::new(traced);
+        self
     }
 
     /// Says the monitor is ready, then logs the run until it stops.
@@ -151,13 +162,16 @@ impl<'a> Follower<'a> {
         self.ports.publish(self.logger.progress);
         self.world.notify_world();
         let stop = loop {
+            self.timeline.turn();
             let before = self.logger.progress;
             if !self.logger.is_done() {
                 self.log_rounds()?;
             }
-            if self.logger.progress != before {
+            let logged = self.logger.progress != before;
+            if logged {
                 self.report_progress()?;
             }
+            self.timeline.logged(logged, &self.logger.progress);
             if let Some(reason) = self.look_at_clock()? {
                 break Stop::World(reason);
             }
@@ -165,7 +179,9 @@ impl<'a> Follower<'a> {
                 self.resend_requests
                     .ask(self.ports.missing(&self.samples.have));
             }
-            match self.world.wait(&self.ports.inbox, guard) {
+            let woke = self.world.wait(&self.ports.inbox, guard);
+            self.timeline.waited();
+            match woke {
                 Ok(_) => {}
                 Err(f) if f.code == exit::INTERRUPTED => break Stop::Terminated,
                 Err(f) if f.code == exit::RUNTIME_FAULT => {
@@ -190,6 +206,7 @@ impl<'a> Follower<'a> {
             adaptive: self.cursor.adaptive,
             abort_reason: self.abort_reason,
             clock: self.world.clock,
+            timeline: self.timeline,
         })
     }
 

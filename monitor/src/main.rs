@@ -10,11 +10,15 @@
 //! every completed step to the [`logger`], and `run` writes the summary and the plots at the
 //! end. [`plot`] and [`watch`] are the subcommands.
 
+mod export;
 mod follow;
+mod foxglove_schemas;
 mod logger;
 mod plot;
 mod ports;
 mod resume;
+mod run_files;
+mod timeline;
 mod watch;
 
 use std::path::{Path, PathBuf};
@@ -59,6 +63,10 @@ struct Cli {
     /// step and go on from shared memory (the world passes this when it restarts a monitor).
     #[arg(long)]
     resume: bool,
+    /// Write the monitor's track of the run's timeline into this directory when it stops
+    /// (`lbcs-world run --trace` passes the run directory's `trace.parts`).
+    #[arg(long, hide = true, value_name = "DIR")]
+    trace: Option<PathBuf>,
     #[arg(short, long, action = clap::ArgAction::Count)]
     verbose: u8,
     #[arg(short, long, action = clap::ArgAction::Count)]
@@ -71,6 +79,15 @@ enum Sub {
     Plot {
         /// The run directory.
         dir: PathBuf,
+    },
+    /// Write a run directory as one MCAP file for Foxglove (the scene, L and the clearances,
+    /// each swarm, the events), from its files alone.
+    Export {
+        /// The run directory.
+        dir: PathBuf,
+        /// The MCAP file to write (default: DIR/run.mcap).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Show a live status line of a run in progress (read-only); without RUN_ID, list the
     /// runs in progress.
@@ -101,6 +118,15 @@ fn main() {
             ));
             exit::OK
         }),
+        (Some(Sub::Export { dir, out }), _, _) => export::export(dir, out.as_deref()).map(|done| {
+            let total: u64 = done.messages.values().sum();
+            lbcs::cli::print_stdout(&format!(
+                "wrote {} ({total} messages on {} topics)\n",
+                done.path.display(),
+                done.messages.len()
+            ));
+            exit::OK
+        }),
         (
             Some(Sub::Watch {
                 run_id,
@@ -122,9 +148,10 @@ fn main() {
             out,
             cli.join_timeout_ms,
             cli.resume,
+            cli.trace.as_deref(),
         ),
         _ => Err(Failure::bad_input(
-            "error: give --run and --out, or the `plot` subcommand",
+            "error: give --run and --out, or a subcommand (plot, export, watch)",
         )),
     };
     lbcs::cli::exit_with(result);
@@ -136,19 +163,25 @@ fn run(
     out: &Path,
     join_timeout_ms: u64,
     resume: bool,
+    trace: Option<&Path>,
 ) -> CommandResult {
     let me = Participant::start(run_id, domain, transport::MONITOR_NODE)?;
     let (world, r) = join::join(&me, Duration::from_millis(join_timeout_ms), None)?;
     let ports = Ports::open(&me, &r, resume)?;
     let guard = ports.inbox.attach()?;
     let (log, cursor) = resume::open(out, &r, resume)?;
-    let follower = Follower::new(&r, &ports, world, log, cursor, me.is_spread_over_hosts());
+    let follower = Follower::new(&r, &ports, world, log, cursor, me.is_spread_over_hosts())
+        .traced(trace.is_some());
     let followed = follower.follow(&guard)?;
     let terminated = matches!(followed.stop, Stop::Terminated);
+    if let Some(dir) = trace {
+        followed.timeline.write(dir)?;
+    }
     write_summary(out, &r, followed)?;
     if let Err(f) = plot::render(out) {
         tracing::warn!("{}", f.message);
     }
+
     Ok(if terminated {
         exit::INTERRUPTED
     } else {
@@ -165,6 +198,7 @@ fn write_summary(out: &Path, r: &Resolved, followed: Followed) -> Result<(), Fai
         adaptive,
         abort_reason,
         clock,
+        timeline: _,
     } = followed;
     let (outcome, reason) = outcome(&stop, abort_reason);
     let now_ns = SystemTime::now()

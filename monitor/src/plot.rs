@@ -15,6 +15,8 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
+use crate::run_files::{field, read_csv};
+
 const SWARM_COLOURS: [RGBColor; 8] = [
     RGBColor(214, 39, 40),
     RGBColor(31, 119, 180),
@@ -28,7 +30,8 @@ const SWARM_COLOURS: [RGBColor; 8] = [
 const VIOLATION: RGBColor = RGBColor(200, 0, 0);
 const FONT: &str = "sans-serif";
 
-fn colour(k: usize) -> RGBColor {
+/// Swarm k's colour, in every picture of a run (the plots and the MCAP export's scene).
+pub fn colour(k: usize) -> RGBColor {
     SWARM_COLOURS[k % SWARM_COLOURS.len()]
 }
 
@@ -54,31 +57,6 @@ struct RunData {
     lyapunov: Vec<(f64, f64)>,
     trajectory: BTreeMap<u64, Snapshot>,
     violations: Vec<Violation>,
-}
-
-fn read_csv(dir: &Path, name: &str) -> Result<Vec<csv::StringRecord>, Failure> {
-    let path = dir.join(name);
-    let mut rd = csv::Reader::from_path(&path)
-        .map_err(|e| Failure::bad_input(format!("error: cannot read `{}`: {e}", path.display())))?;
-    rd.records().collect::<Result<Vec<_>, _>>().map_err(|e| {
-        Failure::bad_input(format!(
-            "error: `{}` is not a valid log: {e}",
-            path.display()
-        ))
-    })
-}
-
-fn field<T: std::str::FromStr>(
-    rec: &csv::StringRecord,
-    i: usize,
-    file: &str,
-) -> Result<T, Failure> {
-    rec.get(i).and_then(|s| s.parse().ok()).ok_or_else(|| {
-        Failure::bad_input(format!(
-            "error: `{file}`: bad value in column {i} of row {:?}",
-            rec
-        ))
-    })
 }
 
 fn load(dir: &Path) -> Result<RunData, Failure> {

@@ -89,6 +89,7 @@ fn quick_bench_writes_sane_results() {
         let status = world(&[
             "bench",
             "--quick",
+            "--trace",
             "-q",
             "--out",
             out.to_str().expect("utf-8 path"),
@@ -102,6 +103,19 @@ fn quick_bench_writes_sane_results() {
         for f in ["bench.json", "bench.md", "latency.png"] {
             let len = std::fs::metadata(out.join(f)).map_or(0, |m| m.len());
             assert!(len > 0, "{f} is missing or empty");
+        }
+        // `--trace`: each lockstep row's timeline, a `round` span per round of each agent.
+        for row in ["lockstep-k2", "lockstep-k4-pinned-events"] {
+            let trace: Value =
+                serde_json::from_str(&lbcs_tests::read(&out, &format!("trace-{row}.json")))
+                    .expect("the trace is JSON");
+            let rounds = trace["traceEvents"]
+                .as_array()
+                .expect("traceEvents")
+                .iter()
+                .filter(|e| e["ph"] == "X" && e["name"] == "round")
+                .count();
+            assert!(rounds > 100, "trace-{row}.json has {rounds} round spans");
         }
         let png = std::fs::read(out.join("latency.png")).expect("read latency.png");
         assert!(png.starts_with(b"\x89PNG"), "latency.png is no PNG");
@@ -274,9 +288,13 @@ fn quick_bench_writes_sane_results() {
             .collect();
         assert_eq!(scheduler.len(), runs.len());
         assert!(scheduler.contains(&number(&paper["scheduler_median_s"], "scheduler median")));
+        // And with `--trace`, for what the timeline costs.
+        let traced = paper["traced_runs_s"].as_array().expect("traced_runs_s");
+        assert_eq!(traced.len(), runs.len());
+        number(&paper["traced_median_s"], "traced median");
 
         let targets = j["targets"].as_array().expect("targets");
-        assert_eq!(targets.len(), 6, "{targets:?}");
+        assert_eq!(targets.len(), 7, "{targets:?}");
         for t in targets {
             number(&t["value"], "target value");
             number(&t["limit"], "target limit");

@@ -258,14 +258,19 @@ pub struct LaunchArgs<'a> {
     pub extra_agent_args: &'a [String],
     /// The `--fault` values of each swarm's first agent.
     pub agent_faults: Vec<Vec<String>>,
+    /// `--trace`: the directory every process writes its track of the timeline into.
+    pub trace: Option<&'a Path>,
 }
 
 impl Launcher {
     pub fn new(r: &Resolved, run_id: &str, out: &Path, args: LaunchArgs) -> Self {
-        let domain_args: Vec<String> = match args.domain {
+        let mut domain_args: Vec<String> = match args.domain {
             Some(d) => vec!["--domain".into(), d.to_string()],
             None => Vec::new(),
         };
+        if let Some(dir) = args.trace {
+            domain_args.extend(["--trace".into(), dir.display().to_string()]);
+        }
         let swarms = r.model.swarm_count();
         Launcher {
             monitor_bin: sibling_binary("lbcs-monitor"),

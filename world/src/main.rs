@@ -15,6 +15,7 @@ mod reference;
 mod report;
 mod run;
 mod supervise;
+mod timeline;
 
 use std::path::PathBuf;
 
@@ -43,47 +44,7 @@ struct Cli {
 enum Command {
     /// Run the scenario distributed: one agent process per swarm and a monitor, in lockstep
     /// over iceoryx2 shared memory; writes the run directory.
-    Run {
-        #[command(flatten)]
-        args: RunArgs,
-        /// Do not spawn the agents and the monitor: wait for them to be started by hand and
-        /// print the command line each one needs.
-        #[arg(long)]
-        no_spawn: bool,
-        /// Run id (selects the run's iceoryx2 domain); default: <name>-<UTC timestamp>-<pid>.
-        #[arg(long)]
-        run_id: Option<String>,
-        /// Pin agent k to the (k mod n)-th of the n CPUs the world may use: agents that wake
-        /// each other then run side by side instead of taking turns on one core. The same as
-        /// `--placement spread`.
-        #[arg(long, conflicts_with = "placement")]
-        pin: bool,
-        /// Where the spawned agents run: `auto` packs them onto one CPU when every agent's
-        /// round is small (its individuals times all individuals at most 8,192 pairs), where
-        /// a switch between them is cheaper than waking another CPU, and leaves them to the
-        /// scheduler otherwise; `spread` is `--pin`; `pack` puts every agent on one CPU;
-        /// `scheduler` pins nothing (nor does `--no-spawn`: whoever starts the processes places
-        /// them).
-        #[arg(long, value_enum, default_value_t = placement::Placement::Auto)]
-        placement: placement::Placement,
-        /// Wake the agents and the monitor through iceoryx2's event services, as a run with
-        /// --no-spawn or across hosts does, instead of the doorbell page the world hands the
-        /// processes it spawns (for comparison, or for outside tools that listen to every
-        /// wake-up).
-        #[arg(long)]
-        no_doorbells: bool,
-        /// This host's iceoryx2 domain, for a run spread over several hosts joined by
-        /// `lbcs-world link` (every process of such a run names its host's domain).
-        #[arg(long)]
-        domain: Option<String>,
-        /// A swarm whose agent runs on another host (repeatable; needs --domain): the world
-        /// does not spawn it and waits for it to join through the link.
-        #[arg(long = "remote", requires = "domain")]
-        remote: Vec<String>,
-        /// Benchmarks only: an extra argument for every agent (`{k}` becomes its index).
-        #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
-        agent_args: Vec<String>,
-    },
+    Run(RunCommand),
     /// Integrate the scenario in one process (no IPC) and write the run directory.
     Reference(RunArgs),
     /// Print L, ∇L and the parts at the start configuration as JSON.
@@ -111,6 +72,10 @@ enum Command {
         /// Base of the run ids of the bench's iceoryx2 domains (one per measurement).
         #[arg(long)]
         run_id: Option<String>,
+        /// Keep the timeline of each lockstep row, `trace-<row>.json` in the results (see
+        /// `run --trace`): where each round of the exchange goes.
+        #[arg(long)]
+        trace: bool,
     },
     /// Join this host's iceoryx2 domain of a run to the other hosts' over Zenoh (iceoryx2's
     /// link tunnel); runs until the run stops. Needs the `tunnel` feature.
@@ -118,6 +83,53 @@ enum Command {
     /// The other process of a bench measurement (started by `bench`).
     #[command(hide = true)]
     BenchPeer(bench::PeerArgs),
+}
+
+#[derive(Args, Debug)]
+struct RunCommand {
+    #[command(flatten)]
+    args: RunArgs,
+    /// Do not spawn the agents and the monitor: wait for them to be started by hand and
+    /// print the command line each one needs.
+    #[arg(long)]
+    no_spawn: bool,
+    /// Run id (selects the run's iceoryx2 domain); default: <name>-<UTC timestamp>-<pid>.
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Pin agent k to the (k mod n)-th of the n CPUs the world may use: agents that wake
+    /// each other then run side by side instead of taking turns on one core. The same as
+    /// `--placement spread`.
+    #[arg(long, conflicts_with = "placement")]
+    pin: bool,
+    /// Where the spawned agents run: `auto` packs them onto one CPU when every agent's
+    /// round is small (its individuals times all individuals at most 8,192 pairs), where
+    /// a switch between them is cheaper than waking another CPU, and leaves them to the
+    /// scheduler otherwise; `spread` is `--pin`; `pack` puts every agent on one CPU;
+    /// `scheduler` pins nothing (nor does `--no-spawn`: whoever starts the processes places
+    /// them).
+    #[arg(long, value_enum, default_value_t = placement::Placement::Auto)]
+    placement: placement::Placement,
+    /// Wake the agents and the monitor through iceoryx2's event services, as a run with
+    /// --no-spawn or across hosts does, instead of the doorbell page the world hands the
+    /// processes it spawns (for comparison, or for outside tools that listen to every
+    /// wake-up).
+    #[arg(long)]
+    no_doorbells: bool,
+    /// This host's iceoryx2 domain, for a run spread over several hosts joined by
+    /// `lbcs-world link` (every process of such a run names its host's domain).
+    #[arg(long)]
+    domain: Option<String>,
+    /// A swarm whose agent runs on another host (repeatable; needs --domain): the world
+    /// does not spawn it and waits for it to join through the link.
+    #[arg(long = "remote", requires = "domain")]
+    remote: Vec<String>,
+    /// Benchmarks only: an extra argument for every agent (`{k}` becomes its index).
+    #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
+    agent_args: Vec<String>,
+    /// Write the run's timeline to `trace.json` in the run directory (Chrome trace events,
+    /// for Perfetto): a track per process, every agent's rounds split into their phases.
+    #[arg(long)]
+    trace: bool,
 }
 
 #[derive(Args, Debug)]
@@ -183,6 +195,58 @@ fn main() {
     lbcs::cli::exit_with(dispatch(cli.command));
 }
 
+/// `lbcs-world run`: the scenario, the swarms on other hosts and the placement resolved.
+fn run_command(cmd: RunCommand) -> CommandResult {
+    let RunCommand {
+        args,
+        no_spawn,
+        run_id,
+        pin,
+        placement,
+        no_doorbells,
+        domain,
+        remote,
+        mut agent_args,
+        trace,
+    } = cmd;
+    let r = args.load()?;
+    let remote = remote
+        .iter()
+        .map(|name| {
+            r.swarm_index(name).ok_or_else(|| {
+                lbcs::error::Failure::bad_input(format!(
+                    "error: flag `--remote`: `{name}` names no swarm of the scenario\n  fix: use one of {}",
+                    r.scenario
+                        .swarm
+                        .iter()
+                        .map(|s| s.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ))
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    // Processes started by hand (`--no-spawn`) are placed by whoever starts them.
+    let placement = match (no_spawn, pin) {
+        (true, _) => placement::Placement::Scheduler,
+        (false, true) => placement::Placement::Spread,
+        (false, false) => placement.resolve(&r.model),
+    };
+    agent_args.extend(placement.agent_args());
+    let opts = run::RunOptions {
+        out: args.out_dir(&r),
+        run_id,
+        no_spawn,
+        doorbells: !no_doorbells,
+        domain,
+        remote,
+        agent_args,
+        placement,
+        trace,
+    };
+    run::run(&r, &opts, args.json)
+}
+
 fn dispatch(command: Command) -> CommandResult {
     match command {
         Command::Scenario => {
@@ -202,57 +266,17 @@ fn dispatch(command: Command) -> CommandResult {
             lbcs::cli::print_stdout(&format!("{}\n", report::eval_json(&r)));
             Ok(exit::OK)
         }
-        Command::Run {
-            args,
-            no_spawn,
+        Command::Run(cmd) => run_command(cmd),
+        Command::Bench {
+            quick,
+            out,
             run_id,
-            pin,
-            placement,
-            no_doorbells,
-            domain,
-            remote,
-            mut agent_args,
-        } => {
-            let r = args.load()?;
-            let remote = remote
-                .iter()
-                .map(|name| {
-                    r.swarm_index(name).ok_or_else(|| {
-                        lbcs::error::Failure::bad_input(format!(
-                            "error: flag `--remote`: `{name}` names no swarm of the scenario\n  fix: use one of {}",
-                            r.scenario
-                                .swarm
-                                .iter()
-                                .map(|s| s.name.as_str())
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        ))
-                    })
-                })
-                .collect::<Result<Vec<_>, _>>()?;
-            // Processes started by hand (`--no-spawn`) are placed by whoever starts them.
-            let placement = match (no_spawn, pin) {
-                (true, _) => placement::Placement::Scheduler,
-                (false, true) => placement::Placement::Spread,
-                (false, false) => placement.resolve(&r.model),
-            };
-            agent_args.extend(placement.agent_args());
-            let opts = run::RunOptions {
-                out: args.out_dir(&r),
-                run_id,
-                no_spawn,
-                doorbells: !no_doorbells,
-                domain,
-                remote,
-                agent_args,
-                placement,
-            };
-            run::run(&r, &opts, args.json)
-        }
-        Command::Bench { quick, out, run_id } => bench::bench(&bench::BenchOptions {
+            trace,
+        } => bench::bench(&bench::BenchOptions {
             quick,
             out: out.unwrap_or_else(|| lbcs::rundir::default_run_dir("bench")),
             run_id,
+            trace,
         }),
         Command::BenchPeer(args) => bench::peer(&args),
         Command::Link(args) => link::link(&args),
@@ -267,6 +291,7 @@ fn dispatch(command: Command) -> CommandResult {
             let out = args.out_dir(&r);
             let summary = reference::run(&r, &out)?;
             report::draw_plots(&out);
+            report::export_mcap(&out, &r);
             report::print_summary(&summary, &out, args.json);
             Ok(summary.verdict.exit_code())
         }

@@ -10,23 +10,31 @@ use serde_json::json;
 /// Draws the run directory's plots with `lbcs-monitor plot` (the monitor owns the plotting);
 /// a missing monitor binary costs the pictures, not the run.
 pub fn draw_plots(dir: &Path) {
-    let monitor = std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(|d| d.join("lbcs-monitor")))
-        .filter(|p| p.exists())
-        .unwrap_or_else(|| "lbcs-monitor".into());
+    monitor_tool("plot", dir, "draw the plots");
+}
+
+/// With `[monitor] mcap = true`, exports the finished run directory with `lbcs-monitor
+/// export` (after the world's own events are in `events.jsonl`).
+pub fn export_mcap(dir: &Path, r: &Resolved) {
+    if r.scenario.monitor.mcap {
+        monitor_tool("export", dir, "export the run to MCAP");
+    }
+}
+
+fn monitor_tool(subcommand: &str, dir: &Path, what: &str) {
+    let monitor = crate::children::sibling_binary("lbcs-monitor");
     match std::process::Command::new(&monitor)
-        .arg("plot")
+        .arg(subcommand)
         .arg(dir)
         .stdout(std::process::Stdio::null())
         .status()
     {
         Ok(s) if s.success() => {}
         Ok(s) => tracing::warn!(
-            "plotting failed ({s}); redraw with `lbcs-monitor plot {}`",
+            "cannot {what} ({s}); do it again with `lbcs-monitor {subcommand} {}`",
             dir.display()
         ),
-        Err(e) => tracing::warn!("cannot run `{}` to draw the plots: {e}", monitor.display()),
+        Err(e) => tracing::warn!("cannot run `{}` to {what}: {e}", monitor.display()),
     }
 }
 

@@ -14,6 +14,7 @@ use lbcs::protocol::{Phase, StopReason};
 use lbcs::rundir::files::{EVENTS_JSONL, META_JSON, SUMMARY_JSON};
 use lbcs::rundir::{Meta, Summary, Verdict, write_json};
 use lbcs::scenario::Resolved;
+use lbcs::trace::TRACE_JSON;
 use lbcs::transport::{self, Wakeups};
 
 use crate::children::{Children, LaunchArgs, Launcher, Role, STOP_GRACE};
@@ -22,6 +23,7 @@ use crate::faults;
 use crate::placement::Placement;
 use crate::ports::WorldPorts;
 use crate::supervise::{ByHand, Ending, Supervisor};
+use crate::timeline::Timeline;
 
 /// How long a world of a run spread over hosts repeats its stop command.
 const STOP_REPEAT: Duration = Duration::from_millis(500);
@@ -43,6 +45,8 @@ pub struct RunOptions {
     pub agent_args: Vec<String>,
     /// Where the spawned agents run, resolved (see `crate::placement`); `meta.json` records it.
     pub placement: Placement,
+    /// `--trace`: write the run's timeline, `trace.json` (see `crate::timeline`).
+    pub trace: bool,
 }
 
 pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
@@ -61,6 +65,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     write_meta(r, opts, &run_id, bells_fd.is_some())?;
 
     let started = Instant::now();
+    let mut timeline = opts.trace.then(|| Timeline::start(out)).transpose()?;
     let (mut ports, inbox) = WorldPorts::create(r, &domain)?;
     let _listed = list_run(r, &run_id, out);
     let launcher = Launcher::new(
@@ -71,6 +76,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
             domain: opts.domain.as_deref(),
             extra_agent_args: &opts.agent_args,
             agent_faults: faults::agent_flags(r),
+            trace: timeline.as_ref().map(Timeline::parts_dir),
         },
     );
     let mut children = Children::new(bells_fd);
@@ -92,8 +98,12 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
         remote: &opts.remote,
     };
     let ending = Supervisor::new(r, &mut ports, &mut children, &launcher, &mut log, by_hand)
+        .traced(timeline.as_mut())
         .supervise(&inbox, started)
         .unwrap_or_else(|f| Ending::faulted(f.message));
+    if let Some(timeline) = timeline.as_mut() {
+        timeline.stopping();
+    }
     stop_everyone(&mut ports, &mut children, &ending, opts.no_spawn)?;
     let run_domain = ports.node.domain().clone();
     drop(inbox);
@@ -102,6 +112,15 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     // The monitor owns events.jsonl while the run goes; the world's own events (faults,
     // losses, restarts) go after it, once every child has exited.
     log.append_to(&out.join(EVENTS_JSONL))?;
+    crate::report::export_mcap(out, r);
+    if let Some(timeline) = timeline {
+        let bytes = timeline.finish(out)?;
+        tracing::info!(
+            "wrote {} ({:.1} MB)",
+            out.join(TRACE_JSON).display(),
+            bytes as f64 / 1e6
+        );
+    }
     finish(r, out, &summary_path, &ending, started, json)
 }
 

@@ -25,6 +25,7 @@ use crate::events::{EventLog, WorldEvent};
 use crate::faults;
 use crate::handover::{HandOverState, PendingHandOver};
 use crate::ports::WorldPorts;
+use crate::timeline::Timeline;
 
 /// A run spread over hosts starts this long after the last process announced itself: the
 /// links then have had time to bridge every service (they discover new ones every 100 ms),
@@ -119,6 +120,8 @@ pub struct Supervisor<'a> {
     reaped: Instant,
     /// Across hosts: hand-overs that a successor has not taken yet.
     hand_overs: Vec<PendingHandOver>,
+    /// `--trace`: the go and every move of the horizon go on the world's track.
+    timeline: Option<&'a mut Timeline>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -153,7 +156,14 @@ impl<'a> Supervisor<'a> {
             bar_drawn: now,
             reaped: now,
             hand_overs: Vec::new(),
+            timeline: None,
         }
+    }
+
+    /// A supervisor that puts the go and the horizon on `timeline` (a traced run).
+    pub fn traced(mut self, timeline: Option<&'a mut Timeline>) -> Self {
+        self.timeline = timeline;
+        self
     }
 
     /// Supervises the run until it ends; `started` is when the world created its ports.
@@ -269,7 +279,11 @@ impl<'a> Supervisor<'a> {
         let clock = &mut self.ports.clock;
         clock.phase = Phase::Running as u32;
         clock.horizon = (window - 1).min(clock.final_round);
+        let horizon = clock.horizon;
         self.ports.publish_clock()?;
+        if let Some(timeline) = self.timeline.as_deref_mut() {
+            timeline.go(horizon);
+        }
         self.bar = progress_bar();
         let now = Instant::now();
         self.last_change = now;
@@ -432,6 +446,9 @@ impl<'a> Supervisor<'a> {
         if horizon > self.ports.clock.horizon {
             self.ports.clock.horizon = horizon;
             self.ports.publish_horizon(self.swarms)?;
+            if let Some(timeline) = self.timeline.as_deref_mut() {
+                timeline.horizon(horizon);
+            }
         }
         if p.next_round != self.last_next {
             self.last_next = p.next_round;

@@ -181,6 +181,8 @@ pub struct MonitorSpec {
     /// Times of the panels of `positions.png`; resolved to [`default_snapshots`] when left out.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub snapshots: Option<Vec<f64>>,
+    /// Also write `run.mcap` (the run for Foxglove, `lbcs-monitor export`) at the end.
+    pub mcap: bool,
 }
 
 /// The paper's snapshot times (its Figs. 3 and 6: t = 0, 22, 113) and the end of the run.
@@ -203,6 +205,7 @@ impl Default for MonitorSpec {
             lyapunov_tolerance: 1e-9,
             on_violation: OnViolation::Abort,
             snapshots: None,
+            mcap: false,
         }
     }
 }

@@ -33,6 +33,8 @@ pub struct BenchOptions {
     pub out: PathBuf,
     /// Base of the run ids of the bench's domains; default `bench-<UTC time>-<pid>`.
     pub run_id: Option<String>,
+    /// Keep the timeline of each lockstep row (`trace-<row>.json` in `out`).
+    pub trace: bool,
 }
 
 pub fn peer(a: &PeerArgs) -> CommandResult {
@@ -225,16 +227,24 @@ pub fn bench(opts: &BenchOptions) -> CommandResult {
     let scratch = out.join(".scratch");
     std::fs::create_dir_all(&scratch)
         .map_err(|e| lbcs::error::io_failure("create directory", &scratch, e))?;
-    let result = measure_all(opts.quick, &base, out, &scratch);
+    let traces = opts.trace.then_some(out.as_path());
+    let result = measure_all(opts.quick, &base, out, &scratch, traces);
     let _ = std::fs::remove_dir_all(&scratch);
     result
 }
 
-fn measure_all(quick: bool, base: &str, out: &Path, scratch: &Path) -> CommandResult {
+fn measure_all(
+    quick: bool,
+    base: &str,
+    out: &Path,
+    scratch: &Path,
+    traces: Option<&Path>,
+) -> CommandResult {
     let mut bench = Bench {
         plan: Plan::new(quick),
         base,
         scratch,
+        traces,
         started: Instant::now(),
         domains: Vec::new(),
         leftovers: Vec::new(),
@@ -301,6 +311,8 @@ struct Bench<'a> {
     plan: Plan,
     base: &'a str,
     scratch: &'a Path,
+    /// `--trace`: where the lockstep rows' timelines go.
+    traces: Option<&'a Path>,
     started: Instant,
     domains: Vec<String>,
     leftovers: Vec<String>,
@@ -391,7 +403,9 @@ impl Bench<'_> {
                     (true, false) => "-pinned-events",
                 };
                 self.say(&format!("lockstep K = {k}{tag}"));
-                let id = self.domain(format!("lockstep-k{k}{tag}"));
+                let row = format!("lockstep-k{k}{tag}");
+                let id = self.domain(row.clone());
+                let trace = self.traces.map(|d| d.join(format!("trace-{row}.json")));
                 lockstep.push(runs::lockstep(
                     &id,
                     k,
@@ -399,6 +413,7 @@ impl Bench<'_> {
                     doorbells,
                     self.plan.lockstep_t_end,
                     self.scratch,
+                    trace.as_deref(),
                 )?);
                 self.check(&id);
             }
@@ -575,6 +590,12 @@ fn targets(r: &Results) -> Vec<Target> {
         "paper scenario end to end, wall s (median)",
         r.paper.median_s,
         2.0,
+        true,
+    ));
+    targets.push(Target::new(
+        "paper scenario end to end: run --trace / run (medians)",
+        r.paper.traced_median_s / r.paper.median_s,
+        1.1,
         true,
     ));
     targets
@@ -909,11 +930,13 @@ fn markdown(report: &serde_json::Value, r: &Results, targets: &[Target]) -> Stri
     s.push_str(&format!(
         "\nPaper scenario end to end (`lbcs-world run`, spawn to exit): median {:.3} s over {} run(s), \
          with the default placement (the two agents packed onto one CPU); {:.3} s with \
-         `--placement scheduler` ({:.2}× as long).\n",
+         `--placement scheduler` ({:.2}× as long); {:.3} s with `--trace` ({:.2}× as long).\n",
         paper.median_s,
         paper.runs_s.len(),
         paper.scheduler_median_s,
-        paper.scheduler_median_s / paper.median_s
+        paper.scheduler_median_s / paper.median_s,
+        paper.traced_median_s,
+        paper.traced_median_s / paper.median_s
     ));
     s.push_str(&targets_markdown(targets));
     s.push_str(&notes_markdown(r));

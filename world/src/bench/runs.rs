@@ -93,6 +93,7 @@ pub fn lockstep(
     doorbells: bool,
     t_end: f64,
     scratch: &Path,
+    keep_trace: Option<&Path>,
 ) -> Result<Lockstep, Failure> {
     let dir = scratch.join(run_id);
     let file = null_controller_scenario(&dir, swarms)?;
@@ -105,7 +106,14 @@ pub fn lockstep(
     if !doorbells {
         cmd.arg("--no-doorbells");
     }
+    if keep_trace.is_some() {
+        cmd.arg("--trace");
+    }
     finish(cmd, &format!("the K = {swarms} null-controller run"))?;
+    if let Some(to) = keep_trace {
+        let from = dir.join("run").join(lbcs::trace::TRACE_JSON);
+        std::fs::rename(&from, to).map_err(|e| lbcs::error::io_failure("move", &from, e))?;
+    }
     let result = null_controller_result(&dir, swarms, pinned, doorbells);
     let _ = std::fs::remove_dir_all(&dir);
     result
@@ -419,10 +427,13 @@ pub struct EndToEnd {
     /// The same with `--placement scheduler`, for comparison.
     pub scheduler_runs_s: Vec<f64>,
     pub scheduler_median_s: f64,
+    /// The default placement with `--trace` (every process's timeline in `trace.json`).
+    pub traced_runs_s: Vec<f64>,
+    pub traced_median_s: f64,
 }
 
 pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, Failure> {
-    let timed = |placement: Option<Placement>, tag: &str| {
+    let timed = |placement: Option<Placement>, traced: bool, tag: &str| {
         let mut runs_s = Vec::new();
         for id in run_ids {
             let dir = scratch.join(format!("{id}{tag}"));
@@ -432,6 +443,9 @@ pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, 
                 .arg(&dir);
             if let Some(p) = placement {
                 cmd.args(["--placement", &p.name()]);
+            }
+            if traced {
+                cmd.arg("--trace");
             }
             let t0 = Instant::now();
             finish(cmd, "the paper run")?;
@@ -446,13 +460,16 @@ pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, 
         }
         Ok::<_, Failure>(runs_s)
     };
-    let runs_s = timed(None, "")?;
-    let scheduler_runs_s = timed(Some(Placement::Scheduler), "-scheduler")?;
+    let runs_s = timed(None, false, "")?;
+    let scheduler_runs_s = timed(Some(Placement::Scheduler), false, "-scheduler")?;
+    let traced_runs_s = timed(None, true, "-traced")?;
     Ok(EndToEnd {
         median_s: median(&runs_s),
         scheduler_median_s: median(&scheduler_runs_s),
+        traced_median_s: median(&traced_runs_s),
         runs_s,
         scheduler_runs_s,
+        traced_runs_s,
     })
 }
 
