@@ -85,16 +85,24 @@ impl Track {
         self.out.reserve(bytes);
     }
 
-    /// A span from `begin_ns` to `end_ns` (an empty one if `end_ns` is earlier); `arg`, if
-    /// any, a name and an integer value (`("round", 3)`). `name` is a plain word.
-    pub fn span(&mut self, name: &str, begin_ns: u64, end_ns: u64, arg: Option<(&str, u64)>) {
+    /// Opens an event of phase `ph` named `name` at `ts_ns`: `{"ph":..,"name":..,pid,tid,"ts":..`.
+    fn open_event(&mut self, ph: u8, name: &str, ts_ns: u64) {
         let out = &mut self.out;
-        out.extend_from_slice(b"{\"ph\":\"X\",\"name\":\"");
+        out.extend_from_slice(b"{\"ph\":\"");
+        out.push(ph);
+        out.extend_from_slice(b"\",\"name\":\"");
         out.extend_from_slice(name.as_bytes());
         out.extend_from_slice(b"\",");
         out.extend_from_slice(self.ids.as_bytes());
         out.extend_from_slice(b",\"ts\":");
-        push_micros(out, begin_ns);
+        push_micros(out, ts_ns);
+    }
+
+    /// A span from `begin_ns` to `end_ns` (an empty one if `end_ns` is earlier); `arg`, if
+    /// any, a name and an integer value (`("round", 3)`). `name` is a plain word.
+    pub fn span(&mut self, name: &str, begin_ns: u64, end_ns: u64, arg: Option<(&str, u64)>) {
+        self.open_event(b'X', name, begin_ns);
+        let out = &mut self.out;
         out.extend_from_slice(b",\"dur\":");
         push_micros(out, end_ns.saturating_sub(begin_ns));
         if let Some((key, value)) = arg {
@@ -113,13 +121,8 @@ impl Track {
         if !value.is_finite() {
             return;
         }
+        self.open_event(b'C', name, ts_ns);
         let out = &mut self.out;
-        out.extend_from_slice(b"{\"ph\":\"C\",\"name\":\"");
-        out.extend_from_slice(name.as_bytes());
-        out.extend_from_slice(b"\",");
-        out.extend_from_slice(self.ids.as_bytes());
-        out.extend_from_slice(b",\"ts\":");
-        push_micros(out, ts_ns);
         out.extend_from_slice(b",\"args\":{\"");
         out.extend_from_slice(name.as_bytes());
         out.extend_from_slice(b"\":");

@@ -25,7 +25,8 @@ struct Logged {
     next_round: u64,
 }
 
-/// The monitor's turns while it follows the run; keeps nothing for an untraced run.
+/// The monitor's turns while it follows the run; keeps nothing for an untraced run (its
+/// `turns` stay empty, so `logged` and `waited` find no turn to mark).
 pub struct Timeline {
     traced: bool,
     turns: Vec<Turn>,
@@ -54,7 +55,7 @@ impl Timeline {
 
     /// The turn logged up to `progress` (when `logged`); the wait begins.
     pub fn logged(&mut self, logged: bool, progress: &Progress) {
-        if let Some(turn) = self.turns.last_mut().filter(|_| self.traced) {
+        if let Some(turn) = self.turns.last_mut() {
             turn.logged_at = now_ns();
             turn.logged = logged.then_some(Logged {
                 step: progress.step,
@@ -66,7 +67,7 @@ impl Timeline {
 
     /// The wait is over: the turn ends.
     pub fn waited(&mut self) {
-        if let Some(turn) = self.turns.last_mut().filter(|_| self.traced) {
+        if let Some(turn) = self.turns.last_mut() {
             turn.waited = now_ns();
         }
     }
