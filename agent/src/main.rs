@@ -99,20 +99,22 @@ fn main() {
 /// The agent's life: join the run, open its ports, await the go, start (or take over from a
 /// lost predecessor), then the rounds until the world's stop.
 fn run(cli: &Cli) -> CommandResult {
-    let me = Participant::start(
+    let mut me = Participant::start(
         &cli.run,
         cli.domain.as_deref(),
         &format!("lbcs-agent:{}", cli.swarm),
     )?;
     let join_timeout = Duration::from_millis(cli.join_timeout_ms);
-    let (mut world, r) = join::join(&me, join_timeout, cli.layout_hash)?;
+    let (mut world, r) = join::join(&mut me, join_timeout, cli.layout_hash)?;
     let k = swarm_index(cli, &r)?;
     let name = &r.scenario.swarm[k].name;
     let resume = takes_over(cli, &me, world.phase(), name);
+    let ports = Ports::open(&me, &r, k, resume, &cli.run)?;
+    // Pinned only now: opening the ports is most of a start-up, and K agents packed onto one
+    // CPU would open theirs one after the other.
     if let Some(slot) = cli.cpu_slot {
         pin(slot, name);
     }
-    let ports = Ports::open(&me, &r, k, resume, &cli.run)?;
     let guard = ports.inbox.attach()?;
     let Go::Running(go) = start::await_go(&mut world, &ports, &guard, &cli.run)? else {
         return Ok(exit::OK);

@@ -4,6 +4,7 @@
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use lbcs::doorbell::Arrivals;
 use lbcs::error::{Context, Failure};
 use lbcs::integrate::Integrator;
 use lbcs::model::{Model, SwarmEval, SwarmPositions};
@@ -16,13 +17,22 @@ use crate::integration::Label;
 type StatePublisher =
     iceoryx2::port::publisher::Publisher<transport::Svc, [Individual], StateHeader>;
 
+/// A state just published (see [`Ports::publish_state`]).
+pub struct Published {
+    /// What was sent, to send the same state again on request.
+    pub header: StateHeader,
+    /// Whether the peers have what they wait for now: this state was the last of its round
+    /// to come, or the run has no round barrier (every state wakes the peers then).
+    pub completes_round: bool,
+}
+
 /// A peer swarm: its states and the doorbell that tells its agent a state of ours is out.
 pub struct Peer {
     pub index: usize,
     pub sub: transport::StateSubscriber,
     pub notifier: transport::Notifier,
     _svc: transport::StateService,
-    _events: transport::EventService,
+    _events: Option<transport::EventService>,
 }
 
 /// What the world hands over to a successor: the predecessor's latest states and, for
@@ -48,6 +58,10 @@ pub struct Ports {
     publisher: StatePublisher,
     monitor: transport::Notifier,
     pub inbox: transport::Inbox,
+    /// The run's round barrier, where it has doorbells: then only the state that completes a
+    /// round wakes the peers (see [`Ports::publish_state`]).
+    barrier: Option<Arrivals<'static>>,
+    swarms: usize,
     /// Some for a successor of a lost agent.
     pub recovery: Option<Recovery>,
     _trial_service: Option<transport::TrialService>,
@@ -117,6 +131,8 @@ impl Ports {
             publisher,
             monitor,
             inbox,
+            barrier: me.domain().round_barrier(),
+            swarms: r.model.swarm_count(),
             recovery,
             _trial_service: trial_service,
             _own_service: own_service,
@@ -127,7 +143,7 @@ impl Ports {
 
     /// Publishes this swarm's state `pos`, `vel` labelled `round` and `label`, with the
     /// evaluation that computed it; returns the header it sent, to send the same state again
-    /// on request.
+    /// on request, and whether the state completes its round.
     pub fn publish_state(
         &self,
         model: &Model,
@@ -136,7 +152,7 @@ impl Ports {
         pos: &SwarmPositions,
         vel: &SwarmPositions,
         eval: Option<&SwarmEval>,
-    ) -> Result<StateHeader, Failure> {
+    ) -> Result<Published, Failure> {
         let centre = model.centre(self.k, pos);
         let mut header = StateHeader {
             layout_hash: LAYOUT_HASH,
@@ -156,12 +172,30 @@ impl Ports {
             ..StateHeader::default()
         };
         header.carry_sets(eval);
-        self.publish_again(&header, pos, vel)?;
-        Ok(header)
+        self.send(&header, pos, vel)?;
+        let completes_round = match &self.barrier {
+            Some(barrier) => barrier.arrive(round, self.swarms),
+            None => true,
+        };
+        Ok(Published {
+            header,
+            completes_round,
+        })
     }
 
-    /// Publishes a state under `header` (one sent before, on request).
+    /// Publishes a state under `header` again (on request).
     pub fn publish_again(
+        &self,
+        header: &StateHeader,
+        pos: &SwarmPositions,
+        vel: &SwarmPositions,
+    ) -> Result<(), Failure> {
+        self.send(header, pos, vel)?;
+        self.arrive_again(header.round);
+        Ok(())
+    }
+
+    fn send(
         &self,
         header: &StateHeader,
         pos: &SwarmPositions,
@@ -185,7 +219,16 @@ impl Ports {
         payload: &[Individual],
     ) -> Result<(), Failure> {
         let what = format!("state {} again", header.round);
-        transport::send_copy(&self.publisher, header, payload, &what)
+        transport::send_copy(&self.publisher, header, payload, &what)?;
+        self.arrive_again(header.round);
+        Ok(())
+    }
+
+    /// Counts a state sent again in at the barrier; its senders ring every peer themselves.
+    fn arrive_again(&self, round: u64) {
+        if let Some(barrier) = &self.barrier {
+            barrier.arrive_again(round, self.swarms);
+        }
     }
 
     /// dopri5: publishes the checkpoint of the trial the decision round `round` began
@@ -246,8 +289,10 @@ fn subscribe_to_peers(
             .buffer_size(qos.buffer().min(4))
             .create()
             .or_runtime_with(|| format!("cannot subscribe to swarm {l}"))?;
-        let events = me.event_service(&transport::names::agent_events(l))?;
-        let notifier = me.notifier(&events, transport::Bell::Agent(l))?;
+        let (notifier, events) = me.peer_notifier(
+            &transport::names::agent_events(l),
+            transport::Bell::Agent(l),
+        )?;
         peers.push(Peer {
             index: l,
             sub,

@@ -21,6 +21,9 @@ struct RoundStamps {
     /// Whether the round ended with a published state (the last round, a dropped one and a
     /// round of a finished agent publish none).
     published: bool,
+    /// The times the agent went to sleep in the kernel during the round's wait, each ended
+    /// by a wake-up (a ring, a signal or a timeout).
+    sleeps: u32,
 }
 
 /// The rounds' timestamps; empty (and free) unless the times are asked for.
@@ -62,6 +65,7 @@ impl RoundTimes {
                 computed: now,
                 end: now,
                 published: false,
+                sleeps: 0,
             };
         }
     }
@@ -73,10 +77,11 @@ impl RoundTimes {
         }
     }
 
-    /// The inputs are in.
-    pub fn ready(&mut self) {
+    /// The inputs are in, after `sleeps` sleeps in the kernel.
+    pub fn ready(&mut self, sleeps: u64) {
         if self.recording() {
             self.current.ready = now_ns();
+            self.current.sleeps = sleeps.min(u32::MAX as u64) as u32;
         }
     }
 
@@ -98,13 +103,13 @@ impl RoundTimes {
 
     /// The published rounds' laps: the time since the previous publication (the first since
     /// the agent started its rounds) and the part of it spent waiting for the horizon and the
-    /// peers' states, both in ns.
-    fn laps(&self) -> impl Iterator<Item = (u64, u64)> + '_ {
+    /// peers' states, both in ns, and the sleeps of that wait.
+    fn laps(&self) -> impl Iterator<Item = (u64, u64, u32)> + '_ {
         let mut last = self.created;
         self.rounds.iter().filter(|r| r.published).map(move |r| {
             let lap = r.end.saturating_sub(last);
             last = r.end;
-            (lap, r.ready.saturating_sub(r.waiting).min(lap))
+            (lap, r.ready.saturating_sub(r.waiting).min(lap), r.sleeps)
         })
     }
 
@@ -112,7 +117,7 @@ impl RoundTimes {
     pub fn write_laps(&self, path: &Path) -> Result<(), Failure> {
         let text: String = self
             .laps()
-            .map(|(lap, waited)| format!("{lap} {waited}\n"))
+            .map(|(lap, waited, sleeps)| format!("{lap} {waited} {sleeps}\n"))
             .collect();
         std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
     }
@@ -142,18 +147,20 @@ impl RoundTimes {
     }
 
     pub fn report(&self, name: &str) {
-        let mut sorted: Vec<u64> = self.laps().map(|(lap, _)| lap).collect();
+        let mut sorted: Vec<u64> = self.laps().map(|(lap, _, _)| lap).collect();
         if sorted.is_empty() {
             return;
         }
         sorted.sort_unstable();
         let q = |f: f64| sorted[((sorted.len() - 1) as f64 * f) as usize] / 1000;
+        let sleeps: u64 = self.laps().map(|(_, _, s)| u64::from(s)).sum();
         tracing::info!(
-            "agent `{name}`: {} rounds; round time median {} µs, p99 {} µs, max {} µs",
+            "agent `{name}`: {} rounds; round time median {} µs, p99 {} µs, max {} µs; {:.2} wake-ups a round",
             sorted.len(),
             q(0.5),
             q(0.99),
-            q(1.0)
+            q(1.0),
+            sleeps as f64 / sorted.len() as f64
         );
     }
 }

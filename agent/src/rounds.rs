@@ -204,6 +204,7 @@ impl<'a> Rounds<'a> {
     /// Waits for permission (the horizon) and for every peer's state labelled `round`.
     fn await_inputs(&mut self) -> Result<Inputs, Failure> {
         self.round_times.waiting();
+        let sleeps = self.ports.inbox.sleeps();
         loop {
             let clock = self.world.poll()?;
             if Phase::from_u32(clock.phase) == Phase::Stop {
@@ -223,7 +224,8 @@ impl<'a> Rounds<'a> {
             self.after_wake()?;
         }
         self.waiting_for_peers_since_resume = false;
-        self.round_times.ready();
+        self.round_times
+            .ready(self.ports.inbox.sleeps().wrapping_sub(sleeps));
         Ok(Inputs::Ready)
     }
 
@@ -336,11 +338,16 @@ impl<'a> Rounds<'a> {
             self.done = true;
             return Ok(false);
         }
-        self.last_sent = Some(
-            self.ports
-                .publish_state(self.model, self.round, label, &self.next, &self.vel, eval)?,
-        );
+        let sent = self
+            .ports
+            .publish_state(self.model, self.round, label, &self.next, &self.vel, eval)?;
+        self.last_sent = Some(sent.header);
         std::mem::swap(&mut self.positions[self.k], &mut self.next);
+        // Only the state that completes the round wakes anyone: until then no peer, nor the
+        // monitor, has all it waits for.
+        if !sent.completes_round {
+            return Ok(true);
+        }
         self.ports.wake_peers();
         if self.round.is_multiple_of(self.notify_every)
             || self.round >= self.world.clock.horizon

@@ -73,7 +73,11 @@ pub fn publish_start_state(
         // See the round loop: a dropped publish hangs the agent.
         Fate::Drop => done = true,
         Fate::Publish => {
-            last_sent = Some(ports.publish_state(&r.model, 0, &label, &start, &vel, None)?);
+            last_sent = Some(
+                ports
+                    .publish_state(&r.model, 0, &label, &start, &vel, None)?
+                    .header,
+            );
             // Go on from the state as published (a fault may have changed it): a copy sent
             // again on request must equal it.
             positions[k] = start;

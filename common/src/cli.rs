@@ -22,6 +22,16 @@ pub fn init_logging(verbose: u8, quiet: u8) {
         .with_target(false)
         .without_time()
         .try_init();
+    // iceoryx2 logs on its own: its warnings (a dead node detected and cleaned up, a port
+    // refused while a run starts) are its own business, which lbcs reports in its words. It
+    // speaks up from errors on, from warnings with -v and fully with -vv; IOX2_LOG_LEVEL
+    // overrides.
+    use iceoryx2::prelude::LogLevel;
+    iceoryx2::prelude::set_log_level_from_env_or(match verbose {
+        0 => LogLevel::Error,
+        1 => LogLevel::Warn,
+        _ => LogLevel::Debug,
+    });
 }
 
 /// Prints a failure's message and exits with the code of the result.

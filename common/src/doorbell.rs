@@ -32,7 +32,12 @@ pub const INHERITED_FD: i32 = 197;
 /// The monitor's inbox, then one per agent.
 const SLOTS: usize = 1 + 255;
 const SLOT_BYTES: usize = 64;
-const PAGE_BYTES: usize = SLOTS * SLOT_BYTES;
+/// The round barrier's counters follow the doorbells, one per cache line (see [`Arrivals`]).
+const ARRIVAL_SLOTS: usize = 4;
+const PAGE_BYTES: usize = (SLOTS + ARRIVAL_SLOTS) * SLOT_BYTES;
+
+/// The most agents a doorbell page serves.
+pub const MAX_AGENTS: usize = SLOTS - 1;
 
 /// Whose inbox a doorbell belongs to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -119,6 +124,52 @@ impl Doorbell {
         // Awake: a ringer that finds the bit still set (a timeout, a signal) need not wake.
         self.word.fetch_and(!SLEEPING, SeqCst);
         outcome
+    }
+}
+
+/// The round barrier of a lockstep on one host: how many agents have published their state
+/// of each of the last rounds, so that only the agent whose state completes a round rings
+/// the others. Each agent then wakes about once a round, where a ring from every peer woke
+/// it up to K − 1 times, to find the round still incomplete K − 2 of them.
+///
+/// The counters only decide who rings; what an agent computes with is still what its
+/// subscribers hold, so a wrong count can cost a wake-up but never change a bit. A count
+/// may only err upwards (a state published again counts again): every state published after
+/// a round's count has reached K rings as well, so a ring is never lost.
+///
+/// Counter `r mod 4` counts round r. An agent that publishes its state of round r (computed,
+/// not a copy) zeroes the counter of round r + 2, which is that of round r − 2: it has all
+/// states of round r − 1, so every agent has published one and thus has all states of round
+/// r − 2 and waits for them no more, and no state of round r + 2 can come before this
+/// agent's state of round r + 1, published after the zero.
+#[derive(Debug)]
+pub struct Arrivals<'a> {
+    counters: &'a [ArrivalCounter; ARRIVAL_SLOTS],
+}
+
+/// One round's counter, on a cache line of its own.
+#[derive(Debug)]
+#[repr(C, align(64))]
+struct ArrivalCounter(AtomicU32);
+
+impl Arrivals<'_> {
+    /// Counts in a state of round `round` that this agent computed; whether all `agents`
+    /// states of that round are now in, so that the caller rings everyone waiting for them.
+    pub fn arrive(&self, round: u64, agents: usize) -> bool {
+        self.counter(round + 2).0.store(0, SeqCst);
+        self.arrive_again(round, agents)
+    }
+
+    /// Counts in a state of round `round` that this agent published before (again on request,
+    /// or its predecessor's, handed over): as [`Arrivals::arrive`], but it zeroes nothing,
+    /// since a copy may be of an earlier round than those its peers wait for.
+    pub fn arrive_again(&self, round: u64, agents: usize) -> bool {
+        let counted = self.counter(round).0.fetch_add(1, SeqCst).wrapping_add(1);
+        counted as usize >= agents
+    }
+
+    fn counter(&self, round: u64) -> &ArrivalCounter {
+        &self.counters[(round % ARRIVAL_SLOTS as u64) as usize]
     }
 }
 
@@ -214,6 +265,19 @@ impl Doorbells {
     /// The descriptor to hand to a spawned process (at [`INHERITED_FD`], with [`ENV`] set).
     pub fn fd(&self) -> i32 {
         self.fd.as_raw_fd()
+    }
+
+    /// The page's round barrier (see [`Arrivals`]).
+    pub fn arrivals(&self) -> Arrivals<'_> {
+        // SAFETY: the counters lie inside the mapping after the doorbells, 64-byte aligned,
+        // and their bytes are only ever accessed as these atomics.
+        let counters = unsafe {
+            &*self
+                .base
+                .add(SLOTS * SLOT_BYTES)
+                .cast::<[ArrivalCounter; ARRIVAL_SLOTS]>()
+        };
+        Arrivals { counters }
     }
 
     pub fn get(&self, bell: Bell) -> Option<&Doorbell> {
@@ -328,6 +392,32 @@ mod tests {
         while !bell.sleeping() {
             std::thread::sleep(Duration::from_millis(1));
         }
+    }
+
+    #[test]
+    fn a_round_is_complete_with_its_last_state_and_counts_stay_apart() {
+        let bells = page();
+        let arrivals = bells.arrivals();
+        // Three agents: the third state of a round completes it, whatever the order.
+        assert!(!arrivals.arrive(0, 3));
+        assert!(!arrivals.arrive(1, 3), "another round counts apart");
+        assert!(!arrivals.arrive(0, 3));
+        assert!(arrivals.arrive(0, 3));
+        // A state published again after that (on request) rings again: no ring is lost.
+        assert!(arrivals.arrive_again(0, 3));
+        assert!(!arrivals.arrive(1, 3));
+        assert!(arrivals.arrive(1, 3));
+        // Round 4 reuses round 0's counter: zeroed by the first state of round 2.
+        assert!(!arrivals.arrive(2, 3));
+        assert!(!arrivals.arrive(4, 3), "round 4 starts from zero");
+        // The counters sit on cache lines of their own, past the last doorbell.
+        let at = |r: u64| arrivals.counter(r) as *const ArrivalCounter as usize;
+        assert_eq!(at(1) - at(0), SLOT_BYTES);
+        let last_bell = bells
+            .get(Bell::Agent(MAX_AGENTS - 1))
+            .expect("the last agent");
+        assert!(at(0) >= last_bell as *const Doorbell as usize + SLOT_BYTES);
+        assert!(at(3) + SLOT_BYTES <= bells.base as usize + PAGE_BYTES);
     }
 
     #[test]

@@ -89,9 +89,9 @@ impl std::fmt::Debug for WorldLink {
 
 /// Opens the run of `me`'s domain, waits (up to `timeout`) for the scenario and the first
 /// clock sample, and checks the layout hash (`layout_hash` replaces ours, for tests of the
-/// refusal).
+/// refusal). From then on `me` opens services sized for the run's K.
 pub fn join(
-    me: &Participant,
+    me: &mut Participant,
     timeout: Duration,
     layout_hash: Option<u64>,
 ) -> Result<(WorldLink, Resolved), Failure> {
@@ -120,6 +120,7 @@ pub fn join(
         Source::File(format!("scenario of run {run_id}")),
         &Overrides::default(),
     )?;
+    me.knows_swarms(resolved.model.swarm_count());
     Ok((
         WorldLink {
             domain: me.domain().clone(),

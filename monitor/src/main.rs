@@ -165,8 +165,8 @@ fn run(
     resume: bool,
     trace: Option<&Path>,
 ) -> CommandResult {
-    let me = Participant::start(run_id, domain, transport::MONITOR_NODE)?;
-    let (world, r) = join::join(&me, Duration::from_millis(join_timeout_ms), None)?;
+    let mut me = Participant::start(run_id, domain, transport::MONITOR_NODE)?;
+    let (world, r) = join::join(&mut me, Duration::from_millis(join_timeout_ms), None)?;
     let ports = Ports::open(&me, &r, resume)?;
     let guard = ports.inbox.attach()?;
     let (log, cursor) = resume::open(out, &r, resume)?;

@@ -67,8 +67,8 @@ fn list_text(list: &[runs::RunEntry]) -> String {
 }
 
 fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
-    let me = Participant::start(run_id, None, &format!("lbcs-watch-{}", std::process::id()))?;
-    let (mut world, r) = join_run(&me, run_id, args.join_timeout)?;
+    let mut me = Participant::start(run_id, None, &format!("lbcs-watch-{}", std::process::id()))?;
+    let (mut world, r) = join_run(&mut me, run_id, args.join_timeout)?;
     let view = View::open(&me, &r)?;
     let names: Vec<&str> = r.scenario.swarm.iter().map(|s| s.name.as_str()).collect();
     let tty = std::io::stdout().is_terminal();
@@ -114,7 +114,7 @@ fn attach(run_id: &str, args: &WatchArgs) -> CommandResult {
 
 /// Joins the run `run_id`, saying which runs there are when it is not one of them.
 fn join_run(
-    me: &Participant,
+    me: &mut Participant,
     run_id: &str,
     timeout: Duration,
 ) -> Result<(WorldLink, Resolved), Failure> {

@@ -553,3 +553,122 @@ fn dopri5_run_at_tight_tolerance_agrees_with_fine_rk4() {
         assert!(s["accepted_steps"].as_u64().is_some_and(|n| n > 100), "{s}");
     });
 }
+
+/// A ring of `swarms` swarms of 8 individuals, each starting in its own box and heading for
+/// the opposite side, for `t_end` (rk4, dt 0.05), with every other setting at its default.
+fn ring_scenario(iso: &Isolated, swarms: usize, t_end: f64) -> std::path::PathBuf {
+    let radius = 10.0 * swarms as f64 / std::f64::consts::PI + 20.0;
+    let mut text = format!(
+        "name = \"ring-{swarms}\"\n[time]\nt_end = {t_end}\n[monitor]\nsnapshots = [0.0]\n"
+    );
+    for k in 0..swarms {
+        let a = std::f64::consts::TAU * k as f64 / swarms as f64;
+        let (x, y) = (radius * a.cos(), radius * a.sin());
+        text.push_str(&format!(
+            "[[swarm]]\nname = \"s{k}\"\ncount = 8\ntarget = {{ center = [{:.3}, {:.3}], radius = 0.5 }}\n\
+             start = {{ box = [[{:.3}, {:.3}], [{:.3}, {:.3}]], min_separation = 3.0 }}\n",
+            -x,
+            -y,
+            x - 6.0,
+            y - 6.0,
+            x + 6.0,
+            y + 6.0
+        ));
+    }
+    iso.scratch.file(&format!("ring-{swarms}.toml"), &text)
+}
+
+/// K swarms on 2 cores, default supervision: the run starts (however long K processes take
+/// to open their K² ports) and ends bit-identical to the reference; the agents are left to
+/// the scheduler (more than 8 of them fill one CPU); returns the run directory.
+fn many_swarms(iso: &Isolated, swarms: usize, t_end: f64, extra: &[&str]) -> std::path::PathBuf {
+    let s = ring_scenario(iso, swarms, t_end);
+    let reference = reference(iso, "reference", Some(&s), &[]);
+    let out = distributed(iso, "run", Some(&s), extra);
+    assert_identical(&reference, &out);
+    assert_eq!(summary(&out)["steps"], summary(&reference)["steps"]);
+    assert_eq!(meta(&out)["placement"], "scheduler");
+    assert_eq!(meta(&out)["wake_ups"], "doorbells");
+    out
+}
+
+#[test]
+fn sixteen_swarms_are_bit_identical_and_wake_each_agent_about_once_a_round() {
+    isolated("ring16", |iso| {
+        let laps = iso.scratch.join("agent-{k}.laps");
+        let laps_arg = format!("--agent-arg=--round-times={}", laps.display());
+        many_swarms(iso, 16, 1.0, &[&laps_arg]);
+        // Only the state that completes a round wakes the peers: each agent sleeps about once
+        // a round, where a ring from each of its 15 peers would wake it up to 15 times.
+        let (mut sleeps, mut rounds) = (0u64, 0u64);
+        for k in 0..16 {
+            let text = read(&iso.scratch.path, &format!("agent-{k}.laps"));
+            for line in text.lines().skip(1) {
+                let slept: u64 = line
+                    .split_whitespace()
+                    .nth(2)
+                    .and_then(|s| s.parse().ok())
+                    .unwrap_or_else(|| panic!("agent {k}: `{line}` has no sleep count"));
+                sleeps += slept;
+                rounds += 1;
+            }
+        }
+        assert_eq!(
+            rounds,
+            16 * (20 * 4 - 1),
+            "every agent's rounds but its first"
+        );
+        let per_round = sleeps as f64 / rounds as f64;
+        assert!(
+            per_round <= 1.5,
+            "{per_round:.2} wake-ups per agent and round ({sleeps} in {rounds} rounds)"
+        );
+    });
+}
+
+#[test]
+fn sixty_four_swarms_start_with_default_settings_and_are_bit_identical() {
+    isolated("ring64", |iso| {
+        many_swarms(iso, 64, 0.1, &[]);
+    });
+}
+
+#[test]
+fn a_start_up_that_stalls_names_the_processes_that_did_not_connect() {
+    isolated("startup-stall", |iso| {
+        let paper = std::fs::read_to_string(scenario_file("paper.toml")).expect("paper.toml");
+        let stalling = paper.replace("startup_timeout_ms = 5000", "startup_timeout_ms = 1");
+        assert_ne!(paper, stalling, "paper.toml sets startup_timeout_ms = 5000");
+        let file = iso.scratch.file("stall.toml", &stalling);
+        let out = iso.scratch.join("run");
+        let o = output(world(&[
+            "run",
+            file.to_str().expect("utf-8 path"),
+            "--out",
+            out.to_str().expect("utf-8 path"),
+            "--run-id",
+            &iso.run_id,
+        ]));
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(3), "{stderr}");
+        // 1 ms after the last process that connected (or after the spawn): some did not.
+        let line = stderr
+            .lines()
+            .find(|l| l.contains("did not all connect"))
+            .unwrap_or_else(|| panic!("no start-up failure in: {stderr}"));
+        assert!(
+            line.contains("within startup_timeout_ms = 1 of the last one that did")
+                && (line.contains("agent `red`")
+                    || line.contains("agent `blue`")
+                    || line.contains("the monitor"))
+                && line.contains("of 3 connected"),
+            "{line}"
+        );
+        assert!(
+            stderr.contains("fix: ") && stderr.contains("[supervision] startup_timeout_ms"),
+            "{stderr}"
+        );
+        // The processes the stop ladder ended say nothing of iceoryx2's own below errors.
+        assert!(!stderr.contains("Detected dead node"), "{stderr}");
+    });
+}

@@ -178,8 +178,8 @@ mod tunnel {
         transport::catch_termination_signals();
         let domain = Domain::new(&args.run_id, Some(&args.domain))?;
         let zenoh = zenoh_config(args)?;
-        let node = Participant::new(&domain, &format!("lbcs-link-{}", args.domain))?;
         if args.bench_floor {
+            let node = Participant::new(&domain, &format!("lbcs-link-{}", args.domain))?;
             let floor = crate::floor_services::Services::create(&node)?;
             return relay(&domain, args, zenoh, &floor.inboxes(), || Ok(None));
         }
@@ -189,6 +189,8 @@ mod tunnel {
             ..Overrides::default()
         };
         let r = scenario::load(args.scenario.as_deref(), &overrides)?;
+        let domain = domain.with_swarms(r.model.swarm_count());
+        let node = Participant::new(&domain, &format!("lbcs-link-{}", args.domain))?;
         let services = RunServices::create(&node, &r)?;
         let clock_sub = services
             .clock

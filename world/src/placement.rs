@@ -13,7 +13,8 @@ use lbcs::model::Model;
 /// The placement a user asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Placement {
-    /// `pack` when every agent's round is small (see [`PACK_MAX_PAIRS`]), else `scheduler`.
+    /// `pack` when every agent's round is small (see [`PACK_MAX_PAIRS`]) and there are few
+    /// agents (see [`PACK_MAX_AGENTS`]), else `scheduler`.
     Auto,
     /// Agent k on the (k mod n)-th of the n CPUs the world may use (what `--pin` asks for).
     Spread,
@@ -30,6 +31,14 @@ pub enum Placement {
 /// 1.4× at 2 × 64 (8,192 pairs) and 0.6× at 2 × 128 (32,768 pairs).
 pub const PACK_MAX_PAIRS: usize = 8_192;
 
+/// The most agents `auto` packs onto one CPU. Besides its share of the pairs, each agent
+/// receives K − 1 states and publishes to K + 1 subscribers a round, so the exchange alone
+/// grows with K² and soon fills one CPU, whatever the pairs. Measured on the 2-core VM with
+/// 8 individuals a swarm (rounds of a 20 s rk4 run, one run each): packed against left to
+/// the scheduler, K = 4 0.73 s against 0.69 s, K = 8 1.52 s against 1.71 s, K = 16 1.98 s
+/// against 1.59 s and K = 32 9.9 s against 6.9 s.
+pub const PACK_MAX_AGENTS: usize = 8;
+
 impl Placement {
     /// What `auto` means for `model`; every other placement stands for itself.
     pub fn resolve(self, model: &Model) -> Placement {
@@ -40,8 +49,9 @@ impl Placement {
             .map(|s| s.count * total)
             .max()
             .unwrap_or(0);
+        let few = model.swarm_count() <= PACK_MAX_AGENTS;
         match self {
-            Placement::Auto if most_pairs <= PACK_MAX_PAIRS => Placement::Pack,
+            Placement::Auto if few && most_pairs <= PACK_MAX_PAIRS => Placement::Pack,
             Placement::Auto => Placement::Scheduler,
             other => other,
         }
@@ -95,6 +105,12 @@ mod tests {
         // The largest swarm decides: 100 × 110 pairs.
         assert_eq!(
             Placement::Auto.resolve(&model(&[100, 5, 5])),
+            Placement::Scheduler
+        );
+        // Many small swarms fill one CPU with their exchange: 8 pack, 9 do not.
+        assert_eq!(Placement::Auto.resolve(&model(&[8; 8])), Placement::Pack);
+        assert_eq!(
+            Placement::Auto.resolve(&model(&[8; 9])),
             Placement::Scheduler
         );
         for p in [Placement::Spread, Placement::Pack, Placement::Scheduler] {

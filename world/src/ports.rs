@@ -386,19 +386,27 @@ impl WorldPorts {
         Ok(())
     }
 
-    /// Every agent and the monitor create their subscriptions before their publisher, so a
-    /// publisher on every state service and on the progress service means no start sample can
-    /// be missed. The subscriber count alone would not do: watchers subscribe too.
-    pub fn everyone_connected(&self, swarms: usize) -> bool {
-        let states_ok = self.states.iter().all(|s| {
-            let d = s.dynamic_config();
-            d.number_of_publishers() == 1 && d.number_of_subscribers() > swarms
-        });
-        states_ok
-            && self
-                .progress_service
-                .dynamic_config()
-                .number_of_publishers()
-                == 1
+    /// The processes that have not connected yet: agents by swarm index, then the monitor
+    /// (None). Every agent and the monitor create their subscriptions before their
+    /// publisher, so a publisher on every state service and on the progress service means no
+    /// start sample can be missed. The subscriber count alone would not do: watchers
+    /// subscribe too.
+    pub fn not_connected(&self, swarms: usize) -> Vec<Option<usize>> {
+        let mut missing: Vec<Option<usize>> = (self.states.iter().enumerate())
+            .filter(|(_, s)| {
+                let d = s.dynamic_config();
+                d.number_of_publishers() != 1 || d.number_of_subscribers() <= swarms
+            })
+            .map(|(k, _)| Some(k))
+            .collect();
+        let monitor = self
+            .progress_service
+            .dynamic_config()
+            .number_of_publishers()
+            == 1;
+        if !monitor {
+            missing.push(None);
+        }
+        missing
     }
 }

@@ -61,7 +61,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     // A stale summary from an earlier run in the same place must not be taken for this one.
     let summary_path = out.join(SUMMARY_JSON);
     let _ = std::fs::remove_file(&summary_path);
-    let (domain, bells_fd) = run_domain(&run_id, opts)?;
+    let (domain, bells_fd) = run_domain(&run_id, opts, r.model.swarm_count())?;
     write_meta(r, opts, &run_id, bells_fd.is_some())?;
 
     let started = Instant::now();
@@ -155,8 +155,9 @@ fn run_id_of(r: &Resolved, opts: &RunOptions) -> String {
 fn run_domain(
     run_id: &str,
     opts: &RunOptions,
+    swarms: usize,
 ) -> Result<(transport::Domain, Option<i32>), Failure> {
-    let domain = transport::Domain::new(run_id, opts.domain.as_deref())?;
+    let domain = transport::Domain::new(run_id, opts.domain.as_deref())?.with_swarms(swarms);
     // One host and every process spawned here: they share a doorbell page, handed to each
     // child (see lbcs::doorbell).
     let wakeups = match !opts.doorbells

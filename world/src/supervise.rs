@@ -199,9 +199,13 @@ impl<'a> Supervisor<'a> {
     }
 
     /// Joining: everyone connects; None when they have, or how the run ends before the go.
+    /// The start-up deadline is `startup_timeout_ms` after the last process that connected:
+    /// a run of many swarms on few CPUs may take longer than that in all, but never stalls
+    /// that long while it makes progress.
     fn await_everyone(&mut self, w: &Waits<'_, '_>) -> Result<Option<Ending>, Failure> {
         let startup = Duration::from_millis(self.sup.startup_timeout_ms);
-        let join_deadline = Instant::now() + startup;
+        let mut join_deadline = Instant::now() + startup;
+        let mut missing = self.swarms + 1;
         let mut announcements = Announcements {
             announced: vec![false; self.swarms],
             ready_since: None,
@@ -215,8 +219,15 @@ impl<'a> Supervisor<'a> {
                 if self.everyone_announced(&mut announcements, w.inbox, monitor_ready)? {
                     return Ok(None);
                 }
-            } else if monitor_ready && self.ports.everyone_connected(self.swarms) {
-                return Ok(None);
+            } else {
+                let not_connected = self.ports.not_connected(self.swarms);
+                if monitor_ready && not_connected.is_empty() {
+                    return Ok(None);
+                }
+                if not_connected.len() < missing {
+                    missing = not_connected.len();
+                    join_deadline = Instant::now() + startup;
+                }
             }
             if let Some(exit) = self.children.poll() {
                 return Ok(Some(Ending::faulted(format!(
@@ -231,10 +242,9 @@ impl<'a> Supervisor<'a> {
                 && self.by_hand.remote.is_empty()
                 && Instant::now() >= join_deadline
             {
-                return Ok(Some(Ending::faulted(format!(
-                    "error: the run's processes did not all connect within startup_timeout_ms = {}",
-                    self.sup.startup_timeout_ms
-                ))));
+                return Ok(Some(Ending::faulted(
+                    self.not_connected_message(monitor_ready),
+                )));
             }
             // Joiners notify the world; the re-notify below delivers the clock history to them.
             if w.inbox.wait(w.guard, Duration::from_millis(20))? == Wake::Terminate {
@@ -242,6 +252,32 @@ impl<'a> Supervisor<'a> {
             }
             self.ports.notify_everyone();
         }
+    }
+
+    /// Why the start-up deadline passed: which processes did not connect, and what to do.
+    fn not_connected_message(&self, monitor_ready: bool) -> String {
+        let mut names: Vec<String> = Vec::new();
+        for p in self.ports.not_connected(self.swarms) {
+            names.push(match p {
+                Some(k) => format!("agent `{}`", self.r.scenario.swarm[k].name),
+                None => "the monitor".to_string(),
+            });
+        }
+        if names.is_empty() && !monitor_ready {
+            names.push("the monitor (connected, not ready)".to_string());
+        }
+        let total = self.swarms + 1;
+        let shown = names.len().min(8);
+        let more = match names.len() - shown {
+            0 => String::new(),
+            n => format!(" and {n} more"),
+        };
+        format!(
+            "error: the run's processes did not all connect within startup_timeout_ms = {} of the last one that did: {}{more} did not ({} of {total} connected)\n  fix: look for their messages above; a run of many swarms on a loaded machine may need a larger [supervision] startup_timeout_ms",
+            self.sup.startup_timeout_ms,
+            names[..shown].join(", "),
+            total.saturating_sub(names.len()),
+        )
     }
 
     /// A run spread over hosts: whether everyone announced itself long enough ago.

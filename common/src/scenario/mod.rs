@@ -130,4 +130,28 @@ mod tests {
         let again = parse(&r.to_toml(), Source::Embedded, &Overrides::default()).expect("again");
         assert_eq!(r, again);
     }
+
+    #[test]
+    fn more_swarms_than_a_run_has_room_for_are_refused() {
+        let swarms = |k: usize| -> String {
+            (0..k)
+                .map(|i| {
+                    format!(
+                        "[[swarm]]\nname = \"s{i}\"\ncount = 1\ntarget = {{ center = [0.0, 0.0], radius = 0.5 }}\n\
+                         start = {{ box = [[{x}.0, 10.0], [{x}.5, 10.5]] }}\n",
+                        x = 3 * i
+                    )
+                })
+                .collect()
+        };
+        let resolved = |k: usize| parse(&swarms(k), Source::Embedded, &Overrides::default());
+        assert!(resolved(validate::MAX_SWARMS).is_ok());
+        let refused = resolved(validate::MAX_SWARMS + 1).expect_err("one swarm too many");
+        assert_eq!(refused.code, crate::error::exit::BAD_INPUT);
+        assert!(
+            refused.message.contains("254 swarms") && refused.message.contains("at most 253"),
+            "{}",
+            refused.message
+        );
+    }
 }

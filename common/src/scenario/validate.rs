@@ -134,12 +134,24 @@ fn check_lockstep(l: &LockstepSpec) -> Result<(), Problem> {
     Ok(())
 }
 
+/// The most swarms a run has room for: a doorbell per agent on the doorbell page, and the
+/// event id 2 + k with which agent k announces itself across hosts must fit iceoryx2's 255.
+pub const MAX_SWARMS: usize = 253;
+const _: () = assert!(MAX_SWARMS <= crate::doorbell::MAX_AGENTS);
+
 fn check_swarms(swarms: &[SwarmSpec]) -> Result<(), Problem> {
     if swarms.is_empty() {
         return Err(problem(
             vec![Key("swarm")],
             "there is no swarm",
             "add at least one [[swarm]] table (see `lbcs-world scenario`)",
+        ));
+    }
+    if swarms.len() > MAX_SWARMS {
+        return Err(problem(
+            vec![Key("swarm")],
+            format!("{} swarms, more than a run has room for", swarms.len()),
+            format!("use at most {MAX_SWARMS} swarms (one agent each), or fewer, larger swarms"),
         ));
     }
     for (k, sw) in swarms.iter().enumerate() {

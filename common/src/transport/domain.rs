@@ -5,7 +5,7 @@ use iceoryx2::prelude::*;
 
 use super::types::Svc;
 use crate::cli::{validate_domain, validate_run_id};
-use crate::doorbell::{Bell, Doorbell, Doorbells};
+use crate::doorbell::{Arrivals, Bell, Doorbell, Doorbells};
 use crate::error::{Context, Failure};
 use crate::protocol::fnv1a;
 
@@ -63,6 +63,9 @@ pub struct Domain {
     config: Config,
     spread_over_hosts: bool,
     wakeups: Wakeups,
+    /// The run's swarm count once this process knows it (0 before): the run's shared
+    /// services are sized from it (see [`Participant::participants`]).
+    swarms: usize,
 }
 
 impl Domain {
@@ -79,7 +82,19 @@ impl Domain {
             config: config_for(run_id, host)?,
             spread_over_hosts: host.is_some(),
             wakeups: Wakeups::Events,
+            swarms: 0,
         })
+    }
+
+    /// The same domain, for a run of `swarms` swarms: the services this process creates or
+    /// opens from now on admit all of that run's processes.
+    pub fn with_swarms(mut self, swarms: usize) -> Domain {
+        self.swarms = swarms;
+        self
+    }
+
+    pub fn swarms(&self) -> usize {
+        self.swarms
     }
 
     /// The same domain, as a part of a run spread over hosts although it has no name of its
@@ -118,6 +133,15 @@ impl Domain {
             return None;
         }
         self.wakeups.doorbells().and_then(|page| page.get(bell))
+    }
+
+    /// The round barrier of the domain's lockstep, if its processes share a doorbell page (see
+    /// [`crate::doorbell::Arrivals`]).
+    pub fn round_barrier(&self) -> Option<Arrivals<'static>> {
+        if self.spread_over_hosts {
+            return None;
+        }
+        self.wakeups.doorbells().map(Doorbells::arrivals)
     }
 
     /// Whether a live node of that name exists in the domain (dead ones are cleaned up on
@@ -178,6 +202,13 @@ impl Participant {
         &self.domain
     }
 
+    /// This process has learnt that its run has `swarms` swarms (from the scenario the world
+    /// published): the services it opens from now on are sized for all of the run's
+    /// processes.
+    pub fn knows_swarms(&mut self, swarms: usize) {
+        self.domain.swarms = swarms;
+    }
+
     pub fn is_spread_over_hosts(&self) -> bool {
         self.domain.spread_over_hosts
     }
@@ -206,6 +237,13 @@ fn config_for(run_id: &str, domain: Option<&str>) -> Result<Config, Failure> {
     cfg.defaults
         .publish_subscribe
         .subscriber_expired_connection_buffer = EXPIRED_CONNECTIONS;
+    // By default every service open reads the details of every node attached to the service
+    // (a TOML file of the node's whole configuration each) to clean up dead ones: an agent
+    // opens 2K services of K + 2 nodes each, so a run's start-up parsed 2K³ files, 12 s of
+    // CPU at K = 32. Node creation still cleans up the domain's dead nodes (once per
+    // process), and so does every process that takes over from a dead one (a successor
+    // agent, the world before a restart): nothing relies on the cleanup at each open.
+    cfg.global.service.cleanup_dead_nodes_on_open = false;
     Ok(cfg)
 }
 

@@ -54,9 +54,31 @@ impl Participant {
             .create()
             .or_runtime("cannot create notifier")?;
         Ok(Notifier {
-            port,
+            port: Some(port),
             bell: self.domain().doorbell(to),
         })
+    }
+
+    /// A notifier for the inbox of `to`, whose event service is `name`. Where the run has
+    /// doorbells it is the doorbell alone: the service is not even opened, since an agent
+    /// would open one for each of its K − 1 peers, each a service tag and a port tag file in
+    /// iceoryx2's root path, and such a notifier cannot carry an event id (only runs spread
+    /// over hosts send ids to their peers, and those have no doorbells). Else as
+    /// [`Participant::notifier`], with the service to keep.
+    pub fn peer_notifier(
+        &self,
+        name: &str,
+        to: Bell,
+    ) -> Result<(Notifier, Option<EventService>), Failure> {
+        if let Some(bell) = self.domain().doorbell(to) {
+            let notifier = Notifier {
+                port: None,
+                bell: Some(bell),
+            };
+            return Ok((notifier, None));
+        }
+        let service = self.event_service(name)?;
+        Ok((self.notifier(&service, to)?, Some(service)))
     }
 }
 
@@ -243,7 +265,8 @@ impl iceoryx2_bb_posix::file_descriptor_set::SynchronousMultiplexing for Watched
 
 /// Wakes another process's inbox.
 pub struct Notifier {
-    port: iceoryx2::port::notifier::Notifier<Svc>,
+    /// None for a doorbell alone (see [`Participant::peer_notifier`]).
+    port: Option<iceoryx2::port::notifier::Notifier<Svc>>,
     bell: Option<&'static Doorbell>,
 }
 
@@ -260,18 +283,24 @@ impl std::fmt::Debug for Notifier {
 impl Notifier {
     /// "Look again": the inbox's owner re-reads what it waits for.
     pub fn notify(&self) {
-        match self.bell {
-            Some(bell) => bell.ring(),
-            None => {
-                // A failed notification (its listener is gone) is noticed by the supervision.
-                let _ = self.port.notify();
+        match (self.bell, &self.port) {
+            (Some(bell), _) => bell.ring(),
+            // A failed notification (its listener is gone) is noticed by the supervision.
+            (None, Some(port)) => {
+                let _ = port.notify();
             }
+            (None, None) => {}
         }
     }
 
-    /// A notification with event id `id` ([`RESEND_EVENT`], [`JOINED_EVENT`] + k).
+    /// A notification with event id `id` ([`RESEND_EVENT`], [`JOINED_EVENT`] + k); a
+    /// doorbell alone only rings (see [`Participant::peer_notifier`]).
     pub fn notify_with_id(&self, id: usize) {
-        let _ = self.port.notify_with_custom_event_id(EventId::new(id));
+        let Some(port) = &self.port else {
+            self.notify();
+            return;
+        };
+        let _ = port.notify_with_custom_event_id(EventId::new(id));
         if let Some(bell) = self.bell {
             bell.ring_with_id();
         }

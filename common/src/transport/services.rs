@@ -60,6 +60,16 @@ pub mod names {
 /// cleaned up.
 pub const EXTRA_SUBSCRIBERS: usize = 8;
 
+/// Nodes a service admits beyond its ports' processes: a link's relay and wake-up, and dead
+/// nodes not cleaned up yet.
+const EXTRA_NODES: usize = 8;
+
+/// The fewest processes a run's shared services (the clock, the progress, the scenario, the
+/// inboxes) admit. A process opens some of them before it knows the run's K, asking for this
+/// many; the world, which creates them, never sizes them smaller, since iceoryx2 refuses an
+/// open that asks for more than the service has.
+pub const MIN_PARTICIPANTS: usize = 64;
+
 /// Sizes of a run's state services, derived from K, the window and the stage count.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StateQos {
@@ -188,9 +198,9 @@ impl Participant {
             .service_builder(&service_name(name)?)
             .event()
             .event_id_max_value(id_max)
-            .max_notifiers(64)
+            .max_notifiers(self.participants())
             .max_listeners(self.listener_slots())
-            .max_nodes(72)
+            .max_nodes(self.participants() + EXTRA_NODES)
             .open_or_create()
             .map_err(|e| self.open_err(name, e))
     }
@@ -241,8 +251,8 @@ impl Participant {
             .service_builder(&service_name(name)?)
             .publish_subscribe::<T>()
             .max_publishers(self.publisher_slots())
-            .max_subscribers(64)
-            .max_nodes(72)
+            .max_subscribers(self.participants())
+            .max_nodes(self.participants() + EXTRA_NODES)
             .history_size(1)
             .subscriber_max_buffer_size(2)
             .subscriber_max_borrowed_samples(2)
@@ -260,11 +270,18 @@ impl Participant {
             .service_builder(&service_name(names::SCENARIO)?)
             .publish_subscribe::<[u8]>()
             .max_publishers(self.publisher_slots())
-            .max_subscribers(64)
-            .max_nodes(72)
+            .max_subscribers(self.participants())
+            .max_nodes(self.participants() + EXTRA_NODES)
             .history_size(1)
             .subscriber_max_buffer_size(1)
             .enable_safe_overflow(true))
+    }
+
+    /// Processes a run's shared services admit: every agent, the monitor, the world and
+    /// [`EXTRA_SUBSCRIBERS`] more (watchers, a successor whose predecessor is not cleaned up
+    /// yet), never fewer than [`MIN_PARTICIPANTS`].
+    fn participants(&self) -> usize {
+        (self.domain().swarms() + 2 + EXTRA_SUBSCRIBERS).max(MIN_PARTICIPANTS)
     }
 
     /// Publishers a pub-sub service admits: its one process, and in a run spread over hosts

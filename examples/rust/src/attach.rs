@@ -73,12 +73,12 @@ impl Run {
     /// scenario from the world, checks the wire layout, and subscribes to every swarm's state.
     pub fn attach(run_id: &str, timeout: Duration) -> Result<Run, Failure> {
         // The run's domain (iceoryx2's defaults with the run's own prefix) and a node in it.
-        let node = Participant::start(
+        let mut node = Participant::start(
             run_id,
             None,
             &format!("lbcs-example-watch-{}", std::process::id()),
         )?;
-        let (world, resolved) = lbcs::join::join(&node, timeout, None)?;
+        let (world, resolved) = lbcs::join::join(&mut node, timeout, None)?;
         // Open (never create) each state service with the run's own sizes; a subscriber with
         // the largest buffer the service allows loses the fewest samples when it falls behind.
         let qos = StateQos::of(&resolved);

@@ -14,7 +14,7 @@ use super::stats::{Lap, LapSplit, Latency};
 /// The hidden `lbcs-world bench-peer`: the other process of a measurement.
 #[derive(clap::Args, Debug)]
 pub struct PeerArgs {
-    /// floor-event | floor-busy | lbcs | uds | futex
+    /// floor-event | floor-busy | lbcs | uds | futex | barrier
     #[arg(long)]
     pub kind: String,
     #[arg(long)]

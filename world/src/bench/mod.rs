@@ -5,9 +5,11 @@
 //! Every measurement that uses shared memory runs in its own iceoryx2 domain
 //! (`<run id>-<name>`), and the bench checks afterwards that each domain left nothing behind.
 
+mod barrier;
 mod common;
 mod floor;
 mod futex;
+mod kscale;
 mod payload;
 mod plot;
 mod runs;
@@ -50,8 +52,9 @@ pub fn peer(a: &PeerArgs) -> CommandResult {
         "lbcs" => payload::lbcs_peer(a),
         "uds" => payload::uds_peer(a),
         "futex" => futex::peer(a),
+        "barrier" => barrier::peer(a),
         other => Err(Failure::bad_input(format!(
-            "error: flag `--kind`: `{other}` is no bench peer\n  fix: floor-event, floor-busy, lbcs, uds or futex"
+            "error: flag `--kind`: `{other}` is no bench peer\n  fix: floor-event, floor-busy, lbcs, uds, futex or barrier"
         ))),
     }
 }
@@ -164,6 +167,9 @@ struct Plan {
     payload_rounds: fn(usize) -> usize,
     model: Vec<(usize, u64)>,
     paper_runs: usize,
+    /// The K-scaling rows: the swarm counts, and the steps of their long runs times K (the
+    /// more swarms, the slower a step and the fewer steps, at a similar wall time).
+    kscale: (Vec<usize>, u64),
     /// Across the tunnel: floor trips and the null-controller run's end time.
     #[cfg_attr(not(feature = "tunnel"), allow(dead_code))]
     tunnel: (usize, f64),
@@ -182,6 +188,7 @@ impl Plan {
                 // debug build, and CI runs this.
                 model: vec![(16, 400), (256, 20), (2_048, 2), (4_096, 1)],
                 paper_runs: 1,
+                kscale: (vec![2, 4], 800),
                 tunnel: (200, 5.0),
             }
         } else {
@@ -199,6 +206,7 @@ impl Plan {
                     (8_192, 8),
                 ],
                 paper_runs: 3,
+                kscale: (vec![2, 4, 8, 16, 32, 64], 3_200),
                 // About a millisecond a round: 8,000 rounds.
                 tunnel: (2_000, 100.0),
             }
@@ -292,6 +300,7 @@ struct Results {
     one_cpu: Vec<PayloadPoint>,
     model: Vec<runs::ModelSpeed>,
     paper: runs::EndToEnd,
+    kscale: Vec<kscale::KRow>,
     across: Option<Across>,
 }
 
@@ -348,8 +357,10 @@ impl Bench<'_> {
         let one_cpu = self.payload_points(self.plan.one_cpu_sizes.clone(), PeerCpus::Shared)?;
         let model = self.models()?;
         let paper = self.paper()?;
+        let kscale = self.kscale()?;
         let across = self.across()?;
         Ok(Results {
+            kscale,
             floors,
             lockstep,
             exchange,
@@ -456,6 +467,7 @@ impl Bench<'_> {
         let tag = match cpus {
             PeerCpus::OnePerPeer => "",
             PeerCpus::Shared => "-one-cpu",
+            PeerCpus::Scheduler => "-unpinned",
         };
         self.say(&format!("payload {n} per swarm{tag}"));
         let rounds = (self.plan.payload_rounds)(n);
@@ -494,6 +506,21 @@ impl Bench<'_> {
             self.check(id);
         }
         Ok(paper)
+    }
+
+    fn kscale(&mut self) -> Result<Vec<kscale::KRow>, Failure> {
+        let (counts, swarm_steps) = self.plan.kscale.clone();
+        let mut rows = Vec::new();
+        for k in counts {
+            let steps = (swarm_steps / k as u64).max(25);
+            self.say(&format!("K = {k} swarms of {}", kscale::INDIVIDUALS));
+            let id = self.domain(format!("kscale-{k}"));
+            rows.push(kscale::measure(&id, k, steps, self.scratch)?);
+            for part in ["one", "long", "floor"] {
+                self.check(&format!("{id}-{part}"));
+            }
+        }
+        Ok(rows)
     }
 
     /// Last: from here on this process opens services for a run spread over hosts.
@@ -537,6 +564,7 @@ impl Bench<'_> {
             "payload_one_cpu": r.one_cpu,
             "model": r.model,
             "paper_end_to_end": r.paper,
+            "k_scaling": r.kscale,
             "across_hosts": r.across,
             "targets": targets,
             "domains": self.domains,
@@ -598,6 +626,46 @@ fn targets(r: &Results) -> Vec<Target> {
         1.1,
         true,
     ));
+    targets.extend(kscale_targets(&r.kscale));
+    targets
+}
+
+/// The K-scaling rows' targets, for the rows this bench has.
+fn kscale_targets(rows: &[kscale::KRow]) -> Vec<Target> {
+    let row = |k: usize| rows.iter().find(|r| r.swarms == k);
+    let mut targets = Vec::new();
+    if let Some(r) = row(16) {
+        targets.push(Target::new(
+            "K=16 x 8: run / reference rounds/s after start-up",
+            r.ratio,
+            0.7,
+            false,
+        ));
+    }
+    if let Some(r) = row(32) {
+        targets.push(Target::new(
+            "K=32 x 8: run / reference rounds/s after start-up",
+            r.ratio,
+            0.5,
+            false,
+        ));
+        targets.push(Target::new(
+            "K=32 x 8: run round / futex barrier round",
+            r.run_round_us / r.floor_round_us,
+            2.0,
+            true,
+        ));
+        targets.push(Target::new("K=32 x 8: start-up s", r.startup_s, 1.0, true));
+    }
+    if let Some(r) = row(64) {
+        targets.push(Target::new("K=64 x 8: start-up s", r.startup_s, 2.0, true));
+        targets.push(Target::new(
+            "K=64 x 8: run bit-identical to reference (1 = yes)",
+            f64::from(u8::from(r.identical)),
+            1.0,
+            false,
+        ));
+    }
     targets
 }
 
@@ -938,8 +1006,36 @@ fn markdown(report: &serde_json::Value, r: &Results, targets: &[Target]) -> Stri
         paper.traced_median_s,
         paper.traced_median_s / paper.median_s
     ));
+    s.push_str(&kscale_markdown(&r.kscale));
     s.push_str(&targets_markdown(targets));
     s.push_str(&notes_markdown(r));
+    s
+}
+
+/// The K-scaling table.
+fn kscale_markdown(rows: &[kscale::KRow]) -> String {
+    let mut s = format!(
+        "\n### Many swarms: K swarms of {} individuals, rk4 (rounds/s after start-up)\n\n\
+         | K | placement | start-up (s) | `run` rounds/s | `reference` rounds/s | run / reference | wake-ups per agent and round | `run` round (µs) | futex barrier round (µs) | round / barrier | bit-identical |\n\
+         |---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+        kscale::INDIVIDUALS
+    );
+    for r in rows {
+        s.push_str(&format!(
+            "| {} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {:.0} | {:.1} | {:.1} | {} |\n",
+            r.swarms,
+            r.placement,
+            r.startup_s,
+            r.run_rounds_per_s,
+            r.reference_rounds_per_s,
+            r.ratio,
+            r.wake_ups_per_round,
+            r.run_round_us,
+            r.floor_round_us,
+            r.run_round_us / r.floor_round_us,
+            if r.identical { "yes" } else { "**no**" }
+        ));
+    }
     s
 }
 

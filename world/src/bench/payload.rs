@@ -31,6 +31,9 @@ pub enum Transport {
     Uds,
     /// The bound: a futex word per peer in one shared mapping (see `super::futex`).
     Futex,
+    /// No state at all, only a futex barrier (see `super::barrier`): the floor of a round
+    /// of many processes.
+    Barrier,
 }
 
 impl Transport {
@@ -39,6 +42,7 @@ impl Transport {
             Transport::Lbcs => "lbcs",
             Transport::Uds => "uds",
             Transport::Futex => "futex",
+            Transport::Barrier => "barrier",
         }
     }
 }
@@ -53,13 +57,16 @@ pub enum PeerCpus {
     /// peer that waits yields the CPU to the one whose state it waits for, and no other CPU
     /// is woken. What is left of a round is the transports' own work.
     Shared,
+    /// Unpinned, as `run --placement scheduler` leaves the agents.
+    Scheduler,
 }
 
 impl PeerCpus {
-    fn cpu(self, k: usize) -> usize {
+    fn cpu(self, k: usize) -> Option<usize> {
         match self {
-            PeerCpus::OnePerPeer => k % cores(),
-            PeerCpus::Shared => 0,
+            PeerCpus::OnePerPeer => Some(k % cores()),
+            PeerCpus::Shared => Some(0),
+            PeerCpus::Scheduler => None,
         }
     }
 }
@@ -92,6 +99,7 @@ pub fn measure(
     // its agents).
     let shared = match transport {
         Transport::Futex => Some((super::futex::create(swarms, n)?, super::futex::SHM_FD)),
+        Transport::Barrier => Some((super::barrier::create()?, super::barrier::SHM_FD)),
         Transport::Lbcs => Some((
             lbcs::doorbell::Doorbells::new_page()?,
             lbcs::doorbell::INHERITED_FD,
@@ -117,9 +125,10 @@ pub fn measure(
             rounds.to_string(),
             "--out".into(),
             files[k].display().to_string(),
-            "--cpu".into(),
-            cpus.cpu(k).to_string(),
         ];
+        if let Some(cpu) = cpus.cpu(k) {
+            args.extend(["--cpu".into(), cpu.to_string()]);
+        }
         let mut inherit = Vec::new();
         for (l, s) in std::mem::take(&mut pairs[k]) {
             // Each peer finds its socket to peer l at fd 100 + l.

@@ -16,7 +16,7 @@ use crate::placement::Placement;
 
 const FOUR_SWARMS: &str = include_str!("../../../scenarios/four-swarms.toml");
 
-fn world() -> Result<Command, Failure> {
+pub(crate) fn world() -> Result<Command, Failure> {
     let exe = std::env::current_exe()
         .map_err(|e| Failure::runtime(format!("bench: cannot find lbcs-world itself: {e}")))?;
     let mut c = Command::new(exe);
@@ -26,7 +26,7 @@ fn world() -> Result<Command, Failure> {
 
 /// Runs a world command to its end; exit 1 (a failed verdict) is expected of null-controller
 /// runs, whose swarms never move to their targets.
-fn finish(mut cmd: Command, what: &str) -> Result<(), Failure> {
+pub(crate) fn finish(mut cmd: Command, what: &str) -> Result<(), Failure> {
     let status = cmd
         .status()
         .map_err(|e| Failure::runtime(format!("bench: cannot start {what}: {e}")))?;
@@ -56,12 +56,12 @@ fn read_run_file<T: serde::de::DeserializeOwned>(dir: &Path, name: &str) -> Resu
         .map_err(|e| Failure::runtime(format!("bench: `{}` cannot be read: {e}", p.display())))
 }
 
-fn read_summary(dir: &Path) -> Result<Summary, Failure> {
+pub(crate) fn read_summary(dir: &Path) -> Result<Summary, Failure> {
     read_run_file(dir, SUMMARY_JSON)
 }
 
 /// The placement a run's `meta.json` records.
-fn read_placement(dir: &Path) -> Result<String, Failure> {
+pub(crate) fn read_placement(dir: &Path) -> Result<String, Failure> {
     let meta: Meta = read_run_file(dir, META_JSON)?;
     meta.placement.ok_or_else(|| {
         Failure::runtime(format!(

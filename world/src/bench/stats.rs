@@ -75,6 +75,8 @@ pub struct Lap {
 pub struct AgentLap {
     pub ns: u64,
     pub waited_ns: u64,
+    /// The agent's sleeps in the kernel during the wait, each ended by a wake-up.
+    pub sleeps: u32,
 }
 
 impl AgentLap {
@@ -83,7 +85,7 @@ impl AgentLap {
     }
 }
 
-/// Reads a file of laps, one per line: nanoseconds, then one more field that `second` reads.
+/// Reads a file of laps, one per line: nanoseconds, then the fields that `second` reads.
 fn read_columns<T>(
     path: &std::path::Path,
     second: impl Fn(u64, &str) -> Option<T>,
@@ -92,11 +94,11 @@ fn read_columns<T>(
         .map_err(|e| format!("cannot read `{}`: {e}", path.display()))?;
     text.lines()
         .map(|line| {
-            let mut fields = line.split_whitespace();
-            let parsed = match (fields.next(), fields.next(), fields.next()) {
-                (Some(ns), Some(other), None) => ns.parse().ok().and_then(|ns| second(ns, other)),
-                _ => None,
-            };
+            // The first column, then the rest of the line for `second` to read.
+            let parsed = line
+                .trim()
+                .split_once(' ')
+                .and_then(|(ns, rest)| ns.parse().ok().and_then(|ns| second(ns, rest.trim())));
             parsed.ok_or_else(|| format!("`{}`: `{line}` is not a lap", path.display()))
         })
         .collect()
@@ -116,9 +118,15 @@ pub fn read_laps(path: &std::path::Path) -> Result<Vec<Lap>, String> {
 /// Reads an agent's rounds (see [`AgentLap`]), one per line: the lap and the wait in it, in
 /// nanoseconds; all of them, the first too.
 pub fn read_agent_laps(path: &std::path::Path) -> Result<Vec<AgentLap>, String> {
-    read_columns(path, |ns, waited| {
-        let waited_ns = waited.parse().ok().filter(|&w| w <= ns)?;
-        Some(AgentLap { ns, waited_ns })
+    read_columns(path, |ns, rest| {
+        let mut fields = rest.split_whitespace();
+        let waited_ns = fields.next()?.parse().ok().filter(|&w| w <= ns)?;
+        let sleeps = fields.next()?.parse().ok()?;
+        Some(AgentLap {
+            ns,
+            waited_ns,
+            sleeps,
+        })
     })
 }
 
@@ -265,20 +273,24 @@ mod tests {
         assert_eq!(laps[0], lap(110, false));
         assert_eq!(laps[1], lap(111, true));
 
-        let agent = read_agent_laps(&file("agent", "700 200\n500 0\n")).unwrap();
+        let agent = read_agent_laps(&file("agent", "700 200 1\n500 0 0\n")).unwrap();
         assert_eq!(
             agent,
             [
                 AgentLap {
                     ns: 700,
-                    waited_ns: 200
+                    waited_ns: 200,
+                    sleeps: 1
                 },
                 AgentLap {
                     ns: 500,
-                    waited_ns: 0
+                    waited_ns: 0,
+                    sleeps: 0
                 }
             ]
         );
+        let err = read_agent_laps(&file("agent2", "700 200\n")).unwrap_err();
+        assert!(err.contains("is not a lap"), "{err}");
         assert_eq!(agent[0].work_ns(), 500);
 
         for (name, body) in [("one", "7\n"), ("flag", "7 2\n"), ("three", "7 1 1\n")] {

@@ -1,0 +1,161 @@
+//! (f) Many swarms on few cores: K swarms of 8 individuals (a ring of starts, each heading
+//! for the opposite side) for K = 2 … 64, `run` against `reference`, and the round against
+//! the floor of K processes that do nothing but a futex barrier (`super::barrier`), placed as
+//! `run` places its agents.
+//!
+//! `run`'s rate "after start-up" is the extra rounds of a run of `steps` steps over its extra
+//! wall time against a run of one step, so that the start-up, which has a row of its own,
+//! does not dilute it; `reference`'s is its rounds over its own integration time (`wall_s` of
+//! its summary), which leaves out its process start and its plots.
+
+use std::path::Path;
+use std::time::Instant;
+
+use lbcs::error::Failure;
+use serde::Serialize;
+
+use super::payload::{PeerCpus, Transport};
+use super::runs::{finish, read_placement, read_summary, world};
+use super::stats::read_agent_laps;
+
+pub const INDIVIDUALS: usize = 8;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct KRow {
+    pub swarms: usize,
+    pub placement: String,
+    /// Spawn to exit of a `run` of one step.
+    pub startup_s: f64,
+    pub run_rounds_per_s: f64,
+    pub reference_rounds_per_s: f64,
+    pub ratio: f64,
+    /// Sleeps in the kernel per agent and round (each ended by one wake-up).
+    pub wake_ups_per_round: f64,
+    /// The mean round of `run` after start-up, and of the futex barrier.
+    pub run_round_us: f64,
+    pub floor_round_us: f64,
+    /// `lyapunov.csv` of the run equals the reference's byte for byte.
+    pub identical: bool,
+}
+
+/// The ring of `swarms` swarms for `t_end` simulated seconds.
+fn ring_scenario(swarms: usize, t_end: f64) -> String {
+    let radius = 10.0 * swarms as f64 / std::f64::consts::PI + 20.0;
+    let mut s = format!(
+        "name = \"ring-{swarms}\"\nseed = 1\n[time]\nt_end = {t_end}\ndt = 0.05\nintegrator = \"rk4\"\n\
+         [monitor]\non_violation = \"continue\"\nsnapshots = [0.0]\n"
+    );
+    for k in 0..swarms {
+        let a = std::f64::consts::TAU * k as f64 / swarms as f64;
+        let (cx, cy) = (radius * a.cos(), radius * a.sin());
+        s.push_str(&format!(
+            "[[swarm]]\nname = \"s{k}\"\ncount = {INDIVIDUALS}\n\
+             target = {{ center = [{:.3}, {:.3}], radius = 0.5 }}\n\
+             start = {{ box = [[{:.3}, {:.3}], [{:.3}, {:.3}]], min_separation = 3.0 }}\n",
+            -cx,
+            -cy,
+            cx - 6.0,
+            cy - 6.0,
+            cx + 6.0,
+            cy + 6.0
+        ));
+    }
+    s
+}
+
+/// One command of the row to its end; its wall time and run directory.
+fn timed(
+    dir: &Path,
+    name: &str,
+    command: &str,
+    scenario: &Path,
+    extra: &[String],
+) -> Result<(f64, std::path::PathBuf), Failure> {
+    let out = dir.join(name);
+    let mut cmd = world()?;
+    cmd.args([command, "--json", "-q"])
+        .arg(scenario)
+        .arg("--out")
+        .arg(&out)
+        .args(extra);
+    let t0 = Instant::now();
+    finish(cmd, &format!("the K-scaling {name}"))?;
+    Ok((t0.elapsed().as_secs_f64(), out))
+}
+
+/// Extra rounds over extra wall time, of a long run against a run of one step.
+fn rate(long: (f64, &Path), one: (f64, &Path)) -> Result<f64, Failure> {
+    let rounds = read_summary(long.1)?.rounds as f64 - read_summary(one.1)?.rounds as f64;
+    Ok(rounds / (long.0 - one.0).max(1e-6))
+}
+
+pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Result<KRow, Failure> {
+    let dir = scratch.join(run_id);
+    std::fs::create_dir_all(&dir).map_err(|e| lbcs::error::io_failure("create", &dir, e))?;
+    let write = |name: &str, t_end: f64| {
+        let file = dir.join(name);
+        std::fs::write(&file, ring_scenario(swarms, t_end))
+            .map_err(|e| lbcs::error::io_failure("write", &file, e))?;
+        Ok::<_, Failure>(file)
+    };
+    let long = write("long.toml", steps as f64 * 0.05)?;
+    let one = write("one.toml", 0.05)?;
+    let ids = |tag: &str| vec!["--run-id".to_string(), format!("{run_id}-{tag}")];
+    let laps = dir.join("agent-{k}.laps");
+    let mut long_args = ids("long");
+    long_args.push(format!("--agent-arg=--round-times={}", laps.display()));
+    let run_one = timed(&dir, "run-one", "run", &one, &ids("one"))?;
+    let run_long = timed(&dir, "run-long", "run", &long, &long_args)?;
+    let ref_long = timed(&dir, "reference-long", "reference", &long, &[])?;
+    let run_rate = rate((run_long.0, &run_long.1), (run_one.0, &run_one.1))?;
+    let reference = read_summary(&ref_long.1)?;
+    let reference_rate = reference.rounds as f64 / reference.wall_s.max(1e-9);
+    let identical = std::fs::read(run_long.1.join("lyapunov.csv")).ok()
+        == std::fs::read(ref_long.1.join("lyapunov.csv")).ok();
+    let placement = read_placement(&run_long.1)?;
+    let wake_ups_per_round = wake_ups(&dir, swarms)?;
+    let cpus = match placement.as_str() {
+        "pack" => PeerCpus::Shared,
+        "spread" => PeerCpus::OnePerPeer,
+        _ => PeerCpus::Scheduler,
+    };
+    let rounds = read_summary(&run_long.1)?.rounds as usize;
+    let floor = super::payload::measure(
+        Transport::Barrier,
+        &format!("{run_id}-floor"),
+        swarms,
+        // The barrier exchanges no state; a peer still takes an individual count.
+        1,
+        rounds.clamp(200, 4_000),
+        cpus,
+        &dir,
+    )?
+    .0;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(KRow {
+        swarms,
+        placement,
+        startup_s: run_one.0,
+        run_rounds_per_s: run_rate,
+        reference_rounds_per_s: reference_rate,
+        ratio: run_rate / reference_rate,
+        wake_ups_per_round,
+        run_round_us: 1e6 / run_rate,
+        floor_round_us: floor.mean_us,
+        identical,
+    })
+}
+
+/// The agents' sleeps per round, over every agent's rounds after the first.
+fn wake_ups(dir: &Path, swarms: usize) -> Result<f64, Failure> {
+    let (mut sleeps, mut rounds) = (0u64, 0u64);
+    for k in 0..swarms {
+        let laps =
+            read_agent_laps(&dir.join(format!("agent-{k}.laps"))).map_err(Failure::runtime)?;
+        for lap in laps.iter().skip(1) {
+            sleeps += u64::from(lap.sleeps);
+            rounds += 1;
+        }
+    }
+    Ok(sleeps as f64 / rounds.max(1) as f64)
+}
