@@ -672,3 +672,61 @@ fn a_start_up_that_stalls_names_the_processes_that_did_not_connect() {
         assert!(!stderr.contains("Detected dead node"), "{stderr}");
     });
 }
+
+/// Another user who tries to join a run is told whose run it is, with exit 2. Running a
+/// process as another user takes root; elsewhere the test says it did not run.
+#[test]
+fn a_stranger_is_told_the_run_is_another_users() {
+    // SAFETY: geteuid cannot fail.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!(
+            "a_stranger_is_told_the_run_is_another_users: not run (needs root to act as another user)"
+        );
+        return;
+    }
+    isolated("stranger", |iso| {
+        let out = iso.scratch.join("run");
+        let NoSpawnWorld {
+            pid: world_pid,
+            commands,
+        } = iso.no_spawn_world(&out, 2, &["--t-end", "5"], &[]);
+        // A uid without a name: the run's files are root's and private to it.
+        let mut stranger = command(&commands[1]);
+        std::os::unix::process::CommandExt::uid(&mut stranger, 54_321);
+        std::os::unix::process::CommandExt::gid(&mut stranger, 54_321);
+        let refused = match stranger.output() {
+            Ok(o) => o,
+            Err(e) => {
+                eprintln!(
+                    "a_stranger_is_told_the_run_is_another_users: not run (uid 54321 cannot start the agent: {e})"
+                );
+                let pids: Vec<u32> = commands.iter().map(|c| iso.spawn(command(c))).collect();
+                iso.wait(world_pid, Duration::from_secs(60));
+                for pid in pids {
+                    iso.wait(pid, Duration::from_secs(10));
+                }
+                return;
+            }
+        };
+        let err = String::from_utf8_lossy(&refused.stderr);
+        assert_eq!(refused.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains(&format!(
+                "run `{}` belongs to user `root` (uid 0)",
+                iso.run_id
+            )) && err.contains("private to the user who started it")
+                && !err.contains("InternalError"),
+            "{err}"
+        );
+        // The run goes on for its own user.
+        let pids: Vec<u32> = commands.iter().map(|c| iso.spawn(command(c))).collect();
+        assert_eq!(
+            iso.wait(world_pid, Duration::from_secs(60)).code(),
+            Some(1),
+            "not arrived by t = 5"
+        );
+        for pid in pids {
+            assert_eq!(iso.wait(pid, Duration::from_secs(10)).code(), Some(0));
+        }
+    });
+}

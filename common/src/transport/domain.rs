@@ -60,6 +60,8 @@ impl Wakeups {
 #[derive(Debug, Clone)]
 pub struct Domain {
     run_id: String,
+    /// The prefix of everything the domain creates (see [`prefix_for`]).
+    prefix: String,
     config: Config,
     spread_over_hosts: bool,
     wakeups: Wakeups,
@@ -79,6 +81,7 @@ impl Domain {
         }
         Ok(Domain {
             run_id: run_id.to_string(),
+            prefix: prefix_for(run_id, host),
             config: config_for(run_id, host)?,
             spread_over_hosts: host.is_some(),
             wakeups: Wakeups::Events,
@@ -173,7 +176,11 @@ impl Participant {
             .name(&node_name)
             .config(&domain.config)
             .create::<Svc>()
-            .or_runtime_with(|| format!("cannot create iceoryx2 node `{name}`"))?;
+            .map_err(|e| {
+                super::owners::refusal(&domain.run_id, &domain.prefix).unwrap_or_else(|| {
+                    Failure::runtime(format!("cannot create iceoryx2 node `{name}`: {e:?}"))
+                })
+            })?;
         Ok(Participant {
             node,
             domain: domain.clone(),

@@ -4,6 +4,8 @@
 
 use std::path::{Path, PathBuf};
 
+/// iceoryx2's root path (its default, which lbcs keeps).
+pub const ROOT_PATH: &str = "/tmp/iceoryx2";
 /// Where iceoryx2 keeps one directory per node (named by its id, not by the prefix).
 const NODES: &str = "/tmp/iceoryx2/nodes";
 

@@ -22,6 +22,7 @@
 mod domain;
 mod inbox;
 pub mod leftovers;
+mod owners;
 mod samples;
 mod services;
 mod types;
