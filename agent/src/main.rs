@@ -56,7 +56,7 @@ struct Cli {
     /// that finds the run under way does so without it).
     #[arg(long)]
     resume: bool,
-    /// A fault this agent carries out itself, `ACTION@STEP[:MS]` (delay, drop, nan, panic);
+    /// A fault this agent carries out itself, `ACTION@STEP[:MS]` (delay, drop, nan, lie, corrupt, panic);
     /// the world passes it from the run's fault plan.
     #[arg(long = "fault", hide = true, value_parser = AgentFault::parse_flag)]
     faults: Vec<AgentFault>,
@@ -119,7 +119,8 @@ fn run(cli: &Cli) -> CommandResult {
     let Go::Running(go) = start::await_go(&mut world, &ports, &guard, &cli.run)? else {
         return Ok(exit::OK);
     };
-    let mut faults = Faults::new(cli.faults.clone(), name);
+    let adaptive = r.scenario.time.integrator == lbcs::integrate::Integrator::Dopri5;
+    let mut faults = Faults::new(cli.faults.clone(), name, adaptive);
     let standing = match &ports.recovery {
         Some(recovery) => {
             handover::take_over(&r, &ports, recovery, &mut world, &guard, join_timeout)?

@@ -8,10 +8,11 @@ use lbcs::doorbell::Arrivals;
 use lbcs::error::{Context, Failure};
 use lbcs::integrate::Integrator;
 use lbcs::model::{Model, SwarmEval, SwarmPositions};
-use lbcs::protocol::{Individual, LAYOUT_HASH, StateHeader, TrialHeader};
+use lbcs::protocol::{Individual, LAYOUT_HASH, StateHeader, TrialHeader, positions_digest};
 use lbcs::scenario::Resolved;
 use lbcs::transport::{self, Participant, StateQos};
 
+use crate::faults::Tamper;
 use crate::integration::Label;
 
 type StatePublisher =
@@ -141,23 +142,28 @@ impl Ports {
         })
     }
 
-    /// Publishes this swarm's state `pos`, `vel` labelled `round` and `label`, with the
-    /// evaluation that computed it; returns the header it sent, to send the same state again
-    /// on request, and whether the state completes its round.
+    /// Publishes this swarm's state `out` labelled `round` and `label`; returns the header it
+    /// sent, to send the same state again on request, and whether the state completes its
+    /// round.
     pub fn publish_state(
         &self,
         model: &Model,
         round: u64,
         label: &Label,
-        pos: &SwarmPositions,
-        vel: &SwarmPositions,
-        eval: Option<&SwarmEval>,
+        out: Outgoing,
     ) -> Result<Published, Failure> {
+        let Outgoing {
+            pos,
+            vel,
+            eval,
+            tamper,
+        } = out;
         let centre = model.centre(self.k, pos);
         let mut header = StateHeader {
             layout_hash: LAYOUT_HASH,
             round,
             step: label.step,
+            digest: positions_digest(pos),
             swarm: self.k as u32,
             stage: label.stage,
             count: self.n as u32,
@@ -172,7 +178,11 @@ impl Ports {
             ..StateHeader::default()
         };
         header.carry_sets(eval);
-        self.send(&header, pos, vel)?;
+        if tamper.lie {
+            header.prev_t = falsified(header.prev_t);
+            header.prev_min_q = falsified(header.prev_min_q);
+        }
+        self.send(&header, pos, vel, tamper.flip_x)?;
         let completes_round = match &self.barrier {
             Some(barrier) => barrier.arrive(round, self.swarms),
             None => true,
@@ -190,23 +200,33 @@ impl Ports {
         pos: &SwarmPositions,
         vel: &SwarmPositions,
     ) -> Result<(), Failure> {
-        self.send(header, pos, vel)?;
+        self.send(header, pos, vel, None)?;
         self.arrive_again(header.round);
         Ok(())
     }
 
+    /// Sends one state; `flip_x`: the individual whose x reaches the sample with its lowest
+    /// bit flipped (a `corrupt` fault).
     fn send(
         &self,
         header: &StateHeader,
         pos: &SwarmPositions,
         vel: &SwarmPositions,
+        flip_x: Option<usize>,
     ) -> Result<(), Failure> {
         let mut sample = self
             .publisher
             .loan_slice_uninit(self.n)
             .or_runtime("cannot loan a state sample")?;
         *sample.user_header_mut() = *header;
-        transport::write_state(sample, pos, vel)?
+        let mut sample = transport::write_state(sample, pos, vel)?;
+        if let Some(x) = flip_x
+            .and_then(|i| sample.payload_mut().get_mut(i))
+            .map(|o| &mut o.x)
+        {
+            *x = f64::from_bits(x.to_bits() ^ 1);
+        }
+        sample
             .send()
             .or_runtime_with(|| format!("cannot publish state {}", header.round))?;
         Ok(())
@@ -334,4 +354,22 @@ fn open_recovery(
         _states_svc: states_svc,
         _trials_svc: trials_svc,
     })
+}
+
+/// A state to publish: the positions, the velocities and the evaluation of the round that
+/// computed them, and what a fault of the plan does to their publication.
+pub struct Outgoing<'s> {
+    pub pos: &'s SwarmPositions,
+    pub vel: &'s SwarmPositions,
+    pub eval: Option<&'s SwarmEval>,
+    pub tamper: Tamper,
+}
+
+/// A value that is certainly not `v` (a `lie` fault's claim): finite, and never equal.
+fn falsified(v: f64) -> f64 {
+    if v.is_finite() {
+        v + v.abs().max(1.0)
+    } else {
+        0.0
+    }
 }

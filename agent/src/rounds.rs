@@ -28,7 +28,7 @@ use std::path::Path;
 
 use crate::faults::{Fate, Faults};
 use crate::integration::{Integration, Label};
-use crate::ports::Ports;
+use crate::ports::{Outgoing, Ports};
 use crate::round_times::RoundTimes;
 
 /// Where an agent stands before its first round: from its start state, or from the world's
@@ -332,15 +332,25 @@ impl<'a> Rounds<'a> {
     /// Publishes the next state (labelled `round`, which has just been counted) unless a
     /// fault drops it, and wakes whoever waits for it; whether it published.
     fn publish(&mut self, label: &Label, eval: Option<&SwarmEval>) -> Result<bool, Failure> {
-        if self.faults.on_state(label, &mut self.next) == Fate::Drop {
-            // The publish is lost and this agent hangs as if it never completed: the world
-            // must notice the stall and have the state recomputed from shared memory.
-            self.done = true;
-            return Ok(false);
-        }
+        let tamper = match self.faults.on_state(label, &mut self.next) {
+            Fate::Publish(tamper) => tamper,
+            Fate::Drop => {
+                // The publish is lost and this agent hangs as if it never completed: the
+                // world must notice the stall and have the state recomputed from shared
+                // memory.
+                self.done = true;
+                return Ok(false);
+            }
+        };
+        let out = Outgoing {
+            pos: &self.next,
+            vel: &self.vel,
+            eval,
+            tamper,
+        };
         let sent = self
             .ports
-            .publish_state(self.model, self.round, label, &self.next, &self.vel, eval)?;
+            .publish_state(self.model, self.round, label, out)?;
         self.last_sent = Some(sent.header);
         std::mem::swap(&mut self.positions[self.k], &mut self.next);
         // Only the state that completes the round wakes anyone: until then no peer, nor the

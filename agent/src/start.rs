@@ -11,7 +11,7 @@ use lbcs::transport::Svc;
 
 use crate::faults::{Fate, Faults};
 use crate::integration::Integration;
-use crate::ports::Ports;
+use crate::ports::{Outgoing, Ports};
 use crate::rounds::Standing;
 
 /// What the world said after the agent joined.
@@ -72,10 +72,20 @@ pub fn publish_start_state(
     match faults.on_start_state(&label, &mut start) {
         // See the round loop: a dropped publish hangs the agent.
         Fate::Drop => done = true,
-        Fate::Publish => {
+        Fate::Publish(tamper) => {
             last_sent = Some(
                 ports
-                    .publish_state(&r.model, 0, &label, &start, &vel, None)?
+                    .publish_state(
+                        &r.model,
+                        0,
+                        &label,
+                        Outgoing {
+                            pos: &start,
+                            vel: &vel,
+                            eval: None,
+                            tamper,
+                        },
+                    )?
                     .header,
             );
             // Go on from the state as published (a fault may have changed it): a copy sent

@@ -15,17 +15,25 @@ pub enum FaultAction {
     Delay,
     Drop,
     Nan,
+    /// The agent publishes its true positions under a header that claims a wrong T and a
+    /// wrong smallest Q for them: what the monitor must not believe.
+    Lie,
+    /// The agent flips the lowest bit of one published x (its own state stays as it was): a
+    /// sample damaged on its way.
+    Corrupt,
     Panic,
 }
 
 impl FaultAction {
-    pub const ALL: [(&'static str, FaultAction); 7] = [
+    pub const ALL: [(&'static str, FaultAction); 9] = [
         ("kill", FaultAction::Kill),
         ("term", FaultAction::Term),
         ("stop", FaultAction::Stop),
         ("delay", FaultAction::Delay),
         ("drop", FaultAction::Drop),
         ("nan", FaultAction::Nan),
+        ("lie", FaultAction::Lie),
+        ("corrupt", FaultAction::Corrupt),
         ("panic", FaultAction::Panic),
     ];
 
@@ -78,7 +86,7 @@ impl FaultSpec {
         let action_word = words.next().ok_or("it is empty")?;
         let action = FaultAction::parse(action_word).ok_or_else(|| {
             format!(
-                "unknown action `{action_word}` (expected kill, term, stop, delay, drop, nan or panic)"
+                "unknown action `{action_word}` (expected kill, term, stop, delay, drop, nan, lie, corrupt or panic)"
             )
         })?;
         let target = words.next().ok_or("the target is missing")?.to_string();
@@ -129,7 +137,7 @@ impl FaultSpec {
 }
 
 /// A fault an agent carries out itself on the state it publishes at `step` (delay, drop, nan,
-/// panic), as the world passes it on the agent's hidden `--fault` flag.
+/// lie, corrupt, panic), as the world passes it on the agent's hidden `--fault` flag.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AgentFault {
     pub action: FaultAction,

@@ -4,6 +4,8 @@
 //! **The numerical core** — the same code in every process, so the same bits.
 //! - [`model`]: the LbCS model: L(x), the collision sets Q, W, O, the closed-form gradient and
 //!   the velocity controllers, evaluated per swarm in SIMD lanes.
+//! - [`clearance`]: the collision-set minima from positions alone in O(N log N), the same
+//!   bits as the model's O(N²) evaluation (the monitor's own check of the agents).
 //! - [`integrate`]: Euler, RK4 and dopri5 steppers, the `Integrator` choice, dopri5's step
 //!   control and its one trial-end rule ([`integrate::AdaptiveClock::turn`],
 //!   [`integrate::SwarmTrial`]) that the reference, the agents and the monitor all follow.
@@ -33,6 +35,7 @@
 //! - [`trace`]: the timeline of a traced run (`trace.json`, Chrome trace events for Perfetto).
 
 pub mod affinity;
+pub mod clearance;
 pub mod cli;
 pub mod doorbell;
 pub mod error;

@@ -57,6 +57,7 @@ class StateHeader(ctypes.Structure):
         ("layout_hash", ctypes.c_uint64),
         ("round", ctypes.c_uint64),
         ("step", ctypes.c_uint64),
+        ("digest", ctypes.c_uint64),
         ("swarm", ctypes.c_uint32),
         ("stage", ctypes.c_uint32),
         ("count", ctypes.c_uint32),
@@ -107,9 +108,9 @@ class Clock(ctypes.Structure):
 # checks that they agree). The world publishes its hash in every Clock; a different one means
 # these mirrors are out of date, and the script refuses to read.
 LAYOUT_DESCRIPTION = (
-    "lbcs-wire-v4;"
+    "lbcs-wire-v5;"
     "Individual{x:f64,y:f64,vx:f64,vy:f64};"
-    "StateHeader{layout_hash:u64,round:u64,step:u64,swarm:u32,stage:u32,count:u32,pid:u32,"
+    "StateHeader{layout_hash:u64,round:u64,step:u64,digest:u64,swarm:u32,stage:u32,count:u32,pid:u32,"
     "t:f64,dt:f64,cx:f64,cy:f64,prev_t:f64,prev_s:f64,error:f64,prev_min_q:f64,"
     "prev_min_w:f64,prev_min_o:f64,prev_gap_q:f64,prev_gap_w:f64,prev_gap_o:f64};"
     "TrialHeader{layout_hash:u64,round:u64,step:u64,accepted:u64,rejected:u64,swarm:u32,"

@@ -21,6 +21,7 @@ use crate::logger::Logger;
 use crate::ports::Ports;
 use crate::resume::Cursor;
 use crate::timeline::Timeline;
+use crate::verify::{Published, Verifier};
 
 /// Why the monitor stopped following the run.
 pub enum Stop {
@@ -55,6 +56,8 @@ struct Samples {
     velocities: Vec<SwarmPositions>,
     have: Vec<Option<StateHeader>>,
     pending_positions: Vec<SwarmPositions>,
+    /// The digests the agents published with `pending_positions`.
+    pending_digests: Vec<u64>,
 }
 
 impl Samples {
@@ -67,6 +70,7 @@ impl Samples {
                 .collect(),
             have: vec![None; start.len()],
             pending_positions: start.to_vec(),
+            pending_digests: vec![0; start.len()],
         }
     }
 
@@ -133,7 +137,8 @@ impl<'a> Follower<'a> {
         cursor: Cursor,
         spread_over_hosts: bool,
     ) -> Self {
-        let logger = Logger::new(&r.model, log, &cursor);
+        let verify_every = r.scenario.monitor.verify_every.unwrap_or(1);
+        let logger = Logger::new(Verifier::new(&r.model, verify_every), log, &cursor);
         Follower {
             ports,
             world,
@@ -149,6 +154,15 @@ impl<'a> Follower<'a> {
             resend_requests: ResendRequests::default(),
             timeline: Timeline::new(false),
         }
+    }
+
+    /// A follower that believes what the agents say about their swarms (benchmarks only,
+    /// `--trust-agents`: the monitor's cost without its own checks).
+    pub fn trusting_agents(mut self, trust: bool) -> Self {
+        if trust {
+            self.logger = self.logger.trusting_agents();
+        }
+        self
     }
 
     /// A follower that keeps its track of the run's timeline (`--trace`).
@@ -194,8 +208,9 @@ impl<'a> Follower<'a> {
         };
         if let Some((step, t)) = self.pending.take() {
             // Stopped before the next label arrived: evaluate the last step received here.
+            let s = &self.samples;
             self.logger
-                .log_evaluated(step, t, &self.samples.pending_positions)?;
+                .log_evaluated(step, t, &s.pending_positions, &s.pending_digests)?;
             self.logger.flush()?;
         }
         let (log, progress) = self.logger.into_parts();
@@ -227,13 +242,13 @@ impl<'a> Follower<'a> {
             };
             if let Some((step, t)) = self.pending.take() {
                 let s = &self.samples;
-                if self.logger.log_published(
-                    step,
-                    t,
-                    &s.pending_positions,
-                    &headers,
-                    &s.velocities,
-                )? {
+                let published = Published {
+                    positions: &s.pending_positions,
+                    digests: &s.pending_digests,
+                    evaluation: &headers,
+                    velocities: &s.velocities,
+                };
+                if self.logger.log_published(step, t, &published, false)? {
                     // The violation belongs to the previous label: stop there, as when
                     // the evaluation was the monitor's own.
                     self.logger.progress.next_round = label;
@@ -307,16 +322,24 @@ impl<'a> Follower<'a> {
         headers: &[StateHeader],
     ) -> Result<(), Failure> {
         let s = &mut self.samples;
+        let digests: Vec<u64> = headers.iter().map(|h| h.digest).collect();
         let aborted = if carries_own {
-            self.logger
-                .log_published(step, t, &s.positions, headers, &s.velocities)?
+            let published = Published {
+                positions: &s.positions,
+                digests: &digests,
+                evaluation: headers,
+                velocities: &s.velocities,
+            };
+            let last = self.logger.progress.flags & PROGRESS_FINISHED != 0;
+            self.logger.log_published(step, t, &published, last)?
         } else if last_fixed || !self.abort_reason.is_empty() {
             // No agent evaluates these positions (the run ends here): the one full
             // evaluation of the run in the monitor.
-            self.logger.log_evaluated(step, t, &s.positions)?
+            self.logger.log_evaluated(step, t, &s.positions, &digests)?
         } else {
             self.pending = Some((step, t));
             std::mem::swap(&mut s.positions, &mut s.pending_positions);
+            s.pending_digests = digests;
             false
         };
         if aborted {

@@ -4,24 +4,24 @@
 
 use lbcs::error::Failure;
 use lbcs::integrate::TrialTurn;
-use lbcs::model::{Evaluation, Model, SwarmEval, SwarmPositions, lyapunov_from_parts};
-use lbcs::protocol::{
-    LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Progress, StateHeader,
-};
+use lbcs::model::SwarmPositions;
+use lbcs::protocol::{LAYOUT_HASH, PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Progress};
 use lbcs::rundir::RunLog;
 
 use crate::resume::Cursor;
+use crate::verify::{Published, Verified, Verifier};
 
 pub struct Logger<'a> {
-    model: &'a Model,
+    verifier: Verifier<'a>,
     log: RunLog,
     /// What the monitor has logged so far, as the world reads it.
     pub progress: Progress,
 }
 
 impl<'a> Logger<'a> {
-    /// A logger that goes on at `cursor`, ready to tell the world so.
-    pub fn new(model: &'a Model, log: RunLog, cursor: &Cursor) -> Self {
+    /// A logger that goes on at `cursor`, ready to tell the world so; it judges every step
+    /// with `verifier`.
+    pub fn new(verifier: Verifier<'a>, log: RunLog, cursor: &Cursor) -> Self {
         let progress = Progress {
             layout_hash: LAYOUT_HASH,
             next_round: cursor.first_round,
@@ -34,10 +34,17 @@ impl<'a> Logger<'a> {
             pid: std::process::id(),
         };
         Logger {
-            model,
+            verifier,
             log,
             progress,
         }
+    }
+
+    /// A logger that believes what the agents say (benchmarks only: see
+    /// [`Verifier::trusting`]).
+    pub fn trusting_agents(mut self) -> Self {
+        self.verifier = self.verifier.trusting();
+        self
     }
 
     /// Whether the run is to stop: aborted, or finished.
@@ -45,18 +52,18 @@ impl<'a> Logger<'a> {
         self.progress.flags & (PROGRESS_ABORT | PROGRESS_FINISHED) != 0
     }
 
-    /// Logs the step at `positions` from what the agents published about it (see
-    /// [`from_headers`]); true when the step's violation aborts the run.
+    /// Logs the step from what the agents published about it, as the monitor's
+    /// [`Verifier`] judges it (`last`: the run ends there); true when a violation of the
+    /// step aborts the run.
     pub fn log_published(
         &mut self,
         step: u64,
         t: f64,
-        positions: &[SwarmPositions],
-        headers: &[StateHeader],
-        velocities: &[SwarmPositions],
+        published: &Published,
+        last: bool,
     ) -> Result<bool, Failure> {
-        let eval = from_headers(self.model, positions, headers, velocities);
-        self.log_step(step, t, positions, &eval)
+        let verified = self.verifier.verify(step, published, last);
+        self.log_step(step, t, published.positions, &verified)
     }
 
     /// Logs a step no agent evaluates (the run ends there) from the one full evaluation of
@@ -66,9 +73,10 @@ impl<'a> Logger<'a> {
         step: u64,
         t: f64,
         positions: &[SwarmPositions],
+        digests: &[u64],
     ) -> Result<bool, Failure> {
-        let eval = self.model.evaluate(positions);
-        self.log_step(step, t, positions, &eval)
+        let verified = self.verifier.evaluate(positions, digests);
+        self.log_step(step, t, positions, &verified)
     }
 
     /// Logs one step and records it in the progress the world follows; true when the step's
@@ -78,23 +86,23 @@ impl<'a> Logger<'a> {
         step: u64,
         t: f64,
         positions: &[SwarmPositions],
-        eval: &Evaluation,
+        verified: &Verified,
     ) -> Result<bool, Failure> {
-        let check = self.log.log_step(step, t, positions, eval)?;
+        let eval = &verified.eval;
+        let logged = self.log.log_step(step, t, positions, eval)?;
+        let judged = self.log.log_mismatches(step, t, &verified.mismatches)?;
         let progress = &mut self.progress;
         progress.step = step;
         progress.t = t;
         progress.lyapunov = eval.lyapunov;
         progress.gap = eval.gap_q.min(eval.gap_w).min(eval.gap_o);
-        if check.violation {
-            progress.violations += 1;
-        }
-        if check.abort {
+        progress.violations += u64::from(logged.violation || judged.violation);
+        if logged.abort || judged.abort {
             progress.flags |= PROGRESS_ABORT;
             // A violation outranks whatever the step controller said next.
             progress.flags &= !PROGRESS_FINISHED;
         }
-        Ok(check.abort)
+        Ok(logged.abort || judged.abort)
     }
 
     /// Logs the dopri5 trial step that `turn` ended (accepted or rejected).
@@ -113,35 +121,5 @@ impl<'a> Logger<'a> {
 
     pub fn into_parts(self) -> (RunLog, Progress) {
         (self.log, self.progress)
-    }
-}
-
-/// The evaluation at `positions` from what the agents published about it: every swarm's
-/// T, S and collision-set minima in the headers, its velocities in the payload. O(N), and the
-/// same bits as [`lbcs::model::Model::evaluate`]: the same `SwarmEval`s, folded in the same
-/// order (L by `lyapunov_from_parts`). Gradients are not logged, so they are left empty.
-fn from_headers(
-    model: &Model,
-    positions: &[SwarmPositions],
-    headers: &[StateHeader],
-    velocities: &[SwarmPositions],
-) -> Evaluation {
-    let swarms: Vec<SwarmEval> = headers
-        .iter()
-        .enumerate()
-        .map(|(k, h)| h.previous_eval(model.centre(k, &positions[k]).centroid))
-        .collect();
-    let fold = |f: fn(&SwarmEval) -> f64| swarms.iter().map(f).fold(f64::INFINITY, f64::min);
-    Evaluation {
-        lyapunov: lyapunov_from_parts(&model.swarms, &swarms),
-        min_q: fold(|s| s.min_q),
-        min_w: fold(|s| s.min_w),
-        min_o: fold(|s| s.min_o),
-        gap_q: fold(|s| s.gap_q),
-        gap_w: fold(|s| s.gap_w),
-        gap_o: fold(|s| s.gap_o),
-        swarms,
-        gradients: Vec::new(),
-        velocities: velocities.to_vec(),
     }
 }

@@ -1,14 +1,15 @@
-//! lbcs-monitor: follows a distributed run from shared memory. It logs every step from what
-//! the agents publish about it — T, S and the collision-set minima of each swarm in the state
-//! headers, the velocities in the payload — in O(N) per step, the same bits as evaluating the
-//! model (it evaluates the O(N²) model itself only for a step no agent evaluates: the last),
-//! writes the run directory's logs, reports violations, and tells the world how far it has
-//! logged so the agents never run more than a window ahead of it.
+//! lbcs-monitor: follows a distributed run from shared memory, the run's independent judge.
+//! It logs every step from the published positions, checking every claim the agents make
+//! about them — T and the collision-set minima at every step in O(N log N), S and every
+//! velocity every `verify_every` steps with the O(N²) model — bit for bit ([`verify`]),
+//! writes the run directory's logs, reports violations (a wrong claim is a `mismatch`), and
+//! tells the world how far it has logged so the agents never run more than a window ahead of
+//! it.
 //!
 //! A run, step by step: [`ports`] opens what it reads and publishes, [`resume`] finds where
 //! logging starts (or goes on, after a lost monitor), [`follow`] awaits the rounds and hands
-//! every completed step to the [`logger`], and `run` writes the summary and the plots at the
-//! end. [`plot`] and [`watch`] are the subcommands.
+//! every completed step to the [`logger`], which has [`verify`] judge it, and `run` writes
+//! the summary and the plots at the end. [`plot`] and [`watch`] are the subcommands.
 
 mod export;
 mod follow;
@@ -19,6 +20,7 @@ mod ports;
 mod resume;
 mod run_files;
 mod timeline;
+mod verify;
 mod watch;
 
 use std::path::{Path, PathBuf};
@@ -67,6 +69,10 @@ struct Cli {
     /// (`lbcs-world run --trace` passes the run directory's `trace.parts`).
     #[arg(long, hide = true, value_name = "DIR")]
     trace: Option<PathBuf>,
+    /// Believe what the agents publish about their swarms instead of checking it (benchmarks
+    /// only: the price of the monitor's own checks).
+    #[arg(long, hide = true)]
+    trust_agents: bool,
     #[arg(short, long, action = clap::ArgAction::Count)]
     verbose: u8,
     #[arg(short, long, action = clap::ArgAction::Count)]
@@ -142,14 +148,7 @@ fn main() {
             join_timeout: Duration::from_millis(*join_timeout_ms),
             once: *once,
         }),
-        (None, Some(run_id), Some(out)) => run(
-            run_id,
-            cli.domain.as_deref(),
-            out,
-            cli.join_timeout_ms,
-            cli.resume,
-            cli.trace.as_deref(),
-        ),
+        (None, Some(run_id), Some(out)) => run(&cli, run_id, out),
         _ => Err(Failure::bad_input(
             "error: give --run and --out, or a subcommand (plot, export, watch)",
         )),
@@ -157,20 +156,17 @@ fn main() {
     lbcs::cli::exit_with(result);
 }
 
-fn run(
-    run_id: &str,
-    domain: Option<&str>,
-    out: &Path,
-    join_timeout_ms: u64,
-    resume: bool,
-    trace: Option<&Path>,
-) -> CommandResult {
-    let mut me = Participant::start(run_id, domain, transport::MONITOR_NODE)?;
-    let (world, r) = join::join(&mut me, Duration::from_millis(join_timeout_ms), None)?;
+/// Follows run `run_id` and writes its run directory `out`.
+fn run(cli: &Cli, run_id: &str, out: &Path) -> CommandResult {
+    let (resume, trace) = (cli.resume, cli.trace.as_deref());
+    let mut me = Participant::start(run_id, cli.domain.as_deref(), transport::MONITOR_NODE)?;
+    let join_timeout = Duration::from_millis(cli.join_timeout_ms);
+    let (world, r) = join::join(&mut me, join_timeout, None)?;
     let ports = Ports::open(&me, &r, resume)?;
     let guard = ports.inbox.attach()?;
     let (log, cursor) = resume::open(out, &r, resume)?;
     let follower = Follower::new(&r, &ports, world, log, cursor, me.is_spread_over_hosts())
+        .trusting_agents(cli.trust_agents)
         .traced(trace.is_some());
     let followed = follower.follow(&guard)?;
     let terminated = matches!(followed.stop, Stop::Terminated);
@@ -206,7 +202,7 @@ fn write_summary(out: &Path, r: &Resolved, followed: Followed) -> Result<(), Fai
         .map_or(0, |d| d.as_nanos() as u64);
     let wall_s = now_ns.saturating_sub(clock.started_unix_ns) as f64 * 1e-9;
     let rounds = progress.next_round.saturating_sub(1);
-    let summary = log.finish(RunEnd {
+    let mut summary = log.finish(RunEnd {
         outcome,
         reason,
         mode: "run".into(),
@@ -219,7 +215,20 @@ fn write_summary(out: &Path, r: &Resolved, followed: Followed) -> Result<(), Fai
         restarts: u64::from(clock.restarts),
         faults: u64::from(clock.faults),
     })?;
+    summary.monitor_cpu_s = Some(own_cpu_s());
     write_json(&out.join(SUMMARY_JSON), &summary)
+}
+
+/// CPU seconds (user + system) this process has used.
+fn own_cpu_s() -> f64 {
+    // SAFETY: getrusage fills the struct it is given; zeroed is a valid rusage.
+    let ru = unsafe {
+        let mut ru: libc::rusage = std::mem::zeroed();
+        libc::getrusage(libc::RUSAGE_SELF, &mut ru);
+        ru
+    };
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(ru.ru_utime) + s(ru.ru_stime)
 }
 
 /// The run's outcome and its reason, from why the monitor stopped (`abort_reason`: why an

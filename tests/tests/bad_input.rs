@@ -198,6 +198,8 @@ fn cases() -> Vec<Case> {
         case("snapshot_beyond_t_end", check(edit(BASE, "trajectory_every = 20", "snapshots = [0, 0.5, 3]")), &["line 25, column 22", "field `monitor.snapshots[2]`", "outside the run"]),
         case("snapshots_empty", check(edit(BASE, "trajectory_every = 20", "snapshots = []")), &["line 25, column 13", "field `monitor.snapshots`", "1 to 12 times"]),
         case("trajectory_every_zero", check(edit(BASE, "trajectory_every = 20", "trajectory_every = 0")), &["line 25, column 20", "field `monitor.trajectory_every`", "at least 1"]),
+        case("verify_every_zero", check(edit(BASE, "trajectory_every = 20", "verify_every = 0")), &["field `monitor.verify_every`", "at least 1", "leave it out"]),
+        case("verify_every_negative", check(edit(BASE, "trajectory_every = 20", "verify_every = -3")), &["field `monitor.verify_every`"]),
         // --- `eval` reads the same file through the same checks ----------------------------
         case("eval_count_zero", Run::Eval(edit(BASE, "count = 2", "count = 0")), &["line 11, column 9", "field `swarm[0].count`"]),
         case("eval_unknown_gains_key", Run::Eval(edit(BASE, "alpha = 50.0", "alpah = 50.0")), &["line 15, column 11", "field `swarm[0].gains.alpah`"]),

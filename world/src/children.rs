@@ -256,6 +256,8 @@ pub struct LaunchArgs<'a> {
     /// Appended to every agent's command line, `{k}` replaced by the swarm index (the
     /// bench's hidden agent flags).
     pub extra_agent_args: &'a [String],
+    /// Appended to the monitor's command line (the bench's hidden monitor flags).
+    pub extra_monitor_args: &'a [String],
     /// The `--fault` values of each swarm's first agent.
     pub agent_faults: Vec<Vec<String>>,
     /// `--trace`: the directory every process writes its track of the timeline into.
@@ -283,6 +285,7 @@ impl Launcher {
             ]
             .into_iter()
             .chain(domain_args.iter().cloned())
+            .chain(args.extra_monitor_args.iter().cloned())
             .collect(),
             agent_args: (0..swarms)
                 .map(|k| {

@@ -1,7 +1,7 @@
 //! Fault plans (DESIGN §7): the `[[fault]]` entries and `--fault` flags of a run, carried out
 //! at their step. Signals (`kill`, `term`, `stop`) are sent by the world when the monitor has
 //! logged the step; the faults that need the agent's cooperation (`delay`, `drop`, `nan`,
-//! `panic`) are handed to the agent on its command line (a hidden flag only the world
+//! `lie`, `corrupt`, `panic`) are handed to the agent on its command line (a hidden flag only the world
 //! passes), so they cannot happen in a run nobody asked them for.
 
 use std::time::{Duration, Instant};
@@ -17,7 +17,12 @@ use crate::events::{EventLog, WorldEvent};
 pub fn in_agent(action: FaultAction) -> bool {
     matches!(
         action,
-        FaultAction::Delay | FaultAction::Drop | FaultAction::Nan | FaultAction::Panic
+        FaultAction::Delay
+            | FaultAction::Drop
+            | FaultAction::Nan
+            | FaultAction::Lie
+            | FaultAction::Corrupt
+            | FaultAction::Panic
     )
 }
 

@@ -126,6 +126,9 @@ struct RunCommand {
     /// Benchmarks only: an extra argument for every agent (`{k}` becomes its index).
     #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
     agent_args: Vec<String>,
+    /// Benchmarks only: an extra argument for the monitor.
+    #[arg(long = "monitor-arg", hide = true, allow_hyphen_values = true)]
+    monitor_args: Vec<String>,
     /// Write the run's timeline to `trace.json` in the run directory (Chrome trace events,
     /// for Perfetto): a track per process, every agent's rounds split into their phases.
     #[arg(long)]
@@ -207,6 +210,7 @@ fn run_command(cmd: RunCommand) -> CommandResult {
         domain,
         remote,
         mut agent_args,
+        monitor_args,
         trace,
     } = cmd;
     let r = args.load()?;
@@ -241,6 +245,7 @@ fn run_command(cmd: RunCommand) -> CommandResult {
         domain,
         remote,
         agent_args,
+        monitor_args,
         placement,
         trace,
     };

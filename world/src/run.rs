@@ -43,6 +43,8 @@ pub struct RunOptions {
     /// Extra arguments for every spawned agent (`lbcs-world bench`: the null controller;
     /// the placement's CPU slot).
     pub agent_args: Vec<String>,
+    /// Extra arguments for the monitor (`lbcs-world bench`: `--trust-agents`).
+    pub monitor_args: Vec<String>,
     /// Where the spawned agents run, resolved (see `crate::placement`); `meta.json` records it.
     pub placement: Placement,
     /// `--trace`: write the run's timeline, `trace.json` (see `crate::timeline`).
@@ -75,6 +77,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
         LaunchArgs {
             domain: opts.domain.as_deref(),
             extra_agent_args: &opts.agent_args,
+            extra_monitor_args: &opts.monitor_args,
             agent_faults: faults::agent_flags(r),
             trace: timeline.as_ref().map(Timeline::parts_dir),
         },

@@ -3,7 +3,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 use nalgebra::Vector2;
 
-use crate::model::SwarmEval;
+use crate::model::{SwarmEval, SwarmPositions};
 
 /// Header of a swarm's state sample `lbcs/swarm/<k>/state`.
 ///
@@ -20,6 +20,10 @@ pub struct StateHeader {
     pub round: u64,
     /// Step that round belongs to.
     pub step: u64,
+    /// [`positions_digest`] of the positions as the publisher holds them, so that the
+    /// monitor can tell a sample changed on its way (a flipped bit) from the publisher's
+    /// state.
+    pub digest: u64,
     /// Swarm index k.
     pub swarm: u32,
     /// Stage of that round within its step (0 = positions at the start of the step).
@@ -79,6 +83,18 @@ pub struct TrialHeader {
     pub h: f64,
     pub dt: f64,
     pub fac_old: f64,
+}
+
+/// A 64-bit digest of a swarm's positions (their bits, x then y, per individual): FNV-1a
+/// over the words, which any change of one bit changes.
+pub fn positions_digest(pos: &SwarmPositions) -> u64 {
+    pos.xs
+        .iter()
+        .zip(&pos.ys)
+        .fold(0xcbf2_9ce4_8422_2325, |h, (x, y)| {
+            let h = (h ^ x.to_bits()).wrapping_mul(0x0000_0100_0000_01b3);
+            (h ^ y.to_bits()).wrapping_mul(0x0000_0100_0000_01b3)
+        })
 }
 
 impl StateHeader {

@@ -15,7 +15,7 @@ pub mod world_to_all;
 
 use iceoryx2::prelude::ZeroCopySend;
 
-pub use agent_to_peers::{StateHeader, TrialHeader};
+pub use agent_to_peers::{StateHeader, TrialHeader, positions_digest};
 pub use monitor_to_world::{PROGRESS_ABORT, PROGRESS_FINISHED, PROGRESS_READY, Progress};
 pub use world_to_all::{Clock, Phase, StopReason};
 
@@ -33,9 +33,9 @@ pub struct Individual {
 }
 /// The description the layout hash is computed from. Change it (and the version number in it)
 /// with any change to the payloads above or to what their fields mean.
-const LAYOUT_DESCRIPTION: &str = "lbcs-wire-v4;\
+const LAYOUT_DESCRIPTION: &str = "lbcs-wire-v5;\
     Individual{x:f64,y:f64,vx:f64,vy:f64};\
-    StateHeader{layout_hash:u64,round:u64,step:u64,swarm:u32,stage:u32,count:u32,pid:u32,t:f64,dt:f64,cx:f64,cy:f64,prev_t:f64,prev_s:f64,error:f64,prev_min_q:f64,prev_min_w:f64,prev_min_o:f64,prev_gap_q:f64,prev_gap_w:f64,prev_gap_o:f64};\
+    StateHeader{layout_hash:u64,round:u64,step:u64,digest:u64,swarm:u32,stage:u32,count:u32,pid:u32,t:f64,dt:f64,cx:f64,cy:f64,prev_t:f64,prev_s:f64,error:f64,prev_min_q:f64,prev_min_w:f64,prev_min_o:f64,prev_gap_q:f64,prev_gap_w:f64,prev_gap_o:f64};\
     TrialHeader{layout_hash:u64,round:u64,step:u64,accepted:u64,rejected:u64,swarm:u32,last:u32,rejected_last:u32,count:u32,t:f64,h:f64,dt:f64,fac_old:f64};\
     Clock{layout_hash:u64,seq:u64,horizon:u64,final_round:u64,started_unix_ns:u64,phase:u32,stop_reason:u32,world_pid:u32,restarts:u32,faults:u32,window:u32};\
     Progress{layout_hash:u64,next_round:u64,step:u64,t:f64,lyapunov:f64,gap:f64,violations:u64,flags:u32,pid:u32};\
@@ -66,7 +66,7 @@ mod tests {
         // The description lists every field; the sizes say nothing was added or reordered
         // without updating it.
         assert_eq!(size_of::<Individual>(), 32);
-        assert_eq!(size_of::<StateHeader>(), 8 * 3 + 4 * 4 + 8 * 13);
+        assert_eq!(size_of::<StateHeader>(), 8 * 4 + 4 * 4 + 8 * 13);
         assert_eq!(size_of::<TrialHeader>(), 8 * 5 + 4 * 4 + 8 * 4);
         assert_eq!(size_of::<Clock>(), 8 * 5 + 4 * 6);
         assert_eq!(size_of::<Progress>(), 8 * 7 + 4 * 2);

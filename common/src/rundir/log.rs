@@ -30,6 +30,33 @@ pub struct StepCheck {
     pub abort: bool,
 }
 
+/// A claim of an agent about its swarm at a step that the monitor's own evaluation of the
+/// published positions contradicts: a violation of `"set": "mismatch"`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mismatch {
+    /// The swarm whose agent made the claim.
+    pub swarm: usize,
+    /// What was claimed: `T`, `S`, `min_q` … `gap_o`, `velocity`, or `positions` (a sample
+    /// that differs from its agent's state: its digest).
+    pub quantity: &'static str,
+    pub claimed: Value,
+    pub found: Value,
+}
+
+/// A number for a JSON event: finite numbers as numbers, the others as `num`'s strings.
+pub fn json_number(v: f64) -> Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        json!(num(v))
+    }
+}
+
+/// A JSON value in a message: strings without their quotes.
+fn shown(v: &Value) -> String {
+    v.as_str().map_or_else(|| v.to_string(), str::to_owned)
+}
+
 /// Writes the logs of one run, step by step, and keeps what the summary needs.
 #[derive(Debug)]
 pub struct RunLog {
@@ -383,6 +410,43 @@ impl RunLog {
         })
     }
 
+    /// Records the claims of the agents that the monitor found wrong at `step`.
+    pub fn log_mismatches(
+        &mut self,
+        step: u64,
+        t: f64,
+        mismatches: &[Mismatch],
+    ) -> Result<StepCheck, Failure> {
+        for m in mismatches {
+            let swarm = &self.names[m.swarm];
+            let message = if m.quantity == "positions" {
+                format!(
+                    "the positions swarm `{swarm}` published at step {step} are not its agent's \
+                     state (digest {} published, {} held): the sample changed on its way",
+                    shown(&m.found),
+                    shown(&m.claimed)
+                )
+            } else {
+                format!(
+                    "agent `{swarm}` claimed {} = {} at step {step}; the published positions \
+                     give {}",
+                    m.quantity, m.claimed, m.found
+                )
+            };
+            let ev = json!({
+                "kind": "violation", "set": "mismatch", "step": step, "t": t,
+                "swarm": swarm, "agent": format!("agent:{swarm}"), "quantity": m.quantity,
+                "claimed": m.claimed, "found": m.found, "message": message,
+            });
+            self.record_violation(ev)?;
+        }
+        let violation = !mismatches.is_empty();
+        Ok(StepCheck {
+            violation,
+            abort: violation && self.on_violation == OnViolation::Abort,
+        })
+    }
+
     fn non_finite_individuals(&self, positions: &[SwarmPositions], eval: &Evaluation) -> Value {
         let mut out = Vec::new();
         for (k, (p, v)) in positions.iter().zip(&eval.velocities).enumerate() {
@@ -489,6 +553,7 @@ impl RunLog {
             rejected_steps: end.rejected_steps,
             restarts: end.restarts,
             faults: end.faults,
+            monitor_cpu_s: None,
         })
     }
 

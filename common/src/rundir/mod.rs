@@ -18,7 +18,7 @@ use serde::Serialize;
 
 use crate::error::{Failure, io_failure};
 
-pub use log::{RunLog, StepCheck, num};
+pub use log::{Mismatch, RunLog, StepCheck, json_number, num};
 pub use meta::{Meta, default_run_dir, hostname, utc_timestamp};
 pub use resume::ResumePoint;
 pub use summary::{Clearances, Closest, Outcome, RunEnd, Summary, Verdict};

@@ -74,6 +74,10 @@ pub struct Summary {
     pub rejected_steps: u64,
     pub restarts: u64,
     pub faults: u64,
+    /// `run` only: the CPU time the monitor spent (user + system) up to its summary: what
+    /// the run's judge cost.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub monitor_cpu_s: Option<f64>,
 }
 
 /// JSON has no NaN or infinity: such a value is written as `null` and read back as NaN, so
@@ -155,6 +159,7 @@ impl Summary {
             rejected_steps: 0,
             restarts: 0,
             faults: 0,
+            monitor_cpu_s: None,
         }
     }
 }

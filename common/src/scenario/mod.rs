@@ -125,6 +125,27 @@ mod tests {
     }
 
     #[test]
+    fn the_default_verify_stride_keeps_the_monitor_within_a_tenth_of_an_agent() {
+        use super::schema::default_verify_every;
+        // The paper: 16 individuals, rk4: a full check every step is nothing next to a round.
+        let r = parse(PAPER_TOML, Source::Embedded, &Overrides::default()).expect("paper");
+        assert_eq!(r.scenario.monitor.verify_every, Some(1));
+        assert_eq!(default_verify_every(&[128, 128], 4), 4);
+        // 2 × 2,048 with rk4: N² = 16.8 M pairs against 4 × 8.4 M a step for one agent.
+        assert_eq!(default_verify_every(&[2048, 2048], 4), 5);
+        assert_eq!(default_verify_every(&[2048, 2048], 1), 20);
+        // Many small swarms: each agent's share is small, so the stride grows with K.
+        assert!(default_verify_every(&[8; 64], 1) > default_verify_every(&[8; 2], 1));
+        let set = PAPER_TOML.replace("[monitor]\n", "[monitor]\nverify_every = 9\n");
+        let r = parse(&set, Source::Embedded, &Overrides::default()).expect("set");
+        assert_eq!(
+            r.scenario.monitor.verify_every,
+            Some(9),
+            "a given stride is kept"
+        );
+    }
+
+    #[test]
     fn resolved_scenario_round_trips_exactly() {
         let r = parse(PAPER_TOML, Source::Embedded, &Overrides::default()).expect("paper");
         let again = parse(&r.to_toml(), Source::Embedded, &Overrides::default()).expect("again");

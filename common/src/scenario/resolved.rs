@@ -5,7 +5,8 @@ use nalgebra::Vector2;
 
 use super::diagnostics::{Problem, Seg, nice, problem};
 use super::schema::{
-    Scenario, StartSpec, default_snapshots, fault_target, fixed_steps, swarm_index,
+    Scenario, StartSpec, default_snapshots, default_verify_every, fault_target, fixed_steps,
+    swarm_index,
 };
 use super::starts::sample_box;
 use crate::fault::{FaultSpec, FaultTarget};
@@ -53,6 +54,11 @@ pub(super) fn resolve(mut s: Scenario) -> Result<Resolved, Problem> {
     let seed = s.seed;
     if s.monitor.snapshots.is_none() {
         s.monitor.snapshots = Some(default_snapshots(s.time.t_end));
+    }
+    if s.monitor.verify_every.is_none() {
+        let counts: Vec<usize> = s.swarm.iter().map(|sw| sw.count).collect();
+        let evaluations = crate::integrate::rounds_per_step(s.time.integrator);
+        s.monitor.verify_every = Some(default_verify_every(&counts, evaluations));
     }
     let mut sampled = vec![false; s.swarm.len()];
     for (k, sw) in s.swarm.iter_mut().enumerate() {

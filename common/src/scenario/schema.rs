@@ -183,6 +183,32 @@ pub struct MonitorSpec {
     pub snapshots: Option<Vec<f64>>,
     /// Also write `run.mcap` (the run for Foxglove, `lbcs-monitor export`) at the end.
     pub mcap: bool,
+    /// The monitor re-evaluates L (and every velocity) from the positions itself every this
+    /// many steps, and at the last step; resolved to [`default_verify_every`] when left out.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub verify_every: Option<u64>,
+}
+
+/// What one round of an agent costs besides its pairs (the exchange, the wake-ups, the
+/// stepper), in pair evaluations: about 20 µs, at about 1 ns a pair.
+const ROUND_OVERHEAD_PAIRS: f64 = 20_000.0;
+
+/// The monitor's share of an agent's work that its re-evaluations of L may take.
+const VERIFY_SHARE: f64 = 0.1;
+
+/// The stride at which the monitor's full re-evaluation (all N² pairs, once per step) costs
+/// at most [`VERIFY_SHARE`] of what an agent does in a step: `evaluations` rounds of its
+/// n_k·N pairs (N²/K on average) and their overhead.
+pub fn default_verify_every(counts: &[usize], evaluations_per_step: u64) -> u64 {
+    let n: f64 = counts.iter().map(|&c| c as f64).sum();
+    let k = counts.len().max(1) as f64;
+    let agent = evaluations_per_step as f64 * (n * n / k + ROUND_OVERHEAD_PAIRS);
+    let stride = (n * n / (VERIFY_SHARE * agent)).ceil();
+    if stride.is_finite() && stride >= 1.0 {
+        stride as u64
+    } else {
+        1
+    }
 }
 
 /// The paper's snapshot times (its Figs. 3 and 6: t = 0, 22, 113) and the end of the run.
@@ -206,6 +232,7 @@ impl Default for MonitorSpec {
             on_violation: OnViolation::Abort,
             snapshots: None,
             mcap: false,
+            verify_every: None,
         }
     }
 }

@@ -352,6 +352,13 @@ fn check_monitor(m: &MonitorSpec, t_end: f64) -> Result<(), Problem> {
             "use 1 to write positions at every step",
         ));
     }
+    if m.verify_every == Some(0) {
+        return Err(problem(
+            vec![Key("monitor"), Key("verify_every")],
+            "verify_every must be at least 1",
+            "use 1 to re-evaluate L at every step, or leave it out for a stride chosen from N",
+        ));
+    }
     if !m.lyapunov_tolerance.is_finite() || m.lyapunov_tolerance < 0.0 {
         return Err(problem(
             vec![Key("monitor"), Key("lyapunov_tolerance")],

@@ -10,6 +10,7 @@ mod common;
 mod floor;
 mod futex;
 mod kscale;
+mod monitor;
 mod payload;
 mod plot;
 mod runs;
@@ -170,6 +171,8 @@ struct Plan {
     /// The K-scaling rows: the swarm counts, and the steps of their long runs times K (the
     /// more swarms, the slower a step and the fewer steps, at a similar wall time).
     kscale: (Vec<usize>, u64),
+    /// The monitor's price: (N, steps) of each row.
+    monitor: Vec<(usize, u64)>,
     /// Across the tunnel: floor trips and the null-controller run's end time.
     #[cfg_attr(not(feature = "tunnel"), allow(dead_code))]
     tunnel: (usize, f64),
@@ -189,6 +192,7 @@ impl Plan {
                 model: vec![(16, 400), (256, 20), (2_048, 2), (4_096, 1)],
                 paper_runs: 1,
                 kscale: (vec![2, 4], 800),
+                monitor: vec![(16, 400), (256, 40)],
                 tunnel: (200, 5.0),
             }
         } else {
@@ -207,6 +211,7 @@ impl Plan {
                 ],
                 paper_runs: 3,
                 kscale: (vec![2, 4, 8, 16, 32, 64], 3_200),
+                monitor: vec![(16, 4_000), (256, 400), (4_096, 40)],
                 // About a millisecond a round: 8,000 rounds.
                 tunnel: (2_000, 100.0),
             }
@@ -301,6 +306,7 @@ struct Results {
     model: Vec<runs::ModelSpeed>,
     paper: runs::EndToEnd,
     kscale: Vec<kscale::KRow>,
+    monitor: Vec<monitor::MonitorCost>,
     across: Option<Across>,
 }
 
@@ -358,9 +364,11 @@ impl Bench<'_> {
         let model = self.models()?;
         let paper = self.paper()?;
         let kscale = self.kscale()?;
+        let monitor = self.monitor()?;
         let across = self.across()?;
         Ok(Results {
             kscale,
+            monitor,
             floors,
             lockstep,
             exchange,
@@ -523,6 +531,17 @@ impl Bench<'_> {
         Ok(rows)
     }
 
+    fn monitor(&mut self) -> Result<Vec<monitor::MonitorCost>, Failure> {
+        let mut rows = Vec::new();
+        for (n, steps) in self.plan.monitor.clone() {
+            self.say(&format!("the monitor's checks at N = {n}"));
+            let id = self.domain(format!("monitor-{n}"));
+            rows.push(monitor::measure(&id, n, steps, self.scratch)?);
+            self.check(&id);
+        }
+        Ok(rows)
+    }
+
     /// Last: from here on this process opens services for a run spread over hosts.
     #[cfg(feature = "tunnel")]
     fn across(&mut self) -> Result<Option<Across>, Failure> {
@@ -565,6 +584,7 @@ impl Bench<'_> {
             "model": r.model,
             "paper_end_to_end": r.paper,
             "k_scaling": r.kscale,
+            "monitor_checks": r.monitor,
             "across_hosts": r.across,
             "targets": targets,
             "domains": self.domains,
@@ -623,6 +643,12 @@ fn targets(r: &Results) -> Vec<Target> {
     targets.push(Target::new(
         "paper scenario end to end: run --trace / run (medians)",
         r.paper.traced_median_s / r.paper.median_s,
+        1.1,
+        true,
+    ));
+    targets.push(Target::new(
+        "paper scenario end to end: run / run with a trusting monitor (medians)",
+        r.paper.median_s / r.paper.trusting_median_s,
         1.1,
         true,
     ));
@@ -1007,6 +1033,11 @@ fn markdown(report: &serde_json::Value, r: &Results, targets: &[Target]) -> Stri
         paper.traced_median_s / paper.median_s
     ));
     s.push_str(&kscale_markdown(&r.kscale));
+    s.push_str(&monitor::markdown(
+        &r.monitor,
+        paper.median_s,
+        paper.trusting_median_s,
+    ));
     s.push_str(&targets_markdown(targets));
     s.push_str(&notes_markdown(r));
     s

@@ -37,7 +37,7 @@ pub(crate) fn finish(mut cmd: Command, what: &str) -> Result<(), Failure> {
 }
 
 /// CPU seconds (user + system) of every finished child and their reaped descendants.
-fn children_cpu_s() -> f64 {
+pub(crate) fn children_cpu_s() -> f64 {
     // SAFETY: getrusage fills the struct it is given; zeroed is a valid rusage.
     let ru = unsafe {
         let mut ru: libc::rusage = std::mem::zeroed();
@@ -164,6 +164,9 @@ pub(crate) fn null_controller_run(
         .arg(dir.join("run"))
         .args(["--placement", &placement.name()])
         .arg("--agent-arg=--null-controller")
+        // The null controller's headers claim nothing the positions give (S = 0, no
+        // minima): a checking monitor would report every step.
+        .arg("--monitor-arg=--trust-agents")
         .arg(format!("--agent-arg=--round-times={}", laps.display()));
     Ok(cmd)
 }
@@ -234,7 +237,7 @@ pub struct ModelSpeed {
 /// attraction grows with the box (T and the cohesion term with its size squared), so the
 /// controller gains shrink with it to keep a step's motion small: the paper's gains at the
 /// paper's box of 15, and no collisions however large N is.
-fn scenario(individuals: usize, steps: u64) -> String {
+pub(crate) fn two_swarms_scenario(individuals: usize, steps: u64) -> String {
     let half = individuals / 2;
     let side = (35.0 * half as f64).sqrt().ceil().max(15.0);
     let gap = 10.0;
@@ -269,7 +272,7 @@ pub fn model_speed(
     let dir = scratch.join(run_id);
     std::fs::create_dir_all(&dir).map_err(|e| lbcs::error::io_failure("create", &dir, e))?;
     let file = dir.join("scenario.toml");
-    std::fs::write(&file, scenario(individuals, steps))
+    std::fs::write(&file, two_swarms_scenario(individuals, steps))
         .map_err(|e| lbcs::error::io_failure("write", &file, e))?;
 
     // The reference runs before and after the two runs and the faster of the two counts: on a
@@ -430,23 +433,22 @@ pub struct EndToEnd {
     /// The default placement with `--trace` (every process's timeline in `trace.json`).
     pub traced_runs_s: Vec<f64>,
     pub traced_median_s: f64,
+    /// The default placement with a monitor that believes the agents' headers instead of
+    /// checking them (`--trust-agents`): the price of the checks.
+    pub trusting_runs_s: Vec<f64>,
+    pub trusting_median_s: f64,
 }
 
 pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, Failure> {
-    let timed = |placement: Option<Placement>, traced: bool, tag: &str| {
+    let timed = |flags: &[&str], tag: &str| {
         let mut runs_s = Vec::new();
         for id in run_ids {
             let dir = scratch.join(format!("{id}{tag}"));
             let mut cmd = world()?;
             cmd.args(["run", "--json", "-q", "--run-id", id])
                 .arg("--out")
-                .arg(&dir);
-            if let Some(p) = placement {
-                cmd.args(["--placement", &p.name()]);
-            }
-            if traced {
-                cmd.arg("--trace");
-            }
+                .arg(&dir)
+                .args(flags);
             let t0 = Instant::now();
             finish(cmd, "the paper run")?;
             runs_s.push(t0.elapsed().as_secs_f64());
@@ -460,16 +462,20 @@ pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, 
         }
         Ok::<_, Failure>(runs_s)
     };
-    let runs_s = timed(None, false, "")?;
-    let scheduler_runs_s = timed(Some(Placement::Scheduler), false, "-scheduler")?;
-    let traced_runs_s = timed(None, true, "-traced")?;
+    let runs_s = timed(&[], "")?;
+    let scheduler = Placement::Scheduler.name();
+    let scheduler_runs_s = timed(&["--placement", &scheduler], "-scheduler")?;
+    let traced_runs_s = timed(&["--trace"], "-traced")?;
+    let trusting_runs_s = timed(&["--monitor-arg=--trust-agents"], "-trusting")?;
     Ok(EndToEnd {
         median_s: median(&runs_s),
         scheduler_median_s: median(&scheduler_runs_s),
         traced_median_s: median(&traced_runs_s),
+        trusting_median_s: median(&trusting_runs_s),
         runs_s,
         scheduler_runs_s,
         traced_runs_s,
+        trusting_runs_s,
     })
 }
 
