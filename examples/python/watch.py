@@ -123,7 +123,7 @@ LAYOUT_DESCRIPTION = (
 )
 
 assert ctypes.sizeof(Individual) == 32
-assert ctypes.sizeof(StateHeader) == 8 * 3 + 4 * 4 + 8 * 13
+assert ctypes.sizeof(StateHeader) == 8 * 4 + 4 * 4 + 8 * 13
 assert ctypes.sizeof(Clock) == 8 * 5 + 4 * 6
 
 PHASE_STOP = 2
