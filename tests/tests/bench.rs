@@ -292,9 +292,31 @@ fn quick_bench_writes_sane_results() {
         let traced = paper["traced_runs_s"].as_array().expect("traced_runs_s");
         assert_eq!(traced.len(), runs.len());
         number(&paper["traced_median_s"], "traced median");
+        // And with a monitor that believes the agents, for what its checks cost.
+        let trusting = paper["trusting_runs_s"]
+            .as_array()
+            .expect("trusting_runs_s");
+        assert_eq!(trusting.len(), runs.len());
+        number(&paper["trusting_median_s"], "trusting median");
+
+        // The monitor's price: both monitors at each N, their CPU a share of the run's.
+        let monitor = j["monitor_checks"].as_array().expect("monitor_checks");
+        let sizes: Vec<u64> = monitor
+            .iter()
+            .map(|m| m["individuals"].as_u64().unwrap())
+            .collect();
+        assert_eq!(sizes, [16, 256]);
+        for m in monitor {
+            assert!(m["verify_every"].as_u64().unwrap() >= 1, "{m}");
+            for side in ["checked", "trusting"] {
+                let cpu = number(&m[side]["monitor_cpu_s"], "monitor CPU");
+                let share = number(&m[side]["share"], "monitor share");
+                assert!(cpu > 0.0 && share > 0.0 && share <= 1.0, "{side}: {m}");
+            }
+        }
 
         let targets = j["targets"].as_array().expect("targets");
-        assert_eq!(targets.len(), 7, "{targets:?}");
+        assert_eq!(targets.len(), 8, "{targets:?}");
         for t in targets {
             number(&t["value"], "target value");
             number(&t["limit"], "target limit");
