@@ -2,6 +2,8 @@
 //! runs; with one it attaches to that run's domain and prints a status line until the run
 //! stops. It only subscribes (to the clock, the monitor's progress and the swarm states, each
 //! with a one-sample buffer and safe overflow), so it can neither slow the run nor change it.
+//! Either way it first cleans up after runs whose world is gone, as `lbcs-world clean` does
+//! (never touching a run that is alive).
 
 use std::io::{IsTerminal, Write};
 use std::time::{Duration, Instant};
@@ -14,7 +16,7 @@ use lbcs::protocol::{Clock, Phase, Progress, StopReason};
 use lbcs::runs;
 use lbcs::scenario::Resolved;
 use lbcs::transport::{
-    self, Participant, ProgressService, StateQos, StateService, StateSubscriber, Svc,
+    self, Participant, ProgressService, StateQos, StateService, StateSubscriber, Svc, cleanup,
 };
 
 pub struct WatchArgs {
@@ -25,6 +27,11 @@ pub struct WatchArgs {
 }
 
 pub fn watch(args: &WatchArgs) -> CommandResult {
+    // A watcher looks at the registry anyway: it cleans up after the runs whose world is gone
+    // (see `lbcs::transport::cleanup`), so that their entries and domains do not linger.
+    for dead in cleanup::dead_runs(cleanup::Mode::Remove).removed {
+        tracing::info!("cleaned up after {dead}");
+    }
     match &args.run_id {
         None => {
             lbcs::cli::print_stdout(&list_text(&runs::list()));

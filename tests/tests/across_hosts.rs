@@ -687,17 +687,27 @@ fn a_remote_agent_stops_when_the_world_is_gone() {
         let (agent_pid, agent_log) = remote_agent(iso, "blue");
         kill_once_under_way(&out, &world_log, world_pid);
         iso.wait(world_pid, Duration::from_secs(5));
-        // SIGKILL left the world's entry in the run registry; whoever lists the runs removes
-        // it, as `lbcs-monitor watch` does.
+        // SIGKILL left the world's entry in the run registry: the runs in progress do not
+        // list it, and it stays for the cleaner.
         assert!(lbcs::runs::list().iter().all(|r| r.world_pid != world_pid));
         let entry = lbcs::runs::registry_dir().join(format!("{}.json", iso.run_id));
-        assert!(!entry.exists(), "{} is left", entry.display());
         let status = iso.wait(agent_pid, Duration::from_secs(20));
         let text = show(&agent_log);
         assert_eq!(status.code(), Some(3), "{text}");
         assert!(text.contains("sent no clock for"), "{text}");
-        // The links outlive a world that never said stop; they clean up after the dead.
+        // The links outlive a world that never said stop; they clean up after the dead, and
+        // each clears its domain when it ends.
         std::thread::sleep(Duration::from_millis(500));
         links.terminate(iso);
+        // Nobody is left in the world's domain: the cleaner removes its entry (this one, or
+        // that of a run another test starts meanwhile).
+        let o = output(world(&["clean"]));
+        assert_eq!(o.status.code(), Some(0));
+        assert!(
+            !entry.exists(),
+            "{} is left: {}",
+            entry.display(),
+            String::from_utf8_lossy(&o.stdout)
+        );
     });
 }

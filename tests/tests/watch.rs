@@ -131,20 +131,27 @@ fn a_killed_world_is_not_listed() {
         // SAFETY: kill with a pid this test started.
         assert_eq!(unsafe { libc::kill(w.pid as i32, libc::SIGKILL) }, 0);
         iso.wait(w.pid, Duration::from_secs(10));
-        let (_, text, _) = stdout_of(watch(&registry, &[]));
+        let killed_world_files = lbcs::transport::leftovers::files_with_prefix(&iso.prefix);
+        assert!(
+            killed_world_files
+                .iter()
+                .any(|p| p.starts_with("/tmp/iceoryx2/nodes")),
+            "the killed world left its node files: {killed_world_files:?}"
+        );
+        let (_, text, stderr) = stdout_of(watch(&registry, &[]));
         assert!(text.contains("no runs in progress"), "{text}");
+        // The watcher cleaned up after the dead run: its entry and its whole domain, the
+        // killed world's node directory included.
+        assert!(
+            stderr.contains(&format!("cleaned up after run {} (", iso.run_id)),
+            "{stderr}"
+        );
         let left: Vec<_> = std::fs::read_dir(&registry)
             .expect("registry")
             .flatten()
             .collect();
         assert!(left.is_empty(), "stale entry removed: {left:?}");
-        // The dead world's domain, its node directory included: what the next world in
-        // this place would clean up.
-        let left = iso.leftovers();
-        assert!(
-            left.iter().any(|p| p.starts_with("/tmp/iceoryx2/nodes")),
-            "the killed world's node files are found: {left:?}"
-        );
-        lbcs_tests::remove_shm_entries(&left);
+        let left = lbcs::transport::leftovers::files_with_prefix(&iso.prefix);
+        assert!(left.is_empty(), "the dead run's domain is left: {left:?}");
     });
 }

@@ -173,16 +173,38 @@ mod tunnel {
         Ok(cfg)
     }
 
+    /// The link's life: it cleans up after dead runs and in its own domain (where a link or
+    /// the processes of an earlier attempt at this run may have died), relays, and clears its
+    /// domain again when it ends — a host of a run spread over hosts may have no world to do
+    /// it.
     pub fn run(args: &LinkArgs) -> CommandResult {
         lbcs::cli::private_files();
         transport::catch_termination_signals();
         let domain = Domain::new(&args.run_id, Some(&args.domain))?;
         let zenoh = zenoh_config(args)?;
-        if args.bench_floor {
-            let node = Participant::new(&domain, &format!("lbcs-link-{}", args.domain))?;
-            let floor = crate::floor_services::Services::create(&node)?;
-            return relay(&domain, args, zenoh, &floor.inboxes(), || Ok(None));
-        }
+        crate::clean::before_starting();
+        transport::cleanup::clear_domain(&domain);
+        let code = if args.bench_floor {
+            relay_bench_floor(&domain, args, zenoh)
+        } else {
+            relay_run(domain.clone(), args, zenoh)
+        };
+        // Every port and node of this link has gone by now.
+        let cleared = transport::cleanup::clear_domain(&domain);
+        tracing::debug!("removed {cleared} files left in domain `{}`", args.domain);
+        code
+    }
+
+    /// The bench's tunnel floor: its services, relayed until SIGTERM.
+    fn relay_bench_floor(domain: &Domain, args: &LinkArgs, zenoh: zenoh::Config) -> CommandResult {
+        let node = Participant::new(domain, &format!("lbcs-link-{}", args.domain))?;
+        let floor = crate::floor_services::Services::create(&node)?;
+        relay(domain, args, zenoh, &floor.inboxes(), || Ok(None))
+    }
+
+    /// A run's services, created with lbcs's settings and relayed until the run's stop (and
+    /// `--linger-ms` more) or SIGTERM.
+    fn relay_run(domain: Domain, args: &LinkArgs, zenoh: zenoh::Config) -> CommandResult {
         let overrides = Overrides {
             window: args.window,
             integrator: args.integrator.clone(),

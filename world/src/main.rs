@@ -4,6 +4,7 @@
 mod bench;
 mod child_exits;
 mod children;
+mod clean;
 mod events;
 mod faults;
 mod floor_services;
@@ -80,6 +81,18 @@ enum Command {
     /// Join this host's iceoryx2 domain of a run to the other hosts' over Zenoh (iceoryx2's
     /// link tunnel); runs until the run stops. Needs the `tunnel` feature.
     Link(link::LinkArgs),
+    /// Remove what runs whose world is gone (killed, say) left behind: their shared memory
+    /// and registry entries.
+    ///
+    /// Removes the iceoryx2 files in /dev/shm and /tmp/iceoryx2 and the run registry entries
+    /// of runs whose world is gone, and says what it removed (run id, files, bytes) and the
+    /// total. A run that is alive, or another user's, is never touched. Every `run`, `link`
+    /// and `lbcs-monitor watch` does this first.
+    Clean {
+        /// Only list what would be removed; change nothing.
+        #[arg(long)]
+        dry_run: bool,
+    },
     /// The other process of a bench measurement (started by `bench`).
     #[command(hide = true)]
     BenchPeer(bench::PeerArgs),
@@ -280,6 +293,7 @@ fn dispatch(command: Command) -> CommandResult {
         }),
         Command::BenchPeer(args) => bench::peer(&args),
         Command::Link(args) => link::link(&args),
+        Command::Clean { dry_run } => clean::clean(dry_run),
         Command::Reference(args) => {
             let r = args.load()?;
             if !r.scenario.fault.is_empty() {

@@ -53,6 +53,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     faults::check(r)?;
     refuse_remote_faults(r, opts)?;
     lbcs::cli::private_files();
+    crate::clean::before_starting();
     let mut log = EventLog::start();
     let run_id = run_id_of(r, opts);
     let out = &opts.out;
@@ -67,7 +68,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     let started = Instant::now();
     let mut timeline = opts.trace.then(|| Timeline::start(out)).transpose()?;
     let (mut ports, inbox) = WorldPorts::create(r, &domain)?;
-    let _listed = list_run(r, &run_id, out);
+    let _listed = list_run(r, &domain, out);
     let launcher = Launcher::new(
         r,
         &run_id,
@@ -108,7 +109,10 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     let run_domain = ports.node.domain().clone();
     drop(inbox);
     drop(ports);
-    run_domain.cleanup_dead_nodes();
+    // What the children the stop ladder killed left in the domain (and, once nobody is in it,
+    // the rest of the domain): no later run opens this domain again.
+    let cleared = transport::cleanup::clear_domain(&run_domain);
+    tracing::debug!("removed {cleared} files the run's processes left in its domain");
     // The monitor owns events.jsonl while the run goes; the world's own events (faults,
     // losses, restarts) go after it, once every child has exited.
     log.append_to(&out.join(EVENTS_JSONL))?;
@@ -193,11 +197,19 @@ fn write_meta(
     write_json(&opts.out.join(META_JSON), &meta)
 }
 
-/// Lets `lbcs-monitor watch` find the run; a run it cannot list still runs.
-fn list_run(r: &Resolved, run_id: &str, out: &Path) -> Option<lbcs::runs::Registration> {
+/// Lets `lbcs-monitor watch` find the run, and the cleaner find its domain if this world is
+/// killed; a run it cannot list still runs.
+fn list_run(
+    r: &Resolved,
+    domain: &transport::Domain,
+    out: &Path,
+) -> Option<lbcs::runs::Registration> {
+    let world_pid = std::process::id();
     lbcs::runs::register(&lbcs::runs::RunEntry {
-        run_id: run_id.to_string(),
-        world_pid: std::process::id(),
+        run_id: domain.run_id().to_string(),
+        world_pid,
+        world_start_ticks: lbcs::runs::process_start_ticks(world_pid),
+        iceoryx2_prefix: Some(domain.prefix().to_string()),
         scenario: r.scenario.name.clone(),
         swarms: r.model.swarm_count(),
         individuals: r.start.iter().map(|p| p.len()).sum(),

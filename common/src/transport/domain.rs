@@ -118,6 +118,11 @@ impl Domain {
         &self.run_id
     }
 
+    /// The prefix of everything the domain creates (see [`prefix_for`]).
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
     pub fn config(&self) -> &Config {
         &self.config
     }
@@ -235,8 +240,7 @@ pub fn prefix_for(run_id: &str, domain: Option<&str>) -> String {
 
 /// The iceoryx2 configuration of a run's domain: the defaults with the domain's prefix.
 fn config_for(run_id: &str, domain: Option<&str>) -> Result<Config, Failure> {
-    let mut cfg = Config::default();
-    cfg.global.prefix = FileName::new(prefix_for(run_id, domain).as_bytes()).map_err(|e| {
+    let mut cfg = config_with_prefix(&prefix_for(run_id, domain)).map_err(|e| {
         Failure::bad_input(format!(
             "error: run id `{run_id}` gives no valid iceoryx2 prefix: {e:?}"
         ))
@@ -251,6 +255,15 @@ fn config_for(run_id: &str, domain: Option<&str>) -> Result<Config, Failure> {
     // process), and so does every process that takes over from a dead one (a successor
     // agent, the world before a restart): nothing relies on the cleanup at each open.
     cfg.global.service.cleanup_dead_nodes_on_open = false;
+    Ok(cfg)
+}
+
+/// iceoryx2's default configuration with `prefix`: enough to list a domain's nodes and clean
+/// up after them (see [`super::cleanup`]), which is all a process that only has the prefix
+/// can do with a domain.
+pub(super) fn config_with_prefix(prefix: &str) -> Result<Config, SemanticStringError> {
+    let mut cfg = Config::default();
+    cfg.global.prefix = FileName::new(prefix.as_bytes())?;
     Ok(cfg)
 }
 

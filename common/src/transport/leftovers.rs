@@ -1,17 +1,69 @@
 //! What a domain leaves on the machine: its files in /dev/shm and under iceoryx2's root path,
 //! all named with the domain's prefix (see [`super::prefix_for`]). One scan, for the bench's
-//! check that nothing was left behind and for the tests' clean-up.
+//! check that nothing was left behind, the tests' clean-up and the cleaner of dead runs
+//! ([`super::cleanup`]).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// iceoryx2's root path (its default, which lbcs keeps).
 pub const ROOT_PATH: &str = "/tmp/iceoryx2";
-/// Where iceoryx2 keeps one directory per node (named by its id, not by the prefix).
-const NODES: &str = "/tmp/iceoryx2/nodes";
+/// Where iceoryx2 keeps one directory per node (named by its id, not by the prefix), and
+/// next to them each node's monitor files (`<prefix><id>.node_monitor` and the like).
+pub const NODES: &str = "/tmp/iceoryx2/nodes";
 
 /// Every file and socket whose name starts with `prefix`, in /dev/shm, in iceoryx2's root
-/// path, its `services` directory and every node's directory.
+/// path, its `services` directory and every node's directory. The plain prefix of a run
+/// starts the prefixes of the run's named domains too (see [`super::prefix_for`]): their
+/// files are included.
 pub fn files_with_prefix(prefix: &str) -> Vec<PathBuf> {
+    scan(|name| name.starts_with(prefix))
+}
+
+/// Every file of exactly the domain `prefix`: those of [`files_with_prefix`] but the files of
+/// other domains whose prefixes extend it.
+pub fn domain_files(prefix: &str) -> Vec<PathBuf> {
+    scan(|name| domain_prefix_of(name) == Some(prefix))
+}
+
+/// Every lbcs domain with files on this machine, by prefix, with its files (as
+/// [`domain_files`] finds them), in one scan.
+pub fn domains_on_machine() -> BTreeMap<String, Vec<PathBuf>> {
+    let mut domains: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
+    for path in scan(|name| domain_prefix_of(name).is_some()) {
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+        if let Some(prefix) = name.as_deref().and_then(domain_prefix_of) {
+            domains.entry(prefix.to_string()).or_default().push(path);
+        }
+    }
+    domains
+}
+
+/// The prefix of the lbcs domain whose file `name` is: `lbcs_<16 hex digits>_`, followed by
+/// `<domain>_` for a domain of a run spread over hosts (1 to 16 of a-z 0-9, see
+/// `cli::validate_domain`). iceoryx2's part of a name never has a `_` that early: it is a
+/// hash of 40 hex digits (then `_` or `.`), a decimal id (then `.`) or `node.`.
+pub fn domain_prefix_of(name: &str) -> Option<&str> {
+    let rest = name.strip_prefix("lbcs_")?;
+    let hash = rest.get(..17)?;
+    if !(hash.ends_with('_') && hash[..16].bytes().all(|b| b.is_ascii_hexdigit())) {
+        return None;
+    }
+    let plain = "lbcs_".len() + 17;
+    let after = &name[plain..];
+    let domain_len = after
+        .bytes()
+        .take(17)
+        .position(|b| !(b.is_ascii_lowercase() || b.is_ascii_digit()));
+    match domain_len {
+        Some(n @ 1..=16) if after.as_bytes()[n] == b'_' => Some(&name[..plain + n + 1]),
+        _ => Some(&name[..plain]),
+    }
+}
+
+/// Every file and socket (not directory) in the directories named above whose name passes
+/// `wanted`.
+fn scan(wanted: impl Fn(&str) -> bool) -> Vec<PathBuf> {
     let mut dirs: Vec<PathBuf> = ["/dev/shm", NODES, "/tmp/iceoryx2/services", "/tmp/iceoryx2"]
         .iter()
         .map(PathBuf::from)
@@ -23,7 +75,7 @@ pub fn files_with_prefix(prefix: &str) -> Vec<PathBuf> {
     for dir in dirs {
         for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
             // Files and event sockets alike.
-            if e.file_name().to_string_lossy().starts_with(prefix) && !e.path().is_dir() {
+            if wanted(&e.file_name().to_string_lossy()) && !e.path().is_dir() {
                 out.push(e.path());
             }
         }
@@ -47,6 +99,59 @@ pub fn remove_files(files: &[PathBuf]) {
         let _ = std::fs::remove_file(p);
         if let Some(dir) = p.parent().filter(|d| d.parent() == Some(Path::new(NODES))) {
             let _ = std::fs::remove_dir(dir);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_file_names_its_domain_and_no_other() {
+        let plain = "lbcs_088e7b07b539b883_";
+        let hosted = "lbcs_088e7b07b539b883_a_";
+        for (name, prefix) in [
+            // /dev/shm: data, connections, the management segment.
+            (
+                "lbcs_088e7b07b539b883_0354a209029e7d094a819e2d4030ea331e6caaf0_1109194562657620744315993064273.data",
+                Some(plain),
+            ),
+            (
+                "lbcs_088e7b07b539b883_9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt",
+                Some(plain),
+            ),
+            // The root path, services and nodes.
+            (
+                "lbcs_088e7b07b539b883_554597425113261832527901885265.event",
+                Some(plain),
+            ),
+            (
+                "lbcs_088e7b07b539b883_5f449e7232863c26ca5e6dca5408b1b002abaf07.service",
+                Some(plain),
+            ),
+            (
+                "lbcs_088e7b07b539b883_475369262598911901952750125905.node_monitor",
+                Some(plain),
+            ),
+            ("lbcs_088e7b07b539b883_node.details", Some(plain)),
+            // The same files of domain `a`, and of a domain named by digits.
+            (
+                "lbcs_088e7b07b539b883_a_9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt",
+                Some(hosted),
+            ),
+            ("lbcs_088e7b07b539b883_a_node.details", Some(hosted)),
+            (
+                "lbcs_088e7b07b539b883_7_node.details",
+                Some("lbcs_088e7b07b539b883_7_"),
+            ),
+            // Not lbcs's.
+            ("lbcs_088e7b07b539b88_node.details", None),
+            ("lbcs_088e7b07b539b88x_node.details", None),
+            ("iox2_088e7b07b539b883_node.details", None),
+            ("lbcs_", None),
+        ] {
+            assert_eq!(domain_prefix_of(name), prefix, "{name}");
         }
     }
 }

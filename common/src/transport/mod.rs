@@ -2,9 +2,10 @@
 //! configuration with a unique `global.prefix` per run, whether the run is spread over hosts,
 //! how its inboxes are woken), this process's node in it ([`Participant`]), the services with
 //! their quality-of-service settings ([`services`]), the inboxes and notifiers that wake
-//! processes ([`inbox`]), and the copying of states in and out of samples ([`samples`]). Every
-//! process opens every service through here, so all of them open it with the same
-//! expectations (`docs/design.md` §6).
+//! processes ([`inbox`]), the copying of states in and out of samples ([`samples`]), what a
+//! domain leaves on the machine ([`leftovers`]) and the cleaner of what dead runs left
+//! ([`cleanup`]). Every process opens every service through here, so all of them open it with
+//! the same expectations (`docs/design.md` §6).
 //!
 //! Nothing here is a process-global mode: what differs between runs — spread over hosts or
 //! not, doorbells or iceoryx2's events — is in the [`Domain`] a process passes to the builders.
@@ -19,6 +20,7 @@
 //! # let _ = red; Ok(()) }
 //! ```
 
+pub mod cleanup;
 mod domain;
 mod inbox;
 pub mod leftovers;
