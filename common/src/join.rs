@@ -273,13 +273,22 @@ impl WorldLink {
 
     /// Handles a wait's outcome shared by agents and the monitor: a timeout is the moment to
     /// check that the world still exists — by its node in the same domain, by its clock's
-    /// heartbeat across hosts.
+    /// heartbeat across hosts. A termination request is an interruption, unless the world of
+    /// this host is gone: the world's death sends its children SIGTERM (its orphan guard), and
+    /// they stop as from a lost world, in order, so that their ports and nodes leave the
+    /// domain with them.
     pub fn check_wake(&mut self, wake: Wake) -> Result<(), Failure> {
         match wake {
-            Wake::Terminate => Err(Failure {
-                code: exit::INTERRUPTED,
-                message: "terminated by signal".into(),
-            }),
+            Wake::Terminate
+                if self.domain.is_spread_over_hosts()
+                    || self.domain.node_alive(transport::WORLD_NODE) =>
+            {
+                Err(Failure {
+                    code: exit::INTERRUPTED,
+                    message: "terminated by signal".into(),
+                })
+            }
+            Wake::Terminate => Err(self.world_gone()),
             Wake::Timeout if self.domain.is_spread_over_hosts() => {
                 self.poll()?;
                 let silent = self.clock_seen.elapsed();
@@ -294,13 +303,17 @@ impl WorldLink {
                 }
             }
             Wake::Timeout if !self.domain.node_alive(transport::WORLD_NODE) => {
-                Err(Failure::runtime(format!(
-                    "error: the world of run `{}` is gone; stopping",
-                    self.domain.run_id()
-                )))
+                Err(self.world_gone())
             }
             _ => Ok(()),
         }
+    }
+
+    fn world_gone(&self) -> Failure {
+        Failure::runtime(format!(
+            "error: the world of run `{}` is gone; stopping",
+            self.domain.run_id()
+        ))
     }
 }
 

@@ -16,24 +16,41 @@ pub const STOP_GRACE: Duration = Duration::from_secs(2);
 /// Time between SIGTERM and SIGKILL on the stop ladder.
 const TERM_GRACE: Duration = Duration::from_secs(1);
 
-/// Prepares `cmd` to start a child that dies with this process, however it dies, and inherits
-/// each `(fd, target)` of `fds` at `target`. A descriptor placed at
+/// What a child is told when this process dies, and whether it may start without it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OrphanGuard {
+    /// A process of the run: SIGTERM, which it takes for an orderly stop — at its next wait it
+    /// sees that the world is gone, drops its ports and its node, and iceoryx2 removes them
+    /// (with the world's dead node) — instead of leaving them in the run's domain as SIGKILL
+    /// would. One that is stopped (SIGSTOP) when the world dies is ended by the SIGHUP the
+    /// kernel sends to the stopped members of a process group that lost its parent. It exits
+    /// at once if this process died before the guard was in place.
+    StopInOrder,
+    /// A bench peer: SIGKILL, since it may be spinning, where it looks at no termination
+    /// request; it has stall timeouts of its own, so it need not check for an early orphaning.
+    Kill,
+}
+
+/// Prepares `cmd` to start a child that ends with this process, however this process dies, as
+/// `guard` says, and inherits each `(fd, target)` of `fds` at `target`. A descriptor placed at
 /// [`doorbell::INHERITED_FD`] is the run's doorbell page, and the child is told so.
-/// `exit_if_orphaned`: the child exits at once if this process died before the guard was in
-/// place (the run's children; a bench peer has its own stall timeouts).
-pub fn guard_child(cmd: &mut Command, fds: &[(i32, i32)], exit_if_orphaned: bool) {
+pub fn guard_child(cmd: &mut Command, fds: &[(i32, i32)], guard: OrphanGuard) {
     match fds.iter().any(|&(_, at)| at == doorbell::INHERITED_FD) {
         true => cmd.env(doorbell::ENV, doorbell::INHERITED_FD.to_string()),
         false => cmd.env_remove(doorbell::ENV),
     };
     let parent = std::process::id() as i32;
     let fds = fds.to_vec();
+    let (signal, exit_if_orphaned) = match guard {
+        OrphanGuard::StopInOrder => (libc::SIGTERM, true),
+        OrphanGuard::Kill => (libc::SIGKILL, false),
+    };
     // SAFETY: only async-signal-safe calls (prctl, getppid, _exit, dup2) run between fork
     // and exec.
     unsafe {
         cmd.pre_exec(move || {
-            // Orphan guard: the kernel kills the child when its parent dies, however it dies.
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            // Orphan guard: the kernel signals the child when its parent dies, however it dies.
+            libc::prctl(libc::PR_SET_PDEATHSIG, signal);
             if exit_if_orphaned && libc::getppid() != parent {
                 libc::_exit(exit::RUNTIME_FAULT);
             }
@@ -126,7 +143,7 @@ impl Children {
             .map(|fd| (fd, doorbell::INHERITED_FD))
             .into_iter()
             .collect();
-        guard_child(&mut cmd, &bells, true);
+        guard_child(&mut cmd, &bells, OrphanGuard::StopInOrder);
         let child = match cmd.spawn() {
             // Every process of the group has exited and was reaped (several lost at once),
             // so the group is gone: this child leads a new one.

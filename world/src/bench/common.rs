@@ -84,7 +84,7 @@ impl Spawned {
     /// the process is told so.
     pub fn spawn(mut cmd: Command, fds: &[(i32, i32)]) -> Result<Self, Failure> {
         // A peer must not outlive the bench, however the bench ends.
-        crate::children::guard_child(&mut cmd, fds, false);
+        crate::children::guard_child(&mut cmd, fds, crate::children::OrphanGuard::Kill);
         let child = cmd.spawn().map_err(|e| {
             Failure::runtime(format!(
                 "bench: cannot start {}: {e}",
