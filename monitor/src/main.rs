@@ -169,7 +169,12 @@ fn run(cli: &Cli, run_id: &str, out: &Path) -> CommandResult {
         .trusting_agents(cli.trust_agents)
         .traced(trace.is_some());
     let followed = follower.follow(&guard)?;
-    let terminated = matches!(followed.stop, Stop::Terminated);
+    let code = match followed.stop {
+        Stop::Terminated => exit::INTERRUPTED,
+        // The summary says so (faulted, "the world disappeared"); so does the exit code.
+        Stop::WorldLost => exit::RUNTIME_FAULT,
+        Stop::World(_) => exit::OK,
+    };
     if let Some(dir) = trace {
         followed.timeline.write(dir)?;
     }
@@ -177,12 +182,7 @@ fn run(cli: &Cli, run_id: &str, out: &Path) -> CommandResult {
     if let Err(f) = plot::render(out) {
         tracing::warn!("{}", f.message);
     }
-
-    Ok(if terminated {
-        exit::INTERRUPTED
-    } else {
-        exit::OK
-    })
+    Ok(code)
 }
 
 /// Finishes the logs and writes `summary.json`: how the run ended and what it took.
