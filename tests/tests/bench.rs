@@ -236,6 +236,15 @@ fn quick_bench_writes_sane_results() {
             // Each agent's mean round is its work plus its waits, and the slower agent's round
             // against the reference's share of a round (an rk4 stage, one of two swarms) is
             // the pinned ratio.
+            // From 2,048 on, the two-process ceiling, and the run's ratio against it.
+            let n = m["individuals"].as_u64().unwrap();
+            if n >= 2_048 {
+                let ceiling = number(&m["two_process_ceiling"], "two-process ceiling");
+                let of = number(&m["ratio_of_ceiling"], "ratio of the ceiling");
+                assert!((of - ratio / ceiling).abs() <= 1e-9 * of, "{m}");
+            } else {
+                assert!(m["two_process_ceiling"].is_null(), "{m}");
+            }
             let share = number(&m["reference_round_ms_per_swarm"], "reference share");
             assert!((share - 1e3 / reference / 4.0 / 2.0).abs() <= 1e-9 * share);
             let agents = m["run_pinned_agents"]
@@ -316,7 +325,7 @@ fn quick_bench_writes_sane_results() {
         }
 
         let targets = j["targets"].as_array().expect("targets");
-        assert_eq!(targets.len(), 8, "{targets:?}");
+        assert_eq!(targets.len(), 9, "{targets:?}");
         for t in targets {
             number(&t["value"], "target value");
             number(&t["limit"], "target limit");

@@ -633,6 +633,14 @@ fn targets(r: &Results) -> Vec<Target> {
             1.8,
             false,
         ));
+        if let Some(of_ceiling) = m.ratio_of_ceiling {
+            targets.push(Target::new(
+                "model N=2x2,048: run / reference against two references at once / one alone",
+                of_ceiling,
+                0.9,
+                false,
+            ));
+        }
     }
     targets.push(Target::new(
         "paper scenario end to end, wall s (median)",
@@ -942,11 +950,21 @@ fn model_note(m: &runs::ModelSpeed) -> String {
             .collect();
         v.join(" and ")
     };
+    let ceiling = match (m.two_process_ceiling, m.ratio_of_ceiling) {
+        (Some(c), Some(of)) => format!(
+            " This machine's two-process ceiling (two `reference`s of one swarm of 2,048 at once, \
+             against one alone): {c:.2}×; `run` with default flags reaches {:.2}× of \
+             `reference`, {:.0} % of it.",
+            m.ratio,
+            100.0 * of
+        ),
+        _ => String::new(),
+    };
     format!(
         "\nModel N = 2 × 2,048 (`run --pin`): {:.2}× = 2 × {:.3} ms (the reference's share of a \
          round) / {:.3} ms (the longer of the agents' mean rounds). The agents worked {} ms a \
          round and waited {} ms: the same number of pairs took {:.1} % longer on one agent's CPU \
-         than on the other's, and the agent with the most work waited {:.1} % of its rounds.\n",
+         than on the other's, and the agent with the most work waited {:.1} % of its rounds.{ceiling}\n",
         m.ratio_pinned,
         m.reference_round_ms_per_swarm,
         longest_round,

@@ -231,6 +231,10 @@ pub struct ModelSpeed {
     pub run_cores: f64,
     /// The runs ended in the same state, bit for bit (`L_final` and the step count).
     pub identical: bool,
+    /// This machine's two-process ceiling (see `two_process_ceiling`), for N ≥ 2,048, where
+    /// the model's work outweighs the exchange; and `ratio` against it.
+    pub two_process_ceiling: Option<f64>,
+    pub ratio_of_ceiling: Option<f64>,
 }
 
 /// Two swarms of N/2 in boxes sized for a sparse start, heading for each other's side. The
@@ -238,29 +242,74 @@ pub struct ModelSpeed {
 /// controller gains shrink with it to keep a step's motion small: the paper's gains at the
 /// paper's box of 15, and no collisions however large N is.
 pub(crate) fn two_swarms_scenario(individuals: usize, steps: u64) -> String {
+    model_scenario(individuals, steps, 2)
+}
+
+/// [`two_swarms_scenario`] with its first `swarms` swarms only (1 or 2): one swarm of N/2 is
+/// the work of one agent's own pairs, alone.
+fn model_scenario(individuals: usize, steps: u64, swarms: usize) -> String {
     let half = individuals / 2;
     let side = (35.0 * half as f64).sqrt().ceil().max(15.0);
     let gap = 10.0;
     let gain = 1e-3 * (15.0 / side).powi(3);
+    let ty = 2.0 * side;
+    let swarm = |name: &str, target_x: f64, box_x: f64| {
+        format!(
+            "[[swarm]]\nname = \"{name}\"\ncount = {half}\n\
+             target = {{ center = [{target_x}, {ty}], radius = 0.5 }}\n\
+             start = {{ box = [[{box_x}, 0.0], [{}, {side}]], min_separation = 3.0 }}\n\
+             gains = {{ mu = {gain:e}, phi = {gain:e} }}\n",
+            box_x + side
+        )
+    };
+    let tables = [
+        swarm("red", 1.5 * side + gap, 0.0),
+        swarm("blue", 0.5 * side, side + gap),
+    ];
     format!(
         "name = \"bench-{individuals}\"\nseed = 7\n\
          [time]\nt_end = {t_end}\ndt = 0.05\nintegrator = \"rk4\"\n\
-         [monitor]\ntrajectory_every = 20\non_violation = \"continue\"\nsnapshots = [0.0]\n\
-         [[swarm]]\nname = \"red\"\ncount = {half}\n\
-         target = {{ center = [{tx0}, {ty}], radius = 0.5 }}\n\
-         start = {{ box = [[0.0, 0.0], [{side}, {side}]], min_separation = 3.0 }}\n\
-         gains = {{ mu = {gain:e}, phi = {gain:e} }}\n\
-         [[swarm]]\nname = \"blue\"\ncount = {half}\n\
-         target = {{ center = [{tx1}, {ty}], radius = 0.5 }}\n\
-         start = {{ box = [[{b0}, 0.0], [{b1}, {side}]], min_separation = 3.0 }}\n\
-         gains = {{ mu = {gain:e}, phi = {gain:e} }}\n",
+         [monitor]\ntrajectory_every = 20\non_violation = \"continue\"\nsnapshots = [0.0]\n{}",
+        tables[..swarms].concat(),
         t_end = steps as f64 * 0.05,
-        tx0 = 1.5 * side + gap,
-        tx1 = 0.5 * side,
-        ty = 2.0 * side,
-        b0 = side + gap,
-        b1 = 2.0 * side + gap,
     )
+}
+
+/// This machine's own ceiling for two processes of the model at once: the steps per second
+/// of two `reference`s of one swarm of N/2 each, started together, summed, against one
+/// alone (the faster of one before and one after). It is what two processes get from two
+/// cores that share caches, memory and a power budget: the most a `run` of two swarms (two
+/// agents) could reach against `reference` of both in one process.
+fn two_process_ceiling(individuals: usize, steps: u64, dir: &Path) -> Result<f64, Failure> {
+    let file = dir.join("one-swarm.toml");
+    std::fs::write(&file, model_scenario(individuals, steps, 1))
+        .map_err(|e| lbcs::error::io_failure("write", &file, e))?;
+    let start = |name: &str| {
+        let mut cmd = world()?;
+        cmd.args(["reference", "--json", "-q"])
+            .arg(&file)
+            .arg("--out")
+            .arg(dir.join(name));
+        cmd.spawn()
+            .map_err(|e| Failure::runtime(format!("bench: cannot start a reference: {e}")))
+    };
+    let rate = |name: &str, mut child: std::process::Child| {
+        let status = child
+            .wait()
+            .map_err(|e| Failure::runtime(format!("bench: a reference was lost: {e}")))?;
+        if !matches!(status.code(), Some(0 | 1)) {
+            return Err(Failure::runtime(format!(
+                "bench: a reference ended {status}"
+            )));
+        }
+        let summary = read_summary(&dir.join(name))?;
+        Ok::<_, Failure>(summary.steps as f64 / summary.wall_s)
+    };
+    let before = rate("alone-before", start("alone-before")?)?;
+    let (a, b) = (start("together-a")?, start("together-b")?);
+    let together = rate("together-a", a)? + rate("together-b", b)?;
+    let after = rate("alone-after", start("alone-after")?)?;
+    Ok(together / before.max(after))
 }
 
 pub fn model_speed(
@@ -307,6 +356,10 @@ pub fn model_speed(
     let run_cores = (children_cpu_s() - cpu0) / t0.elapsed().as_secs_f64();
     let pinned_second = timed_run(run_id, &file, &dir, true)?;
     let after = reference("reference-after")?;
+    // Twice the steps: one swarm's step is half the work of two.
+    let ceiling = (individuals >= 2_048)
+        .then(|| two_process_ceiling(individuals, 2 * steps, &dir))
+        .transpose()?;
     let pinned_runs_steps_per_s = vec![pinned_first.steps_per_s, pinned_second.steps_per_s];
     let identical = [&after.0, &unpinned.summary]
         .into_iter()
@@ -341,6 +394,8 @@ pub fn model_speed(
         reference_round_ms_per_swarm: 1e3 / reference_steps_per_s / rounds_per_step as f64 / 2.0,
         reference_wall_s,
         ratio: unpinned.steps_per_s / reference_steps_per_s,
+        two_process_ceiling: ceiling,
+        ratio_of_ceiling: ceiling.map(|c| unpinned.steps_per_s / reference_steps_per_s / c),
         ratio_pinned: pinned.steps_per_s / reference_steps_per_s,
         reference_cores,
         run_cores,
