@@ -3,10 +3,14 @@
 //! the floor of K processes that do nothing but a futex barrier (`super::barrier`), placed as
 //! `run` places its agents.
 //!
-//! `run`'s rate "after start-up" is the extra rounds of a run of `steps` steps over its extra
-//! wall time against a run of one step, so that the start-up, which has a row of its own,
-//! does not dilute it; `reference`'s is its rounds over its own integration time (`wall_s` of
-//! its summary), which leaves out its process start and its plots.
+//! `run`'s rate "after start-up" comes from the agents' own round times (`--round-times`):
+//! the rounds after the first over the slowest agent's time for them, as the model rows
+//! measure it, so that the start-up, which has a row of its own (a run of one step, spawn to
+//! exit), does not dilute it. (It was the extra rounds of the long run over its extra wall
+//! time against the run of one step; with start-ups that vary by a second that difference
+//! once gave 72,476 rounds/s at K = 32, beyond any bound.) `reference`'s rate is its rounds
+//! over its own integration time (`wall_s` of its summary), which leaves out its process
+//! start and its plots.
 
 use std::path::Path;
 use std::time::Instant;
@@ -83,12 +87,6 @@ fn timed(
     Ok((t0.elapsed().as_secs_f64(), out))
 }
 
-/// Extra rounds over extra wall time, of a long run against a run of one step.
-fn rate(long: (f64, &Path), one: (f64, &Path)) -> Result<f64, Failure> {
-    let rounds = read_summary(long.1)?.rounds as f64 - read_summary(one.1)?.rounds as f64;
-    Ok(rounds / (long.0 - one.0).max(1e-6))
-}
-
 pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Result<KRow, Failure> {
     let dir = scratch.join(run_id);
     std::fs::create_dir_all(&dir).map_err(|e| lbcs::error::io_failure("create", &dir, e))?;
@@ -107,13 +105,12 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
     let run_one = timed(&dir, "run-one", "run", &one, &ids("one"))?;
     let run_long = timed(&dir, "run-long", "run", &long, &long_args)?;
     let ref_long = timed(&dir, "reference-long", "reference", &long, &[])?;
-    let run_rate = rate((run_long.0, &run_long.1), (run_one.0, &run_one.1))?;
     let reference = read_summary(&ref_long.1)?;
     let reference_rate = reference.rounds as f64 / reference.wall_s.max(1e-9);
     let identical = std::fs::read(run_long.1.join("lyapunov.csv")).ok()
         == std::fs::read(ref_long.1.join("lyapunov.csv")).ok();
     let placement = read_placement(&run_long.1)?;
-    let wake_ups_per_round = wake_ups(&dir, swarms)?;
+    let (wake_ups_per_round, run_rate) = agent_rounds(&dir, swarms)?;
     let cpus = match placement.as_str() {
         "pack" => PeerCpus::Shared,
         "spread" => PeerCpus::OnePerPeer,
@@ -146,16 +143,26 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
     })
 }
 
-/// The agents' sleeps per round, over every agent's rounds after the first.
-fn wake_ups(dir: &Path, swarms: usize) -> Result<f64, Failure> {
+/// From every agent's rounds after the first: the sleeps per agent and round, and the
+/// rounds per second of the slowest agent (in lockstep every agent does every round, and the
+/// run goes at the pace of the one that took longest).
+fn agent_rounds(dir: &Path, swarms: usize) -> Result<(f64, f64), Failure> {
     let (mut sleeps, mut rounds) = (0u64, 0u64);
+    let mut slowest = (0u64, 0usize);
     for k in 0..swarms {
         let laps =
             read_agent_laps(&dir.join(format!("agent-{k}.laps"))).map_err(Failure::runtime)?;
-        for lap in laps.iter().skip(1) {
-            sleeps += u64::from(lap.sleeps);
-            rounds += 1;
+        let laps = laps.get(1..).unwrap_or_default();
+        sleeps += laps.iter().map(|l| u64::from(l.sleeps)).sum::<u64>();
+        rounds += laps.len() as u64;
+        let busy: u64 = laps.iter().map(|l| l.ns).sum();
+        if busy >= slowest.0 {
+            slowest = (busy, laps.len());
         }
     }
-    Ok(sleeps as f64 / rounds.max(1) as f64)
+    if slowest.0 == 0 {
+        return Err(Failure::runtime("bench: the K-scaling run took no measurable time"));
+    }
+    let rate = slowest.1 as f64 / (slowest.0 as f64 * 1e-9);
+    Ok((sleeps as f64 / rounds.max(1) as f64, rate))
 }
