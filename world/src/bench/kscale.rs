@@ -161,7 +161,9 @@ fn agent_rounds(dir: &Path, swarms: usize) -> Result<(f64, f64), Failure> {
         }
     }
     if slowest.0 == 0 {
-        return Err(Failure::runtime("bench: the K-scaling run took no measurable time"));
+        return Err(Failure::runtime(
+            "bench: the K-scaling run took no measurable time",
+        ));
     }
     let rate = slowest.1 as f64 / (slowest.0 as f64 * 1e-9);
     Ok((sleeps as f64 / rounds.max(1) as f64, rate))
