@@ -581,14 +581,27 @@ impl Model {
             gradients.push(grad);
             velocities.push(vel);
         }
+        self.evaluation_of(swarms, gradients, velocities)
+    }
+
+    /// The whole configuration from its swarms' parts: L by [`lyapunov_from_parts`] and the
+    /// minima folded in swarm order, as [`Model::evaluate`] does; the monitor folds the parts
+    /// it checked the same way, for the same bits.
+    pub fn evaluation_of(
+        &self,
+        swarms: Vec<SwarmEval>,
+        gradients: Vec<SwarmPositions>,
+        velocities: Vec<SwarmPositions>,
+    ) -> Evaluation {
+        let fold = |f: fn(&SwarmEval) -> f64| swarms.iter().map(f).fold(f64::INFINITY, f64::min);
         Evaluation {
             lyapunov: lyapunov_from_parts(&self.swarms, &swarms),
-            min_q: swarms.iter().map(|s| s.min_q).fold(f64::INFINITY, f64::min),
-            min_w: swarms.iter().map(|s| s.min_w).fold(f64::INFINITY, f64::min),
-            min_o: swarms.iter().map(|s| s.min_o).fold(f64::INFINITY, f64::min),
-            gap_q: swarms.iter().map(|s| s.gap_q).fold(f64::INFINITY, f64::min),
-            gap_w: swarms.iter().map(|s| s.gap_w).fold(f64::INFINITY, f64::min),
-            gap_o: swarms.iter().map(|s| s.gap_o).fold(f64::INFINITY, f64::min),
+            min_q: fold(|s| s.min_q),
+            min_w: fold(|s| s.min_w),
+            min_o: fold(|s| s.min_o),
+            gap_q: fold(|s| s.gap_q),
+            gap_w: fold(|s| s.gap_w),
+            gap_o: fold(|s| s.gap_o),
             swarms,
             gradients,
             velocities,

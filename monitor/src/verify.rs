@@ -15,7 +15,7 @@
 //! agents' (checked at the next full one).
 
 use lbcs::clearance::{Clearance, SetMinima};
-use lbcs::model::{Evaluation, Model, SwarmEval, SwarmPositions, lyapunov_from_parts};
+use lbcs::model::{Evaluation, Model, SwarmEval, SwarmPositions};
 use lbcs::protocol::{StateHeader, positions_digest};
 use lbcs::rundir::{Mismatch, json_number};
 use serde_json::{Value, json};
@@ -112,7 +112,9 @@ impl<'a> Verifier<'a> {
             swarms.push(own);
         }
         Verified {
-            eval: evaluation(self.model, swarms, published.velocities),
+            eval: self
+                .model
+                .evaluation_of(swarms, Vec::new(), published.velocities.to_vec()),
             mismatches,
         }
     }
@@ -188,24 +190,6 @@ fn compare_velocities(
     }
 }
 
-/// The evaluation of a configuration from its swarms' parts, folded as
-/// [`Model::evaluate`] folds them (L by `lyapunov_from_parts`); gradients are not logged.
-fn evaluation(model: &Model, swarms: Vec<SwarmEval>, velocities: &[SwarmPositions]) -> Evaluation {
-    let fold = |f: fn(&SwarmEval) -> f64| swarms.iter().map(f).fold(f64::INFINITY, f64::min);
-    Evaluation {
-        lyapunov: lyapunov_from_parts(&model.swarms, &swarms),
-        min_q: fold(|s| s.min_q),
-        min_w: fold(|s| s.min_w),
-        min_o: fold(|s| s.min_o),
-        gap_q: fold(|s| s.gap_q),
-        gap_w: fold(|s| s.gap_w),
-        gap_o: fold(|s| s.gap_o),
-        swarms,
-        gradients: Vec::new(),
-        velocities: velocities.to_vec(),
-    }
-}
-
 /// The agents' own account of the step, believed (benchmarks only).
 fn from_headers(model: &Model, published: &Published) -> Evaluation {
     let swarms = published
@@ -214,5 +198,5 @@ fn from_headers(model: &Model, published: &Published) -> Evaluation {
         .enumerate()
         .map(|(k, h)| h.previous_eval(model.centre(k, &published.positions[k]).centroid))
         .collect();
-    evaluation(model, swarms, published.velocities)
+    model.evaluation_of(swarms, Vec::new(), published.velocities.to_vec())
 }
