@@ -123,6 +123,32 @@ impl Integration {
         Some((header, a.stepper.step_start(), a.stepper.k1()))
     }
 
+    /// The step that round `round` computes and the time it starts at, when the round is
+    /// the step's first evaluation (the fixed methods' stage 0, a dopri5 trial's stage 1):
+    /// where a paced run waits for wall time, and where an agent records its inputs.
+    pub fn step_start(&self, round: u64) -> Option<(u64, f64)> {
+        match self {
+            Integration::Fixed { method, dt, .. } => {
+                let at = integrate::fixed_round_pos(*method, *dt, round);
+                (at.stage == 0).then_some((at.step, at.t))
+            }
+            Integration::Adaptive(a) => (round % integrate::rounds_per_step(Integrator::Dopri5)
+                == 1)
+                .then_some((a.clock.step, a.t0)),
+        }
+    }
+
+    /// The step round `round` belongs to, and the time it starts at.
+    pub fn step_of(&self, round: u64) -> (u64, f64) {
+        match self {
+            Integration::Fixed { method, dt, .. } => {
+                let step = integrate::fixed_round_pos(*method, *dt, round).step;
+                (step, integrate::step_time(step, *dt))
+            }
+            Integration::Adaptive(a) => (a.clock.step, a.t0),
+        }
+    }
+
     pub fn evaluates(&self, round: u64) -> bool {
         match self {
             Integration::Fixed { .. } => true,

@@ -11,6 +11,7 @@
 mod faults;
 mod handover;
 mod integration;
+mod peer_states;
 mod ports;
 mod round_times;
 mod rounds;
@@ -134,6 +135,9 @@ fn run(cli: &Cli) -> CommandResult {
         null_controller: cli.null_controller,
         round_times: cli.round_times.as_deref(),
         trace: cli.trace.as_deref(),
+        coupling: r.scenario.time.coupling,
+        links: lbcs::impairment::Links::of(&r.scenario),
+        pace: lbcs::impairment::Pace::new(r.scenario.time.rate, world.clock.go_unix_ns),
     };
     Rounds::new(&ports, &mut world, guard, plan, standing).run()
 }

@@ -8,7 +8,9 @@ use lbcs::doorbell::Arrivals;
 use lbcs::error::{Context, Failure};
 use lbcs::integrate::Integrator;
 use lbcs::model::{Model, SwarmEval, SwarmPositions};
-use lbcs::protocol::{Individual, LAYOUT_HASH, StateHeader, TrialHeader, positions_digest};
+use lbcs::protocol::{
+    Individual, InputsHeader, LAYOUT_HASH, PeerInput, StateHeader, TrialHeader, positions_digest,
+};
 use lbcs::scenario::Resolved;
 use lbcs::transport::{self, Participant, StateQos};
 
@@ -56,6 +58,7 @@ pub struct Ports {
     pid: u32,
     pub peers: Vec<Peer>,
     trial_publisher: Option<transport::TrialPublisher>,
+    inputs_publisher: transport::InputsPublisher,
     publisher: StatePublisher,
     monitor: transport::Notifier,
     pub inbox: transport::Inbox,
@@ -66,6 +69,7 @@ pub struct Ports {
     /// Some for a successor of a lost agent.
     pub recovery: Option<Recovery>,
     _trial_service: Option<transport::TrialService>,
+    _inputs_service: transport::InputsService,
     _own_service: transport::StateService,
     _monitor_events: transport::EventService,
     _own_events: transport::EventService,
@@ -102,6 +106,13 @@ impl Ports {
             ),
             None => None,
         };
+        let inputs_service = me.inputs_service(k, qos)?;
+        let inputs_publisher = inputs_service
+            .publisher_builder()
+            .initial_max_slice_len(peers.len().max(1))
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .or_runtime_with(|| format!("cannot publish the inputs of swarm {k}"))?;
         let own_service = me.state_service(k, qos)?;
         let publisher = own_service
             .publisher_builder()
@@ -129,6 +140,7 @@ impl Ports {
             pid: std::process::id(),
             peers,
             trial_publisher,
+            inputs_publisher,
             publisher,
             monitor,
             inbox,
@@ -136,6 +148,7 @@ impl Ports {
             swarms: r.model.swarm_count(),
             recovery,
             _trial_service: trial_service,
+            _inputs_service: inputs_service,
             _own_service: own_service,
             _monitor_events: monitor_events,
             _own_events: own_events,
@@ -157,6 +170,7 @@ impl Ports {
             vel,
             eval,
             tamper,
+            deadline_misses,
         } = out;
         let centre = model.centre(self.k, pos);
         let mut header = StateHeader {
@@ -164,6 +178,8 @@ impl Ports {
             round,
             step: label.step,
             digest: positions_digest(pos),
+            published_unix_ns: lbcs::impairment::unix_now_ns(),
+            deadline_misses,
             swarm: self.k as u32,
             stage: label.stage,
             count: self.n as u32,
@@ -191,6 +207,31 @@ impl Ports {
             header,
             completes_round,
         })
+    }
+
+    /// Publishes what step `step` was computed with (before the state it produced, so that
+    /// whoever has the state has its inputs).
+    pub fn publish_inputs(
+        &self,
+        (step, t): (u64, f64),
+        inputs: &[PeerInput],
+    ) -> Result<(), Failure> {
+        let sample = self
+            .inputs_publisher
+            .loan_slice_uninit(inputs.len())
+            .or_runtime("cannot loan an inputs sample")?;
+        let mut sample = sample.write_from_slice(inputs);
+        *sample.user_header_mut() = InputsHeader {
+            layout_hash: LAYOUT_HASH,
+            step,
+            t,
+            swarm: self.k as u32,
+            count: inputs.len() as u32,
+        };
+        sample
+            .send()
+            .or_runtime_with(|| format!("cannot publish the inputs of step {step}"))?;
+        Ok(())
     }
 
     /// Publishes a state under `header` again (on request).
@@ -292,6 +333,7 @@ impl Ports {
     /// A restarted peer or monitor gets this agent's history once it connects.
     pub fn update_connections(&self) {
         let _ = self.publisher.update_connections();
+        let _ = self.inputs_publisher.update_connections();
     }
 }
 
@@ -363,6 +405,8 @@ pub struct Outgoing<'s> {
     pub vel: &'s SwarmPositions,
     pub eval: Option<&'s SwarmEval>,
     pub tamper: Tamper,
+    /// Steps this swarm finished late so far (`time.rate`).
+    pub deadline_misses: u64,
 }
 
 /// A value that is certainly not `v` (a `lie` fault's claim): finite, and never equal.

@@ -2,6 +2,12 @@
 //! peer's state labelled r), evaluates its swarm's controllers, advances its integration and
 //! publishes its state labelled r + 1.
 //!
+//! With `time.coupling = "latest"` only a step's first round waits, and not for its peers'
+//! states of that round: for the horizon and — once, before its first step — a state of every
+//! peer. The step then holds the newest state of each peer
+//! its links delivered (see [`crate::peer_states`]) over all its stages, and publishes only the
+//! state that ends it.
+//!
 //! # The hot path
 //!
 //! A run is made of rounds, and both the lockstep bit-identity with `reference` and the
@@ -9,8 +15,11 @@
 //! [`Rounds::evaluate_own_part`] to [`Rounds::publish`] — an agent must never:
 //! - allocate: every buffer (the swarms' positions, the next state, the gradient, the
 //!   velocity, the centres, the peers' flags and errors, the round times) is made before the
-//!   first round and reused; publishing writes straight into a loaned shared-memory sample;
-//! - make a syscall beyond the wake-up: the wait in its inbox and the doorbells it rings;
+//!   first round and reused; publishing writes straight into a loaned shared-memory sample
+//!   (a `latest` agent's copies of states on their links are reused too, and only grow
+//!   while more are in flight than ever before);
+//! - make a syscall beyond the wake-up: the wait in its inbox and the doorbells it rings
+//!   (reading the wall clock, which states carry and links delay, is a vDSO call);
 //!   no file I/O, no sleeping (a `delay` fault of the plan is the exception: it is the test);
 //! - log: not one `tracing` call per round (again only a fault of the plan warns);
 //! - reorder its steps: the evaluation's sums, the stepper's stages and the published labels
@@ -20,14 +29,17 @@
 
 use iceoryx2::waitset::WaitSetGuard;
 use lbcs::error::{CommandResult, Failure, exit};
+use lbcs::impairment::{Links, Pace, unix_now_ns};
 use lbcs::join::{ResendRequests, WorldLink};
 use lbcs::model::{Model, OwnPart, SwarmCentre, SwarmEval, SwarmPositions};
 use lbcs::protocol::{Clock, Phase, StateHeader};
+use lbcs::scenario::Coupling;
 use lbcs::transport::{self, Svc};
 use std::path::Path;
 
 use crate::faults::{Fate, Faults};
 use crate::integration::{Integration, Label};
+use crate::peer_states::PeerStates;
 use crate::ports::{Outgoing, Ports};
 use crate::round_times::RoundTimes;
 
@@ -60,6 +72,21 @@ pub struct Plan<'a> {
     pub round_times: Option<&'a Path>,
     /// Where to write this agent's track of the run's timeline (`--trace`).
     pub trace: Option<&'a Path>,
+    pub coupling: Coupling,
+    /// What the links from the peers do to their states.
+    pub links: Links,
+    /// `time.rate` from the world's go.
+    pub pace: Pace,
+}
+
+/// A peer's state of the round, read from shared memory.
+#[derive(Clone, Copy)]
+struct Arrived {
+    /// Its dopri5 error contribution.
+    error: f64,
+    published_ns: u64,
+    /// When its link delivers it (Unix ns); 0 on an ideal link.
+    delivered_ns: u64,
 }
 
 /// The agent's rounds: its ports, the world, and the state one round hands to the next.
@@ -90,8 +117,16 @@ pub struct Rounds<'a> {
     last_sent: Option<StateHeader>,
     centres: Vec<SwarmCentre>,
     round_times: RoundTimes,
-    /// Each peer's error contribution, once its state labelled `round` is in.
-    have: Vec<Option<f64>>,
+    /// Each peer's state labelled `round`, once it is in.
+    have: Vec<Option<Arrived>>,
+    coupling: Coupling,
+    peer_states: PeerStates,
+    pace: Pace,
+    /// Steps this swarm finished after they were due (`time.rate`), the predecessors' too.
+    deadline_misses: u64,
+    /// The step (and its start time) whose inputs are recorded and go out with the state
+    /// that ends it.
+    recorded_step: Option<(u64, f64)>,
     errors: Vec<f64>,
     horizon_notified: u64,
     waiting_for_peers_since_resume: bool,
@@ -121,6 +156,7 @@ impl<'a> Rounds<'a> {
         let final_round = plan.go.final_round;
         let window = u64::from(plan.go.window.max(1));
         let swarms = standing.positions.len();
+        let deadline_misses = standing.last_sent.map_or(0, |h| h.deadline_misses);
         // Reused every round: no allocation on the per-round path.
         Rounds {
             model: plan.model,
@@ -151,6 +187,11 @@ impl<'a> Rounds<'a> {
                     || tracing::enabled!(tracing::Level::INFO),
             ),
             have: vec![None; ports.peers.len()],
+            coupling: plan.coupling,
+            peer_states: PeerStates::new(plan.links, ports.k, &ports.peers),
+            pace: plan.pace,
+            deadline_misses,
+            recorded_step: None,
             errors: vec![0.0; swarms],
             horizon_notified: u64::MAX,
             waiting_for_peers_since_resume: ports.recovery.is_some(),
@@ -163,8 +204,16 @@ impl<'a> Rounds<'a> {
     pub fn run(mut self) -> CommandResult {
         loop {
             self.round_times.begin(self.round);
-            self.evaluate_own_part();
-            if let Inputs::Stop = self.await_inputs()? {
+            let step_start = self.integration.step_start(self.round);
+            let inputs = match (self.coupling, step_start) {
+                (Coupling::Lockstep, _) => {
+                    self.evaluate_own_part();
+                    self.await_inputs()?
+                }
+                (Coupling::Latest, Some(start)) => self.await_step(start)?,
+                (Coupling::Latest, None) => Inputs::Ready,
+            };
+            if let Inputs::Stop = inputs {
                 return self.stop();
             }
             let eval = self.evaluate();
@@ -179,6 +228,12 @@ impl<'a> Rounds<'a> {
                 self.round_times.end(false);
                 continue;
             };
+            if self.coupling == Coupling::Latest && label.stage != 0 {
+                // Within a step: its stage states are this agent's alone.
+                std::mem::swap(&mut self.positions[self.k], &mut self.next);
+                self.round_times.end(false);
+                continue;
+            }
             let published = self.publish(&label, eval.as_ref())?;
             self.round_times.end(published);
         }
@@ -201,7 +256,8 @@ impl<'a> Rounds<'a> {
         }
     }
 
-    /// Waits for permission (the horizon) and for every peer's state labelled `round`.
+    /// Waits for permission (the horizon) and for every peer's state labelled `round`,
+    /// delivered by its link.
     fn await_inputs(&mut self) -> Result<Inputs, Failure> {
         self.round_times.waiting();
         let sleeps = self.ports.inbox.sleeps();
@@ -212,7 +268,10 @@ impl<'a> Rounds<'a> {
             }
             self.receive_peers()?;
             let allowed = !self.done && self.round < self.final_round && self.round < clock.horizon;
-            if allowed && self.have.iter().all(Option::is_some) {
+            let arrived = self.have.iter().all(Option::is_some);
+            let ready_at = self.have.iter().flatten().map(|a| a.delivered_ns).max();
+            let ready_at = ready_at.filter(|&at| at > 0);
+            if allowed && arrived && ready_at.is_none_or(|at| at <= unix_now_ns()) {
                 break;
             }
             if !allowed && self.horizon_notified != self.round {
@@ -220,10 +279,57 @@ impl<'a> Rounds<'a> {
                 self.ports.wake_monitor();
                 self.horizon_notified = self.round;
             }
-            self.world.wait(&self.ports.inbox, &self.guard)?;
+            let until = if allowed { ready_at } else { None };
+            self.world
+                .wait_until(&self.ports.inbox, &self.guard, until)?;
             self.after_wake()?;
         }
         self.waiting_for_peers_since_resume = false;
+        if self.recorded_step.is_none() {
+            let published = self.have.iter().flatten().map(|a| a.published_ns);
+            let step = self.integration.step_of(self.round);
+            self.peer_states
+                .record_round(step.0, published, unix_now_ns());
+            self.recorded_step = Some(step);
+        }
+        self.round_times
+            .ready(self.ports.inbox.sleeps().wrapping_sub(sleeps));
+        Ok(Inputs::Ready)
+    }
+
+    /// `latest`: waits at the start of step `step` (at t) for the horizon and, before the
+    /// first step, a state of every peer; then holds the newest state of each peer its link
+    /// has delivered, and records them.
+    fn await_step(&mut self, (step, t): (u64, f64)) -> Result<Inputs, Failure> {
+        self.round_times.waiting();
+        let sleeps = self.ports.inbox.sleeps();
+        loop {
+            let clock = self.world.poll()?;
+            if Phase::from_u32(clock.phase) == Phase::Stop {
+                return Ok(Inputs::Stop);
+            }
+            self.peer_states.receive(&self.ports.peers)?;
+            let now = unix_now_ns();
+            let heard = self.peer_states.take_delivered(now, &mut self.positions);
+            let allowed = !self.done && self.round < self.final_round && self.round < clock.horizon;
+            if allowed && heard {
+                self.peer_states.record_held(now);
+                break;
+            }
+            if !allowed && self.horizon_notified != self.round {
+                self.ports.wake_monitor();
+                self.horizon_notified = self.round;
+            }
+            let until = match allowed {
+                true => self.peer_states.next_arrival(),
+                false => None,
+            };
+            self.world
+                .wait_until(&self.ports.inbox, &self.guard, until)?;
+            self.after_wake()?;
+        }
+        self.waiting_for_peers_since_resume = false;
+        self.recorded_step = Some((step, t));
         self.round_times
             .ready(self.ports.inbox.sleeps().wrapping_sub(sleeps));
         Ok(Inputs::Ready)
@@ -231,6 +337,7 @@ impl<'a> Rounds<'a> {
 
     /// Reads the states labelled `round` that have arrived since the last look.
     fn receive_peers(&mut self) -> Result<(), Failure> {
+        let peer_states = &self.peer_states;
         for (p, got) in self.ports.peers.iter().zip(self.have.iter_mut()) {
             if got.is_none() {
                 *got = transport::receive_label(
@@ -239,7 +346,11 @@ impl<'a> Rounds<'a> {
                     self.round,
                     Some(&mut self.positions[p.index]),
                 )?
-                .map(|h| h.error);
+                .map(|h| Arrived {
+                    error: h.error,
+                    published_ns: h.published_unix_ns,
+                    delivered_ns: peer_states.delivery(p.index, h.round, h.published_unix_ns),
+                });
             }
         }
         Ok(())
@@ -315,7 +426,7 @@ impl<'a> Rounds<'a> {
     /// Advances the integration by the round: the next state into `next`, and its label.
     fn advance(&mut self, eval: Option<&SwarmEval>) -> Option<Label> {
         for (p, e) in self.ports.peers.iter().zip(&self.have) {
-            self.errors[p.index] = e.unwrap_or(f64::NAN);
+            self.errors[p.index] = e.map_or(f64::NAN, |a| a.error);
         }
         let label = self.integration.advance(
             self.round,
@@ -342,11 +453,15 @@ impl<'a> Rounds<'a> {
                 return Ok(false);
             }
         };
+        if label.stage == 0 {
+            self.end_step(label)?;
+        }
         let out = Outgoing {
             pos: &self.next,
             vel: &self.vel,
             eval,
             tamper,
+            deadline_misses: self.deadline_misses,
         };
         let sent = self
             .ports
@@ -366,6 +481,35 @@ impl<'a> Rounds<'a> {
             self.ports.wake_monitor();
         }
         Ok(true)
+    }
+
+    /// The state labelled `label` ends a step. In a paced run it goes out when its time is
+    /// due — a state at t exists at t — or, late, counts a miss; the step's inputs go out
+    /// before it.
+    fn end_step(&mut self, label: &Label) -> Result<(), Failure> {
+        if let Some(due) = self.pace.due(label.t) {
+            if unix_now_ns() > due {
+                self.deadline_misses += 1;
+            } else {
+                self.hold_until(due)?;
+            }
+        }
+        if let Some(step) = self.recorded_step.take()
+            && !self.ports.peers.is_empty()
+        {
+            self.ports.publish_inputs(step, self.peer_states.record())?;
+        }
+        Ok(())
+    }
+
+    /// Sleeps until `due` (Unix ns), answering what wakes it meanwhile.
+    fn hold_until(&mut self, due: u64) -> Result<(), Failure> {
+        while unix_now_ns() < due {
+            self.world
+                .wait_until(&self.ports.inbox, &self.guard, Some(due))?;
+            self.after_wake()?;
+        }
+        Ok(())
     }
 
     /// The world stopped the run: the round times and the trace, if asked for.

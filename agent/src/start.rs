@@ -84,6 +84,7 @@ pub fn publish_start_state(
                             vel: &vel,
                             eval: None,
                             tamper,
+                            deadline_misses: 0,
                         },
                     )?
                     .header,

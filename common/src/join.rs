@@ -271,6 +271,32 @@ impl WorldLink {
         Ok(wake)
     }
 
+    /// [`WorldLink::wait`], but no later than `until` (Unix ns) if given: a state on its
+    /// link or a paced step is due then. A wake at `until` is no sign of a silent world.
+    pub fn wait_until(
+        &mut self,
+        inbox: &Inbox,
+        guard: &iceoryx2::waitset::WaitSetGuard<'_, '_, Svc>,
+        until: Option<u64>,
+    ) -> Result<Wake, Failure> {
+        let period = self.recheck.timeout();
+        let Some(until) = until else {
+            return self.wait(inbox, guard);
+        };
+        let left = Duration::from_nanos(until.saturating_sub(crate::impairment::unix_now_ns()));
+        if left >= period {
+            return self.wait(inbox, guard);
+        }
+        let wake = inbox.wait(guard, left)?;
+        match wake {
+            Wake::Timeout => Ok(Wake::Timeout),
+            other => {
+                self.check_wake(other)?;
+                Ok(other)
+            }
+        }
+    }
+
     /// Handles a wait's outcome shared by agents and the monitor: a timeout is the moment to
     /// check that the world still exists — by its node in the same domain, by its clock's
     /// heartbeat across hosts. A termination request is an interruption, unless the world of

@@ -14,6 +14,8 @@
 //! - [`scenario`]: the scenario file: its schema, command-line overrides, validation with
 //!   diagnostics that name the field, sampled start positions and chaos faults.
 //! - [`fault`]: the faults that can be injected and their one syntax.
+//! - [`impairment`]: what a `[[link]]` does to the states between two agents — delay,
+//!   seeded jitter and loss — and the pacing of simulated time against wall time.
 //! - [`rundir`]: the run directory: its file names, the logs, `summary.json`, `meta.json`, and
 //!   resuming a directory a killed monitor left.
 //! - [`runs`]: the registry of runs in progress on this machine (for `lbcs-monitor watch`).
@@ -40,6 +42,7 @@ pub mod cli;
 pub mod doorbell;
 pub mod error;
 pub mod fault;
+pub mod impairment;
 pub mod integrate;
 pub mod join;
 pub mod model;

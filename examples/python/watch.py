@@ -58,6 +58,8 @@ class StateHeader(ctypes.Structure):
         ("round", ctypes.c_uint64),
         ("step", ctypes.c_uint64),
         ("digest", ctypes.c_uint64),
+        ("published_unix_ns", ctypes.c_uint64),
+        ("deadline_misses", ctypes.c_uint64),
         ("swarm", ctypes.c_uint32),
         ("stage", ctypes.c_uint32),
         ("count", ctypes.c_uint32),
@@ -91,6 +93,7 @@ class Clock(ctypes.Structure):
         ("horizon", ctypes.c_uint64),
         ("final_round", ctypes.c_uint64),
         ("started_unix_ns", ctypes.c_uint64),
+        ("go_unix_ns", ctypes.c_uint64),
         ("phase", ctypes.c_uint32),
         ("stop_reason", ctypes.c_uint32),
         ("world_pid", ctypes.c_uint32),
@@ -108,23 +111,26 @@ class Clock(ctypes.Structure):
 # checks that they agree). The world publishes its hash in every Clock; a different one means
 # these mirrors are out of date, and the script refuses to read.
 LAYOUT_DESCRIPTION = (
-    "lbcs-wire-v5;"
+    "lbcs-wire-v6;"
     "Individual{x:f64,y:f64,vx:f64,vy:f64};"
-    "StateHeader{layout_hash:u64,round:u64,step:u64,digest:u64,swarm:u32,stage:u32,count:u32,pid:u32,"
+    "StateHeader{layout_hash:u64,round:u64,step:u64,digest:u64,published_unix_ns:u64,"
+    "deadline_misses:u64,swarm:u32,stage:u32,count:u32,pid:u32,"
     "t:f64,dt:f64,cx:f64,cy:f64,prev_t:f64,prev_s:f64,error:f64,prev_min_q:f64,"
     "prev_min_w:f64,prev_min_o:f64,prev_gap_q:f64,prev_gap_w:f64,prev_gap_o:f64};"
     "TrialHeader{layout_hash:u64,round:u64,step:u64,accepted:u64,rejected:u64,swarm:u32,"
     "last:u32,rejected_last:u32,count:u32,t:f64,h:f64,dt:f64,fac_old:f64};"
     "Clock{layout_hash:u64,seq:u64,horizon:u64,final_round:u64,started_unix_ns:u64,"
-    "phase:u32,stop_reason:u32,world_pid:u32,restarts:u32,faults:u32,window:u32};"
+    "go_unix_ns:u64,phase:u32,stop_reason:u32,world_pid:u32,restarts:u32,faults:u32,window:u32};"
+    "InputsHeader{layout_hash:u64,step:u64,t:f64,swarm:u32,count:u32};"
+    "PeerInput{peer:u64,peer_step:u64,age_ns:u64};"
     "Progress{layout_hash:u64,next_round:u64,step:u64,t:f64,lyapunov:f64,gap:f64,"
     "violations:u64,flags:u32,pid:u32};"
     "iceoryx2=0.10.0"
 )
 
 assert ctypes.sizeof(Individual) == 32
-assert ctypes.sizeof(StateHeader) == 8 * 4 + 4 * 4 + 8 * 13
-assert ctypes.sizeof(Clock) == 8 * 5 + 4 * 6
+assert ctypes.sizeof(StateHeader) == 8 * 6 + 4 * 4 + 8 * 13
+assert ctypes.sizeof(Clock) == 8 * 6 + 4 * 6
 
 PHASE_STOP = 2
 STOP_REASONS = {0: "finished", 1: "aborted", 2: "faulted", 3: "interrupted"}

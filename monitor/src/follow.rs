@@ -1,19 +1,23 @@
 //! The monitor's main loop: await each label, collect every swarm's sample of it, hand each
 //! completed step to the [`Logger`], and tell the world how far the logs go, until the run
-//! stops.
+//! stops. Alongside, what the agents computed each step with goes to `inputs.csv`.
+//!
+//! In a `latest` run the agents publish only the states that end their steps, and compute
+//! with held peer states, so their S_k are not the joint state's: the monitor evaluates the
+//! model at every step's joint positions itself.
 
 use std::time::Instant;
 
 use iceoryx2::waitset::WaitSetGuard;
-use lbcs::error::{Failure, exit};
+use lbcs::error::{Context, Failure, exit};
 use lbcs::integrate::{self, AdaptiveClock, NextTrial, TrialEnd};
 use lbcs::join::{self, ResendRequests, WorldLink};
 use lbcs::model::SwarmPositions;
 use lbcs::protocol::{
     Clock, PROGRESS_ABORT, PROGRESS_FINISHED, Phase, Progress, StateHeader, StopReason,
 };
-use lbcs::rundir::RunLog;
-use lbcs::scenario::Resolved;
+use lbcs::rundir::{InputsLog, RunLog};
+use lbcs::scenario::{Coupling, Resolved};
 use lbcs::transport::{self, StateSubscriber, Svc};
 use serde_json::json;
 
@@ -46,6 +50,10 @@ pub struct Followed {
     pub clock: Clock,
     /// The monitor's track of the timeline (`--trace`).
     pub timeline: Timeline,
+    /// Steps the agents finished late, all swarms together.
+    pub deadline_misses: u64,
+    /// When the last step was logged (Unix ns; 0 if none was).
+    pub last_logged_unix_ns: u64,
 }
 
 /// The samples of the label being collected, and the positions of a step whose evaluation
@@ -126,6 +134,12 @@ pub struct Follower<'a> {
     announced: Instant,
     resend_requests: ResendRequests,
     timeline: Timeline,
+    inputs: InputsLog,
+    coupling: Coupling,
+    names: Vec<String>,
+    /// Each swarm's count of late steps as its latest logged state says.
+    misses: Vec<u64>,
+    last_logged_unix_ns: u64,
 }
 
 impl<'a> Follower<'a> {
@@ -133,7 +147,7 @@ impl<'a> Follower<'a> {
         r: &'a Resolved,
         ports: &'a Ports,
         world: WorldLink,
-        log: RunLog,
+        (log, inputs): (RunLog, InputsLog),
         cursor: Cursor,
         spread_over_hosts: bool,
     ) -> Self {
@@ -153,6 +167,11 @@ impl<'a> Follower<'a> {
             announced: Instant::now(),
             resend_requests: ResendRequests::default(),
             timeline: Timeline::new(false),
+            inputs,
+            coupling: r.scenario.time.coupling,
+            names: r.scenario.swarm.iter().map(|s| s.name.clone()).collect(),
+            misses: vec![0; r.scenario.swarm.len()],
+            last_logged_unix_ns: 0,
         }
     }
 
@@ -179,10 +198,15 @@ impl<'a> Follower<'a> {
             self.timeline.turn();
             let before = self.logger.progress;
             if !self.logger.is_done() {
-                self.log_rounds()?;
+                match self.coupling {
+                    Coupling::Lockstep => self.log_rounds()?,
+                    Coupling::Latest => self.log_latest_steps()?,
+                }
             }
+            self.record_inputs()?;
             let logged = self.logger.progress != before;
             if logged {
+                self.last_logged_unix_ns = lbcs::impairment::unix_now_ns();
                 self.report_progress()?;
             }
             self.timeline.logged(logged, &self.logger.progress);
@@ -213,6 +237,15 @@ impl<'a> Follower<'a> {
                 .log_evaluated(step, t, &s.pending_positions, &s.pending_digests)?;
             self.logger.flush()?;
         }
+        self.record_inputs()?;
+        self.inputs.flush()?;
+        let incomplete = self.inputs.incomplete();
+        if let Some(first) = incomplete.first() {
+            tracing::debug!(
+                "inputs.csv: the records of {} steps from step {first} on are incomplete (the run stopped before every agent computed them)",
+                incomplete.len()
+            );
+        }
         let (log, progress) = self.logger.into_parts();
         Ok(Followed {
             stop,
@@ -222,7 +255,78 @@ impl<'a> Follower<'a> {
             abort_reason: self.abort_reason,
             clock: self.world.clock,
             timeline: self.timeline,
+            deadline_misses: self.misses.iter().sum(),
+            last_logged_unix_ns: self.last_logged_unix_ns,
         })
+    }
+
+    /// `latest`: logs every step all swarms have published, in order, from the monitor's
+    /// own evaluation of the joint state.
+    fn log_latest_steps(&mut self) -> Result<(), Failure> {
+        let per = self.cursor.rounds_per_step;
+        loop {
+            let label = self.logger.progress.next_round.next_multiple_of(per);
+            let Some(headers) = self
+                .samples
+                .collect(&self.ports.swarms, label, true, false)?
+            else {
+                return Ok(());
+            };
+            let step = label / per;
+            let t = integrate::step_time(step, self.dt);
+            self.note_deadline_misses(step, t, &headers)?;
+            let digests: Vec<u64> = headers.iter().map(|h| h.digest).collect();
+            self.logger
+                .log_evaluated(step, t, &self.samples.positions, &digests)?;
+            let final_round = self.world.clock.final_round;
+            let progress = &mut self.logger.progress;
+            progress.next_round = label + 1;
+            if label >= final_round && progress.flags & PROGRESS_ABORT == 0 {
+                progress.flags |= PROGRESS_FINISHED;
+            }
+            if self.logger.is_done() {
+                return Ok(());
+            }
+        }
+    }
+
+    /// Takes every agent's records of what its steps used into `inputs.csv`.
+    fn record_inputs(&mut self) -> Result<(), Failure> {
+        for (k, sub) in self.ports.inputs.iter().enumerate() {
+            while let Some(sample) = sub
+                .receive()
+                .or_runtime_with(|| format!("cannot read the inputs of swarm {k}"))?
+            {
+                let h = *sample.user_header();
+                self.inputs.record(h.step, h.t, k, sample.payload())?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Logs a `deadline_miss` event for each swarm whose agents finished steps late since its
+    /// last logged state (`headers`: every swarm's state of step `step`, at t).
+    fn note_deadline_misses(
+        &mut self,
+        step: u64,
+        t: f64,
+        headers: &[StateHeader],
+    ) -> Result<(), Failure> {
+        for (k, h) in headers.iter().enumerate() {
+            if h.deadline_misses > self.misses[k] {
+                let event = json!({
+                    "kind": "deadline_miss",
+                    "step": step,
+                    "t": t,
+                    "agent": format!("agent:{}", self.names[k]),
+                    "missed": h.deadline_misses - self.misses[k],
+                    "message": format!("agent `{}` finished {} step(s) after they were due", self.names[k], h.deadline_misses - self.misses[k]),
+                });
+                self.logger.log().event(&event)?;
+                self.misses[k] = h.deadline_misses;
+            }
+        }
+        Ok(())
     }
 
     /// Logs every round that all swarms have published, in order.
@@ -254,6 +358,10 @@ impl<'a> Follower<'a> {
                     self.logger.progress.next_round = label;
                     return Ok(());
                 }
+            }
+            if step_start {
+                let (step, t) = (headers[0].step, headers[0].t);
+                self.note_deadline_misses(step, t, &headers)?;
             }
             let completed = if step_start {
                 self.step_end(label, &headers)?
@@ -366,6 +474,7 @@ impl<'a> Follower<'a> {
             // must be in their files up to it first: a restarted monitor logs on from the
             // states still in shared memory, which reach back only about a window.
             self.logger.flush()?;
+            self.inputs.flush()?;
             self.ports.publish(progress);
             self.world.notify_world();
             self.notified = progress;

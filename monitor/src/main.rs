@@ -164,10 +164,17 @@ fn run(cli: &Cli, run_id: &str, out: &Path) -> CommandResult {
     let (world, r) = join::join(&mut me, join_timeout, None)?;
     let ports = Ports::open(&me, &r, resume)?;
     let guard = ports.inbox.attach()?;
-    let (log, cursor) = resume::open(out, &r, resume)?;
-    let follower = Follower::new(&r, &ports, world, log, cursor, me.is_spread_over_hosts())
-        .trusting_agents(cli.trust_agents)
-        .traced(trace.is_some());
+    let (log, inputs, cursor) = resume::open(out, &r, resume)?;
+    let follower = Follower::new(
+        &r,
+        &ports,
+        world,
+        (log, inputs),
+        cursor,
+        me.is_spread_over_hosts(),
+    )
+    .trusting_agents(cli.trust_agents)
+    .traced(trace.is_some());
     let followed = follower.follow(&guard)?;
     let code = match followed.stop {
         Stop::Terminated => exit::INTERRUPTED,
@@ -195,6 +202,8 @@ fn write_summary(out: &Path, r: &Resolved, followed: Followed) -> Result<(), Fai
         abort_reason,
         clock,
         timeline: _,
+        deadline_misses,
+        last_logged_unix_ns,
     } = followed;
     let (outcome, reason) = outcome(&stop, abort_reason);
     let now_ns = SystemTime::now()
@@ -216,6 +225,9 @@ fn write_summary(out: &Path, r: &Resolved, followed: Followed) -> Result<(), Fai
         faults: u64::from(clock.faults),
     })?;
     summary.monitor_cpu_s = Some(own_cpu_s());
+    summary.deadline_misses = (r.scenario.time.rate > 0.0).then_some(deadline_misses);
+    summary.wall_from_go_s = (last_logged_unix_ns > 0 && clock.go_unix_ns > 0)
+        .then(|| last_logged_unix_ns.saturating_sub(clock.go_unix_ns) as f64 * 1e-9);
     write_json(&out.join(SUMMARY_JSON), &summary)
 }
 

@@ -15,6 +15,8 @@ use lbcs::transport::{
 pub struct Ports {
     /// Swarm k's states, with the history a resuming monitor reads back.
     pub swarms: Vec<StateSubscriber>,
+    /// What each swarm's agent computed its steps with.
+    pub inputs: Vec<transport::InputsSubscriber>,
     progress: Publisher<Svc, Progress, ()>,
     /// Where the world and the agents wake the monitor.
     pub inbox: Inbox,
@@ -22,6 +24,7 @@ pub struct Ports {
     /// spread over hosts.
     agents: Vec<Notifier>,
     _swarm_services: Vec<StateService>,
+    _inputs_services: Vec<transport::InputsService>,
     _progress_service: ProgressService,
     _agent_events: Vec<EventService>,
     _own_events: EventService,
@@ -45,6 +48,18 @@ impl Ports {
             );
             swarm_services.push(svc);
         }
+        let mut inputs_services = Vec::new();
+        let mut inputs = Vec::new();
+        for k in 0..swarms {
+            let svc = me.inputs_service(k, qos)?;
+            inputs.push(
+                svc.subscriber_builder()
+                    .buffer_size(qos.history())
+                    .create()
+                    .or_runtime_with(|| format!("cannot subscribe to the inputs of swarm {k}"))?,
+            );
+            inputs_services.push(svc);
+        }
         let progress_service = me.progress_service()?;
         let progress = progress_service
             .publisher_builder()
@@ -66,10 +81,12 @@ impl Ports {
         let inbox = me.inbox(&own_events, Bell::Monitor)?;
         Ok(Ports {
             swarms: subscribers,
+            inputs,
             progress,
             inbox,
             agents,
             _swarm_services: swarm_services,
+            _inputs_services: inputs_services,
             _progress_service: progress_service,
             _agent_events: agent_events,
             _own_events: own_events,

@@ -6,7 +6,7 @@ use std::path::Path;
 use lbcs::error::Failure;
 use lbcs::integrate::Integrator;
 use lbcs::integrate::{self, AdaptiveClock};
-use lbcs::rundir::{ResumePoint, RunLog};
+use lbcs::rundir::{InputsLog, ResumePoint, RunLog};
 use lbcs::scenario::Resolved;
 
 /// The first step and round the monitor logs, and the dopri5 clock as it stands there.
@@ -23,13 +23,24 @@ pub struct Cursor {
 
 /// Opens the run directory `out` for the run `r` — a new one, or with `resume` the logs of a
 /// lost monitor kept up to their last whole step — and finds where logging goes on.
-pub fn open(out: &Path, r: &Resolved, resume: bool) -> Result<(RunLog, Cursor), Failure> {
+pub fn open(
+    out: &Path,
+    r: &Resolved,
+    resume: bool,
+) -> Result<(RunLog, InputsLog, Cursor), Failure> {
+    let names: Vec<String> = r.scenario.swarm.iter().map(|s| s.name.clone()).collect();
     let (log, resume_at) = if resume {
         RunLog::resume(out, r)?
     } else {
         (RunLog::create(out, r)?, ResumePoint::default())
     };
-    Ok((log, Cursor::at(r, &resume_at)?))
+    // The inputs of the step before the first logged one come again with the states (the
+    // agents keep more than a window of them), so its rows are written again.
+    let inputs = match resume {
+        true => InputsLog::resume(out, names, resume_at.first_step.saturating_sub(1))?,
+        false => InputsLog::create(out, names)?,
+    };
+    Ok((log, inputs, Cursor::at(r, &resume_at)?))
 }
 
 impl Cursor {

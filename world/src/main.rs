@@ -13,6 +13,7 @@ mod link;
 mod placement;
 mod ports;
 mod reference;
+mod replay;
 mod report;
 mod run;
 mod supervise;
@@ -48,6 +49,10 @@ enum Command {
     Run(RunCommand),
     /// Integrate the scenario in one process (no IPC) and write the run directory.
     Reference(RunArgs),
+    /// Re-execute a run in one process from its scenario.toml and inputs.csv, and check that
+    /// its lyapunov.csv, swarms.csv, trajectory.csv and clearance.csv come out byte for byte
+    /// (exit 1 naming the first step that differs).
+    Replay(replay::ReplayArgs),
     /// Print L, ∇L and the parts at the start configuration as JSON.
     Eval {
         /// Scenario file (default: the embedded paper scenario).
@@ -299,6 +304,7 @@ fn dispatch(command: Command) -> CommandResult {
         Command::BenchPeer(args) => bench::peer(&args),
         Command::Link(args) => link::link(&args),
         Command::Clean { dry_run } => clean::clean(dry_run),
+        Command::Replay(args) => replay::replay(&args),
         Command::Reference(args) => {
             let r = args.load()?;
             if !r.scenario.fault.is_empty() {

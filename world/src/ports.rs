@@ -194,6 +194,7 @@ fn joining_clock(r: &Resolved) -> Clock {
         started_unix_ns: SystemTime::now()
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64),
+        go_unix_ns: 0,
         phase: Phase::Joining as u32,
         stop_reason: 0,
         world_pid: std::process::id(),

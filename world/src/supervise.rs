@@ -314,6 +314,7 @@ impl<'a> Supervisor<'a> {
         let window = self.r.scenario.lockstep.window;
         let clock = &mut self.ports.clock;
         clock.phase = Phase::Running as u32;
+        clock.go_unix_ns = lbcs::impairment::unix_now_ns();
         clock.horizon = (window - 1).min(clock.final_round);
         let horizon = clock.horizon;
         self.ports.publish_clock()?;

@@ -24,6 +24,11 @@ pub struct StateHeader {
     /// monitor can tell a sample changed on its way (a flipped bit) from the publisher's
     /// state.
     pub digest: u64,
+    /// Wall time of the publication, Unix ns: a receiver's link delay counts from it, and
+    /// the age of a state an agent computed with is measured against it.
+    pub published_unix_ns: u64,
+    /// Steps this swarm's agents have finished after their deadline so far (`time.rate`).
+    pub deadline_misses: u64,
     /// Swarm index k.
     pub swarm: u32,
     /// Stage of that round within its step (0 = positions at the start of the step).
@@ -83,6 +88,35 @@ pub struct TrialHeader {
     pub h: f64,
     pub dt: f64,
     pub fac_old: f64,
+}
+
+/// Header of an agent's record of what it computed a step with, `lbcs/swarm/<k>/inputs`:
+/// one [`PeerInput`] per peer, published just before the state that step produced (so a
+/// reader that has the state has its inputs).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("lbcs::InputsHeader")]
+pub struct InputsHeader {
+    pub layout_hash: u64,
+    /// The step computed (from its start state to the next one), and its start time.
+    pub step: u64,
+    pub t: f64,
+    pub swarm: u32,
+    /// Peers in the payload.
+    pub count: u32,
+}
+
+/// One peer's state that a step was computed with.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("lbcs::PeerInput")]
+pub struct PeerInput {
+    /// The peer's swarm index.
+    pub peer: u64,
+    /// The step label of the peer's state (its positions at that step's start).
+    pub peer_step: u64,
+    /// How long before the step's computation began the peer published it (wall ns).
+    pub age_ns: u64,
 }
 
 /// A 64-bit digest of a swarm's positions (their bits, x then y, per individual): FNV-1a

@@ -16,6 +16,8 @@ pub struct Clock {
     pub final_round: u64,
     /// Unix time the world started the run, in nanoseconds.
     pub started_unix_ns: u64,
+    /// Unix time of the go, in nanoseconds (0 before it): simulated time 0 of a paced run.
+    pub go_unix_ns: u64,
     /// [`Phase`] as u32.
     pub phase: u32,
     /// [`StopReason`] as u32 (meaningful when `phase` is `Stop`).

@@ -17,6 +17,8 @@ pub const SWARMS_CSV: &str = "swarms.csv";
 pub const TRAJECTORY_CSV: &str = "trajectory.csv";
 /// Per step: the closest approach between disk edges, by set.
 pub const CLEARANCE_CSV: &str = "clearance.csv";
+/// Per step, agent and peer: the peer state the step was computed with, and its age.
+pub const INPUTS_CSV: &str = "inputs.csv";
 /// dopri5 runs only: one row per trial step.
 pub const TRIALS_CSV: &str = "trials.csv";
 
@@ -24,5 +26,6 @@ pub const LYAPUNOV_HEADER: [&str; 7] = ["step", "t", "L", "min_q", "min_w", "min
 pub const SWARMS_HEADER: [&str; 7] = ["step", "t", "swarm", "cx", "cy", "target_distance", "T"];
 pub const TRAJECTORY_HEADER: [&str; 8] = ["step", "t", "swarm", "id", "x", "y", "vx", "vy"];
 pub const CLEARANCE_HEADER: [&str; 5] = ["step", "t", "within_swarm", "between_swarms", "obstacle"];
+pub const INPUTS_HEADER: [&str; 6] = ["step", "t", "swarm", "peer", "peer_step", "age_ms"];
 /// dopri5 runs only: one row per trial step, accepted or rejected.
 pub const TRIALS_HEADER: [&str; 6] = ["trial", "t", "dt", "error", "accepted", "step"];

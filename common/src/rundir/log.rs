@@ -554,6 +554,8 @@ impl RunLog {
             restarts: end.restarts,
             faults: end.faults,
             monitor_cpu_s: None,
+            deadline_misses: None,
+            wall_from_go_s: None,
         })
     }
 

@@ -1,5 +1,6 @@
 //! The run directory of DESIGN §8, one module per concern:
 //! - `files`: the name of every file in it, and the CSV headers;
+//! - `inputs`: `inputs.csv`, what every agent computed each step with (for replay);
 //! - `log`: [`RunLog`], the CSV logs and events written step by step (the reference and the
 //!   monitor both log through it, so their files agree byte for byte when their inputs do);
 //! - `resume`: a lost monitor's logs cut back and reopened for its successor;
@@ -7,6 +8,7 @@
 //! - `meta`: `meta.json`, host names, timestamps and the default run directory.
 
 pub mod files;
+mod inputs;
 mod log;
 mod meta;
 mod resume;
@@ -18,6 +20,7 @@ use serde::Serialize;
 
 use crate::error::{Failure, io_failure};
 
+pub use inputs::{InputRow, InputsLog, read_inputs};
 pub use log::{Mismatch, RunLog, StepCheck, json_number, num};
 pub use meta::{Meta, default_run_dir, hostname, utc_timestamp};
 pub use resume::ResumePoint;

@@ -78,6 +78,13 @@ pub struct Summary {
     /// the run's judge cost.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub monitor_cpu_s: Option<f64>,
+    /// Steps the agents finished after they were due (`time.rate` > 0; a run only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deadline_misses: Option<u64>,
+    /// Wall time from the world's go to the monitor's log of the last step (a run only):
+    /// a paced run's (`time.rate`) measure against t_end / rate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall_from_go_s: Option<f64>,
 }
 
 /// JSON has no NaN or infinity: such a value is written as `null` and read back as NaN, so
@@ -160,6 +167,8 @@ impl Summary {
             restarts: 0,
             faults: 0,
             monitor_cpu_s: None,
+            deadline_misses: None,
+            wall_from_go_s: None,
         }
     }
 }

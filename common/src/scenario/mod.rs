@@ -26,9 +26,9 @@ pub use diagnostics::{Seg, Source};
 pub use overrides::Overrides;
 pub use resolved::Resolved;
 pub use schema::{
-    GainsSpec, LockstepSpec, MAX_SNAPSHOTS, MAX_WINDOW, MonitorSpec, ObstacleSpec, OnViolation,
-    RestartPolicy, Scenario, StartSpec, SupervisionSpec, SwarmSpec, TargetSpec, TimeSpec,
-    default_snapshots,
+    ANY_SWARM, Coupling, GainsSpec, LinkSpec, LockstepSpec, MAX_SNAPSHOTS, MAX_WINDOW, MonitorSpec,
+    ObstacleSpec, OnViolation, RestartPolicy, Scenario, StartSpec, SupervisionSpec, SwarmSpec,
+    TargetSpec, TimeSpec, default_snapshots,
 };
 
 use crate::error::Failure;

@@ -55,6 +55,11 @@ pub(super) fn resolve(mut s: Scenario) -> Result<Resolved, Problem> {
     if s.monitor.snapshots.is_none() {
         s.monitor.snapshots = Some(default_snapshots(s.time.t_end));
     }
+    if s.monitor.verify_every.is_none() && s.time.coupling == super::schema::Coupling::Latest {
+        // Agents of a `latest` run compute with held peers, so their S_k are not the joint
+        // state's: the monitor evaluates every step itself.
+        s.monitor.verify_every = Some(1);
+    }
     if s.monitor.verify_every.is_none() {
         let counts: Vec<usize> = s.swarm.iter().map(|sw| sw.count).collect();
         let evaluations = crate::integrate::rounds_per_step(s.time.integrator);

@@ -24,6 +24,9 @@ pub struct Scenario {
     pub swarm: Vec<SwarmSpec>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub obstacle: Vec<ObstacleSpec>,
+    /// Impairments of the links between agents (delay, jitter, loss), see [`LinkSpec`].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub link: Vec<LinkSpec>,
     #[serde(default)]
     pub monitor: MonitorSpec,
     #[serde(default)]
@@ -48,6 +51,11 @@ pub struct TimeSpec {
     pub integrator: Integrator,
     pub rtol: f64,
     pub atol: f64,
+    /// How an agent's steps depend on its peers' (see [`Coupling`]).
+    pub coupling: Coupling,
+    /// Simulated seconds per wall second the agents keep to (1 = real time); 0 runs as fast
+    /// as the machine allows.
+    pub rate: f64,
 }
 
 impl Default for TimeSpec {
@@ -58,8 +66,60 @@ impl Default for TimeSpec {
             integrator: Integrator::Rk4,
             rtol: 1e-9,
             atol: 1e-9,
+            coupling: Coupling::Lockstep,
+            rate: 0.0,
         }
     }
+}
+
+/// How an agent's steps depend on its peers' states.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Coupling {
+    /// Every round waits for every peer's state of the same round: the answer is the
+    /// reference's, whatever the timing.
+    Lockstep,
+    /// Each agent steps at its own pace with the newest state of each peer it has received,
+    /// held over all stages of the step; what it used is recorded (`inputs.csv`) for replay.
+    Latest,
+}
+
+impl Coupling {
+    pub fn name(self) -> &'static str {
+        match self {
+            Coupling::Lockstep => "lockstep",
+            Coupling::Latest => "latest",
+        }
+    }
+}
+
+/// `[[link]]`: what the link from one swarm's agent to another's does to the states it
+/// carries. `"*"` matches any swarm; where several tables match a link, the most specific
+/// wins (both names, then `from` alone, then `to` alone, then neither), and among equally
+/// specific ones the last in the file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkSpec {
+    #[serde(default = "any_swarm")]
+    pub from: String,
+    #[serde(default = "any_swarm")]
+    pub to: String,
+    /// Wall time between a state's publication and its arrival at the receiver.
+    #[serde(default)]
+    pub delay_ms: f64,
+    /// Up to this much more delay, drawn per state from the scenario's seed.
+    #[serde(default)]
+    pub jitter_ms: f64,
+    /// Probability that a state never arrives, drawn per state from the scenario's seed.
+    #[serde(default)]
+    pub loss: f64,
+}
+
+/// The `from`/`to` of a link table that matches every swarm.
+pub const ANY_SWARM: &str = "*";
+
+fn any_swarm() -> String {
+    ANY_SWARM.into()
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

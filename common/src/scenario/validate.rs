@@ -3,8 +3,9 @@
 
 use super::diagnostics::{Problem, Seg, nice, problem};
 use super::schema::{
-    GainsSpec, LockstepSpec, MAX_SNAPSHOTS, MAX_WINDOW, MonitorSpec, ObstacleSpec, Scenario,
-    SupervisionSpec, SwarmSpec, TimeSpec, default_snapshots, fault_target, fixed_steps,
+    ANY_SWARM, Coupling, GainsSpec, LinkSpec, LockstepSpec, MAX_SNAPSHOTS, MAX_WINDOW, MonitorSpec,
+    ObstacleSpec, Scenario, SupervisionSpec, SwarmSpec, TimeSpec, default_snapshots, fault_target,
+    fixed_steps,
 };
 use crate::fault::{FaultAction, FaultSpec};
 use crate::integrate::{Integrator, rounds_per_step};
@@ -51,11 +52,14 @@ fn check_point(path: Vec<Seg>, p: [f64; 2]) -> Result<(), Problem> {
 /// Checks every section in the order of the file; the first problem found is the one reported.
 pub(super) fn validate(s: &Scenario) -> Result<(), Problem> {
     check_time(&s.time)?;
+    check_coupling(&s.time)?;
     check_lockstep(&s.lockstep)?;
     check_swarms(&s.swarm)?;
     check_obstacles(&s.obstacle)?;
+    check_links(s)?;
     check_monitor(&s.monitor, s.time.t_end)?;
     check_supervision(&s.supervision)?;
+    check_waits_within_stall(s)?;
     check_faults(s)
 }
 
@@ -118,6 +122,125 @@ fn check_fixed_steps(t: &TimeSpec) -> Result<(), Problem> {
         ));
     }
     Ok(())
+}
+
+/// `latest` holds its peers' states over a step's stages, which only a fixed step has; the
+/// pacing rate is a finite factor.
+fn check_coupling(t: &TimeSpec) -> Result<(), Problem> {
+    if t.coupling == Coupling::Latest && t.integrator == Integrator::Dopri5 {
+        return Err(Problem {
+            related: vec![vec![Key("time"), Key("integrator")]],
+            ..problem(
+                vec![Key("time"), Key("coupling")],
+                "coupling = \"latest\" cannot go with integrator = \"dopri5\": its trial steps need every swarm's error of the same trial",
+                "use integrator = \"rk4\" or \"euler\" with latest, or coupling = \"lockstep\" with dopri5",
+            )
+        });
+    }
+    if !t.rate.is_finite() || t.rate < 0.0 {
+        return Err(problem(
+            vec![Key("time"), Key("rate")],
+            format!("rate must be a finite number >= 0, got {}", t.rate),
+            "use 1 for real time, 10 for ten times faster, or 0 (as fast as possible)",
+        ));
+    }
+    Ok(())
+}
+
+/// Every `[[link]]` names swarms of the run (or `*`), and its delay, jitter and loss are
+/// usable; loss only where a lost state cannot stall the run (`latest`).
+fn check_links(s: &Scenario) -> Result<(), Problem> {
+    for (i, l) in s.link.iter().enumerate() {
+        for (key, name) in [("from", &l.from), ("to", &l.to)] {
+            if name != ANY_SWARM && !s.swarm.iter().any(|w| &w.name == name) {
+                let names: Vec<&str> = s.swarm.iter().map(|w| w.name.as_str()).collect();
+                return Err(problem(
+                    link_path(i, key),
+                    format!("link {key} = `{name}` names no swarm of this run"),
+                    format!("use one of {} or \"*\" (any swarm)", names.join(", ")),
+                ));
+            }
+        }
+        check_link_values(s.time.coupling, i, l)?;
+    }
+    Ok(())
+}
+
+fn check_link_values(coupling: Coupling, i: usize, l: &LinkSpec) -> Result<(), Problem> {
+    for (key, v) in [("delay_ms", l.delay_ms), ("jitter_ms", l.jitter_ms)] {
+        if !v.is_finite() || !(0.0..=3.6e6).contains(&v) {
+            return Err(problem(
+                link_path(i, key),
+                format!("{key} must be between 0 and 3600000 (an hour), got {v}"),
+                format!("give {key} in milliseconds, e.g. {key} = 5"),
+            ));
+        }
+    }
+    if !(0.0..1.0).contains(&l.loss) {
+        return Err(problem(
+            link_path(i, "loss"),
+            format!("loss must be a probability in [0, 1), got {}", l.loss),
+            "use e.g. loss = 0.01 for one state in a hundred lost",
+        ));
+    }
+    if l.loss > 0.0 && coupling == Coupling::Lockstep {
+        return Err(Problem {
+            related: vec![vec![Key("time"), Key("coupling")]],
+            ..problem(
+                link_path(i, "loss"),
+                format!(
+                    "loss = {} in a lockstep run: every round waits for every state, so a lost one would stall it",
+                    l.loss
+                ),
+                "set time.coupling = \"latest\" to study loss, or remove loss from this link",
+            )
+        });
+    }
+    Ok(())
+}
+
+/// A paced step and a link's delay are waits the world must not take for a stall.
+fn check_waits_within_stall(s: &Scenario) -> Result<(), Problem> {
+    let stall = s.supervision.stall_timeout_ms as f64;
+    let stall_path = vec![Key("supervision"), Key("stall_timeout_ms")];
+    if s.time.rate > 0.0 && s.time.dt / s.time.rate * 1e3 >= stall / 2.0 {
+        return Err(Problem {
+            related: vec![vec![Key("time"), Key("dt")], stall_path],
+            ..problem(
+                vec![Key("time"), Key("rate")],
+                format!(
+                    "at rate = {} a step of dt = {} takes {} ms of wall time, at least half of stall_timeout_ms = {}: the world would take the paced agents for stalled",
+                    s.time.rate,
+                    s.time.dt,
+                    nice(s.time.dt / s.time.rate * 1e3),
+                    s.supervision.stall_timeout_ms
+                ),
+                "raise supervision.stall_timeout_ms above twice dt / rate (in ms), or raise rate",
+            )
+        });
+    }
+    for (i, l) in s.link.iter().enumerate() {
+        if l.delay_ms + l.jitter_ms >= stall / 2.0 {
+            return Err(Problem {
+                related: vec![stall_path],
+                ..problem(
+                    link_path(i, "delay_ms"),
+                    format!(
+                        "delay_ms + jitter_ms = {} is at least half of stall_timeout_ms = {}: the world would take agents waiting for the link for stalled",
+                        nice(l.delay_ms + l.jitter_ms),
+                        s.supervision.stall_timeout_ms
+                    ),
+                    "raise supervision.stall_timeout_ms above twice the link's delay and jitter",
+                )
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The path `link[i].key`.
+fn link_path(i: usize, key: &'static str) -> Vec<Seg> {
+    vec![Key("link"), Index(i), Key(key)]
 }
 
 fn check_lockstep(l: &LockstepSpec) -> Result<(), Problem> {

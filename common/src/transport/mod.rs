@@ -36,11 +36,12 @@ pub use domain::{
 };
 pub use inbox::{Inbox, Notifier, Wake, WatchedFd};
 pub use samples::{
-    Labelled, drain_into, positions_from, receive_label, receive_label_with, send_copy,
-    velocities_from, write_state,
+    Labelled, drain_into, positions_from, receive_label, receive_label_with, receive_next,
+    send_copy, velocities_from, write_state,
 };
 pub use services::{EXTRA_SUBSCRIBERS, JOINED_EVENT, RESEND_EVENT, StateQos, TRIAL_HISTORY, names};
 pub use types::{
-    ClockService, EventService, ProgressService, ScenarioService, StateSample, StateSampleUninit,
-    StateService, StateSubscriber, Svc, TrialPublisher, TrialService, TrialSubscriber,
+    ClockService, EventService, InputsPublisher, InputsService, InputsSubscriber, ProgressService,
+    ScenarioService, StateSample, StateSampleUninit, StateService, StateSubscriber, Svc,
+    TrialPublisher, TrialService, TrialSubscriber,
 };

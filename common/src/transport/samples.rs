@@ -200,3 +200,21 @@ pub fn receive_label_with(
         return Ok(Some(*sample.user_header()));
     }
 }
+
+/// Reads the next state sample of swarm `k`, whatever its label, handing its header and
+/// payload to `read`; None when nothing is pending (a `latest` agent takes every state its
+/// peers publish, in order).
+pub fn receive_next(
+    sub: &StateSubscriber,
+    k: usize,
+    read: impl FnOnce(&StateHeader, &[Individual]),
+) -> Result<Option<StateHeader>, Failure> {
+    let Some(sample) = sub
+        .receive()
+        .or_runtime_with(|| format!("cannot read swarm {k}"))?
+    else {
+        return Ok(None);
+    };
+    read(sample.user_header(), sample.payload());
+    Ok(Some(*sample.user_header()))
+}

@@ -7,10 +7,11 @@ use iceoryx2::service::port_factory::publish_subscribe;
 
 use super::domain::Participant;
 use super::types::{
-    ClockService, EventService, ProgressService, ScenarioService, StateService, Svc, TrialService,
+    ClockService, EventService, InputsService, ProgressService, ScenarioService, StateService, Svc,
+    TrialService,
 };
 use crate::error::{Context, Failure};
-use crate::protocol::{Individual, StateHeader, TrialHeader};
+use crate::protocol::{Individual, InputsHeader, PeerInput, StateHeader, TrialHeader};
 
 /// Custom event id with which agent k tells the world's inbox that it has all its ports
 /// ([`JOINED_EVENT`] + k): in a run spread over hosts the world cannot count a remote
@@ -44,6 +45,10 @@ pub mod names {
 
     pub fn trial(k: usize) -> String {
         format!("lbcs/swarm/{k}/trial")
+    }
+
+    pub fn inputs(k: usize) -> String {
+        format!("lbcs/swarm/{k}/inputs")
     }
 
     pub fn trial_recovery(k: usize) -> String {
@@ -148,6 +153,26 @@ impl Participant {
     /// [`Participant::recovery_service`].
     pub fn trial_recovery_service(&self, k: usize, qos: StateQos) -> Result<TrialService, Failure> {
         self.trial_builder(&names::trial_recovery(k), qos)
+    }
+
+    /// `lbcs/swarm/<k>/inputs`: `[PeerInput]` with an [`InputsHeader`], one sample a step:
+    /// the peer states agent k computed that step with (read by the monitor for
+    /// `inputs.csv`; the history lets a restarted monitor read what it has not logged yet).
+    pub fn inputs_service(&self, k: usize, qos: StateQos) -> Result<InputsService, Failure> {
+        let name = names::inputs(k);
+        self.node()
+            .service_builder(&service_name(&name)?)
+            .publish_subscribe::<[PeerInput]>()
+            .user_header::<InputsHeader>()
+            .max_publishers(self.publisher_slots())
+            .max_subscribers(qos.max_subscribers())
+            .max_nodes(qos.max_subscribers() + 4)
+            .history_size(qos.history())
+            .subscriber_max_buffer_size(qos.history())
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| self.open_err(&name, e))
     }
 
     /// `lbcs/clock`: the world's horizon and commands; history 1 so a late joiner reads it.

@@ -3,7 +3,9 @@
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-use crate::protocol::{Clock, Individual, Progress, StateHeader, TrialHeader};
+use crate::protocol::{
+    Clock, Individual, InputsHeader, PeerInput, Progress, StateHeader, TrialHeader,
+};
 
 pub type Svc = ipc::Service;
 pub type StateService = publish_subscribe::PortFactory<Svc, [Individual], StateHeader>;
@@ -11,6 +13,9 @@ pub type TrialService = publish_subscribe::PortFactory<Svc, [Individual], TrialH
 pub type TrialPublisher = iceoryx2::port::publisher::Publisher<Svc, [Individual], TrialHeader>;
 pub type TrialSubscriber = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], TrialHeader>;
 pub type StateSubscriber = iceoryx2::port::subscriber::Subscriber<Svc, [Individual], StateHeader>;
+pub type InputsService = publish_subscribe::PortFactory<Svc, [PeerInput], InputsHeader>;
+pub type InputsPublisher = iceoryx2::port::publisher::Publisher<Svc, [PeerInput], InputsHeader>;
+pub type InputsSubscriber = iceoryx2::port::subscriber::Subscriber<Svc, [PeerInput], InputsHeader>;
 pub type ClockService = publish_subscribe::PortFactory<Svc, Clock, ()>;
 pub type ProgressService = publish_subscribe::PortFactory<Svc, Progress, ()>;
 pub type ScenarioService = publish_subscribe::PortFactory<Svc, [u8], ()>;

@@ -1,0 +1,262 @@
+//! `inputs.csv`: for every step of every agent, the peer states it computed the step with —
+//! their step labels and how old they were — as the agents recorded them. The monitor writes
+//! it; `lbcs-world replay` re-executes a run from it.
+
+use std::collections::BTreeMap;
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::path::Path;
+
+use super::files::{INPUTS_CSV, INPUTS_HEADER};
+use super::log::num;
+use crate::error::{Failure, io_failure};
+use crate::protocol::PeerInput;
+
+/// One swarm's record of a step: its start time and the peer states it used.
+type StepRecord = (f64, Vec<PeerInput>);
+
+/// The writer of `inputs.csv`: rows of a step are written once every swarm's record of it is
+/// in, in step order, so the file is the same however the records arrived.
+#[derive(Debug)]
+pub struct InputsLog {
+    out: BufWriter<File>,
+    path: std::path::PathBuf,
+    names: Vec<String>,
+    /// Step → each swarm's record (the latest received: a restarted agent records its step
+    /// again, and only its record led to the state that was logged).
+    waiting: BTreeMap<u64, Vec<Option<StepRecord>>>,
+    /// The next step to write.
+    next: u64,
+}
+
+impl InputsLog {
+    /// A new `inputs.csv` in `dir` for swarms named `names`.
+    pub fn create(dir: &Path, names: Vec<String>) -> Result<Self, Failure> {
+        let path = dir.join(INPUTS_CSV);
+        let file = File::create(&path).map_err(|e| io_failure("create", &path, e))?;
+        let mut out = BufWriter::new(file);
+        writeln!(out, "{}", INPUTS_HEADER.join(",")).map_err(|e| io_failure("write", &path, e))?;
+        Ok(InputsLog {
+            out,
+            path,
+            names,
+            waiting: BTreeMap::new(),
+            next: 0,
+        })
+    }
+
+    /// Reopens the `inputs.csv` a lost monitor left, keeping the rows of the steps before
+    /// `from_step` (whole lines only); the records of `from_step` on are written again.
+    pub fn resume(dir: &Path, names: Vec<String>, from_step: u64) -> Result<Self, Failure> {
+        let path = dir.join(INPUTS_CSV);
+        let keep = match File::open(&path) {
+            Ok(f) => kept_bytes(BufReader::new(f), from_step)
+                .map_err(|e| io_failure("read", &path, e))?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
+            Err(e) => return Err(io_failure("open", &path, e)),
+        };
+        if keep == 0 {
+            let mut log = Self::create(dir, names)?;
+            log.next = from_step;
+            return Ok(log);
+        }
+        let file = OpenOptions::new()
+            .write(true)
+            .open(&path)
+            .map_err(|e| io_failure("open", &path, e))?;
+        file.set_len(keep)
+            .map_err(|e| io_failure("truncate", &path, e))?;
+        let file = OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .map_err(|e| io_failure("open", &path, e))?;
+        Ok(InputsLog {
+            out: BufWriter::new(file),
+            path,
+            names,
+            waiting: BTreeMap::new(),
+            next: from_step,
+        })
+    }
+
+    /// Takes swarm `swarm`'s record of step `step` (at t); writes every step now complete.
+    pub fn record(
+        &mut self,
+        step: u64,
+        t: f64,
+        swarm: usize,
+        inputs: &[PeerInput],
+    ) -> Result<(), Failure> {
+        if step < self.next || swarm >= self.names.len() {
+            return Ok(());
+        }
+        let swarms = self.names.len();
+        let row = self
+            .waiting
+            .entry(step)
+            .or_insert_with(|| vec![None; swarms]);
+        row[swarm] = Some((t, inputs.to_vec()));
+        self.write_complete()
+    }
+
+    fn write_complete(&mut self) -> Result<(), Failure> {
+        while let Some(entry) = self.waiting.first_entry() {
+            if *entry.key() != self.next || entry.get().iter().any(Option::is_none) {
+                break;
+            }
+            let (step, records) = entry.remove_entry();
+            for (k, (t, inputs)) in records.into_iter().flatten().enumerate() {
+                for p in inputs {
+                    let peer = self.names.get(p.peer as usize).map_or("?", String::as_str);
+                    writeln!(
+                        self.out,
+                        "{step},{},{},{peer},{},{}",
+                        num(t),
+                        self.names[k],
+                        p.peer_step,
+                        milliseconds(p.age_ns)
+                    )
+                    .map_err(|e| io_failure("write", &self.path, e))?;
+                }
+            }
+            self.next = step + 1;
+        }
+        Ok(())
+    }
+
+    /// Steps whose record is incomplete (a swarm's never came): for the summary's warning.
+    pub fn incomplete(&self) -> Vec<u64> {
+        self.waiting.keys().copied().collect()
+    }
+
+    pub fn flush(&mut self) -> Result<(), Failure> {
+        self.out
+            .flush()
+            .map_err(|e| io_failure("write", &self.path, e))
+    }
+}
+
+/// Nanoseconds as milliseconds, exactly (`1.500000`).
+fn milliseconds(ns: u64) -> String {
+    format!("{}.{:06}", ns / 1_000_000, ns % 1_000_000)
+}
+
+/// Bytes of whole lines of `inputs.csv` (the header and the rows of steps before `from_step`).
+fn kept_bytes(reader: impl BufRead, from_step: u64) -> std::io::Result<u64> {
+    let mut kept = 0u64;
+    for (i, line) in reader.split(b'\n').enumerate() {
+        let line = line?;
+        let step = std::str::from_utf8(&line)
+            .ok()
+            .and_then(|l| l.split(',').next())
+            .and_then(|s| s.parse::<u64>().ok());
+        if i > 0 && step.is_none_or(|s| s >= from_step) {
+            break;
+        }
+        kept += line.len() as u64 + 1;
+    }
+    Ok(kept)
+}
+
+/// One row of `inputs.csv`, with swarms by index.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InputRow {
+    pub step: u64,
+    pub swarm: usize,
+    pub peer: usize,
+    pub peer_step: u64,
+}
+
+/// Reads `inputs.csv` of a run whose swarms are `names`: every row, or a message naming the
+/// line that is not one.
+pub fn read_inputs(path: &Path, names: &[String]) -> Result<Vec<InputRow>, Failure> {
+    let text = std::fs::read_to_string(path).map_err(|e| io_failure("read", path, e))?;
+    let index = |name: &str, line: usize| {
+        names.iter().position(|n| n == name).ok_or_else(|| {
+            Failure::bad_input(format!(
+                "error: `{}` line {line}: `{name}` names no swarm of the run's scenario.toml\n  fix: replay a run directory as `lbcs-world run` wrote it",
+                path.display()
+            ))
+        })
+    };
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let bad = || {
+            Failure::bad_input(format!(
+                "error: `{}` line {}: `{line}` is not a row of {}\n  fix: replay a run directory as `lbcs-world run` wrote it",
+                path.display(),
+                i + 1,
+                INPUTS_HEADER.join(",")
+            ))
+        };
+        if f.len() != INPUTS_HEADER.len() {
+            return Err(bad());
+        }
+        rows.push(InputRow {
+            step: f[0].parse().map_err(|_| bad())?,
+            swarm: index(f[2], i + 1)?,
+            peer: index(f[3], i + 1)?,
+            peer_step: f[4].parse().map_err(|_| bad())?,
+        });
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn input(peer: u64, peer_step: u64) -> PeerInput {
+        PeerInput {
+            peer,
+            peer_step,
+            age_ns: 1_500_000,
+        }
+    }
+
+    #[test]
+    fn rows_come_out_in_step_order_whatever_the_arrival_and_resume_cuts_them() {
+        let dir = std::env::temp_dir().join(format!("lbcs-inputs-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let names = vec!["red".to_string(), "blue".to_string()];
+        let mut log = InputsLog::create(&dir, names.clone()).unwrap();
+        log.record(1, 0.1, 0, &[input(1, 1)]).unwrap();
+        log.record(0, 0.0, 1, &[input(0, 0)]).unwrap();
+        log.record(0, 0.0, 0, &[input(1, 0)]).unwrap();
+        // Swarm 0 records step 1 again (a successor): the later record counts.
+        log.record(1, 0.1, 0, &[input(1, 2)]).unwrap();
+        log.record(1, 0.1, 1, &[input(0, 0)]).unwrap();
+        log.record(2, 0.2, 0, &[input(1, 2)]).unwrap();
+        log.flush().unwrap();
+        assert_eq!(log.incomplete(), vec![2]);
+        let text = std::fs::read_to_string(dir.join(INPUTS_CSV)).unwrap();
+        assert_eq!(
+            text,
+            "step,t,swarm,peer,peer_step,age_ms\n0,0.0,red,blue,0,1.500000\n0,0.0,blue,red,0,1.500000\n1,0.1,red,blue,2,1.500000\n1,0.1,blue,red,0,1.500000\n"
+        );
+        let rows = read_inputs(&dir.join(INPUTS_CSV), &names).unwrap();
+        assert_eq!(
+            rows[2],
+            InputRow {
+                step: 1,
+                swarm: 0,
+                peer: 1,
+                peer_step: 2
+            }
+        );
+        drop(log);
+        let mut log = InputsLog::resume(&dir, names.clone(), 1).unwrap();
+        log.record(1, 0.1, 0, &[input(1, 1)]).unwrap();
+        log.record(1, 0.1, 1, &[input(0, 1)]).unwrap();
+        log.flush().unwrap();
+        let text = std::fs::read_to_string(dir.join(INPUTS_CSV)).unwrap();
+        assert!(
+            text.ends_with(
+                "0,0.0,blue,red,0,1.500000\n1,0.1,red,blue,1,1.500000\n1,0.1,blue,red,1,1.500000\n"
+            ),
+            "{text}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
