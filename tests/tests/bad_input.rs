@@ -200,6 +200,18 @@ fn cases() -> Vec<Case> {
         case("trajectory_every_zero", check(edit(BASE, "trajectory_every = 20", "trajectory_every = 0")), &["line 25, column 20", "field `monitor.trajectory_every`", "at least 1"]),
         case("verify_every_zero", check(edit(BASE, "trajectory_every = 20", "verify_every = 0")), &["field `monitor.verify_every`", "at least 1", "leave it out"]),
         case("verify_every_negative", check(edit(BASE, "trajectory_every = 20", "verify_every = -3")), &["field `monitor.verify_every`"]),
+        // --- coupling, pacing and links --------------------------------------------------
+        case("latest_with_dopri5", check(edit(BASE, "integrator = \"rk4\"", "integrator = \"dopri5\"\ncoupling = \"latest\"")), &["field `time.coupling`", "dopri5", "rk4"]),
+        case("coupling_unknown", check(edit(BASE, "integrator = \"rk4\"", "coupling = \"async\"")), &["field `time.coupling`", "`async`"]),
+        case("rate_negative", check(edit(BASE, "integrator = \"rk4\"", "rate = -2.0")), &["field `time.rate`", ">= 0"]),
+        case("rate_too_slow_for_stall", check(edit(BASE, "integrator = \"rk4\"", "rate = 0.01")), &["field `time.rate`", "stall_timeout_ms"]),
+        case("link_unknown_swarm", check(append("\n[[link]]\nfrom = \"green\"\ndelay_ms = 5\n")), &["field `link[0].from`", "`green`", "red, blue"]),
+        case("link_negative_delay", check(append("\n[[link]]\ndelay_ms = -5\n")), &["field `link[0].delay_ms`", "-5"]),
+        case("link_negative_jitter", check(append("\n[[link]]\njitter_ms = -1\n")), &["field `link[0].jitter_ms`"]),
+        case("link_loss_one", check(edit(&append("\n[[link]]\nloss = 1.0\n"), "integrator = \"rk4\"", "coupling = \"latest\"")), &["field `link[0].loss`", "[0, 1)"]),
+        case("link_loss_in_lockstep", check(append("\n[[link]]\nloss = 0.01\n")), &["field `link[0].loss`", "lockstep", "latest"]),
+        case("link_delay_beyond_stall", check(append("\n[[link]]\ndelay_ms = 1500\n")), &["field `link[0].delay_ms`", "stall_timeout_ms"]),
+        case("link_unknown_key", check(append("\n[[link]]\nlatency_ms = 5\n")), &["field `link[0].latency_ms`"]),
         // --- `eval` reads the same file through the same checks ----------------------------
         case("eval_count_zero", Run::Eval(edit(BASE, "count = 2", "count = 0")), &["line 11, column 9", "field `swarm[0].count`"]),
         case("eval_unknown_gains_key", Run::Eval(edit(BASE, "alpha = 50.0", "alpah = 50.0")), &["line 15, column 11", "field `swarm[0].gains.alpah`"]),
