@@ -2,7 +2,7 @@
 //! samples, restores the integration from them, and publishes the hand-over again so that
 //! its own publisher's history holds what the predecessor's did.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
 
 use iceoryx2::waitset::WaitSetGuard;
@@ -11,7 +11,7 @@ use lbcs::integrate::Integrator;
 use lbcs::integrate::{self, ClockCheckpoint, FixedStepper, SwarmTrial};
 use lbcs::join::WorldLink;
 use lbcs::model::SwarmPositions;
-use lbcs::protocol::{Individual, StateHeader, TrialHeader};
+use lbcs::protocol::{Individual, InputsHeader, PeerInput, StateHeader, TrialHeader};
 use lbcs::scenario::Resolved;
 use lbcs::transport::{self, Svc};
 
@@ -32,7 +32,9 @@ pub fn take_over(
     guard: &WaitSetGuard<'_, '_, Svc>,
     deadline: Duration,
 ) -> Result<Standing, Failure> {
-    let (hand_over, restored) = receive(r, ports, recovery, world, guard, deadline)?;
+    let (mut hand_over, restored) = receive(r, ports, recovery, world, guard, deadline)?;
+    // The world publishes the records before the states, so they are in by now.
+    hand_over.drain(recovery)?;
     let last_sent = hand_over.publish_again(ports)?;
     ports.wake_peers();
     ports.wake_monitor();
@@ -54,6 +56,8 @@ pub fn take_over(
 struct HandOver {
     states: Vec<StateSample>,
     trials: Vec<TrialSample>,
+    /// The predecessor's latest records, the latest of each step.
+    records: VecDeque<(InputsHeader, Vec<PeerInput>)>,
 }
 
 /// The integration rebuilt from a hand-over, with this swarm's latest positions and
@@ -111,6 +115,7 @@ impl HandOver {
         {
             self.states.push((*s.user_header(), s.payload().to_vec()));
         }
+        transport::drain_records(&recovery.records, &mut self.records, usize::MAX);
         if let Some(t) = &recovery.trials {
             while let Some(s) = t.receive().or_runtime("cannot read the trial recovery")? {
                 self.trials.push((*s.user_header(), s.payload().to_vec()));
@@ -166,6 +171,10 @@ impl HandOver {
         // monitor resumes up to a window and a step back. Those that restarted too subscribe
         // anew and find only what this publisher holds. A subscriber that has a state skips
         // its copy as an older label.
+        // The records first: a monitor that has a state has the record of the step it ended.
+        for (header, payload) in &self.records {
+            ports.publish_record_copy(header, payload)?;
+        }
         let mut handed_over: Vec<&StateSample> = self.states.iter().collect();
         handed_over.sort_by_key(|(h, _)| h.round);
         handed_over.dedup_by_key(|(h, _)| h.round);

@@ -38,12 +38,14 @@ pub struct Peer {
     _events: Option<transport::EventService>,
 }
 
-/// What the world hands over to a successor: the predecessor's latest states and, for
-/// dopri5, its trial checkpoints.
+/// What the world hands over to a successor: the predecessor's latest states, its records of
+/// what its steps used and, for dopri5, its trial checkpoints.
 pub struct Recovery {
     pub states: transport::StateSubscriber,
+    pub records: transport::InputsSubscriber,
     pub trials: Option<transport::TrialSubscriber>,
     _states_svc: transport::StateService,
+    _records_svc: transport::InputsService,
     _trials_svc: Option<transport::TrialService>,
 }
 
@@ -207,6 +209,15 @@ impl Ports {
             header,
             completes_round,
         })
+    }
+
+    /// Publishes a predecessor's record again (the hand-over).
+    pub fn publish_record_copy(
+        &self,
+        header: &InputsHeader,
+        payload: &[PeerInput],
+    ) -> Result<(), Failure> {
+        transport::send_record(&self.inputs_publisher, header, payload)
     }
 
     /// Publishes what step `step` was computed with (before the state it produced, so that
@@ -390,10 +401,18 @@ fn open_recovery(
         }
         false => (None, None),
     };
+    let records_svc = me.inputs_recovery_service(k, qos)?;
+    let records = records_svc
+        .subscriber_builder()
+        .buffer_size(qos.history())
+        .create()
+        .or_runtime_with(|| format!("cannot read the inputs recovery of swarm {k}"))?;
     Ok(Recovery {
         states,
+        records,
         trials,
         _states_svc: states_svc,
+        _records_svc: records_svc,
         _trials_svc: trials_svc,
     })
 }

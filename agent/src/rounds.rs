@@ -208,7 +208,7 @@ impl<'a> Rounds<'a> {
             let inputs = match (self.coupling, step_start) {
                 (Coupling::Lockstep, _) => {
                     self.evaluate_own_part();
-                    self.await_inputs()?
+                    self.await_inputs(step_start.is_some())?
                 }
                 (Coupling::Latest, Some(start)) => self.await_step(start)?,
                 (Coupling::Latest, None) => Inputs::Ready,
@@ -257,8 +257,9 @@ impl<'a> Rounds<'a> {
     }
 
     /// Waits for permission (the horizon) and for every peer's state labelled `round`,
-    /// delivered by its link.
-    fn await_inputs(&mut self) -> Result<Inputs, Failure> {
+    /// delivered by its link; records them when the round begins a step (`step_start`), or
+    /// when this agent has no record of its step yet (a successor that resumes mid-step).
+    fn await_inputs(&mut self, step_start: bool) -> Result<Inputs, Failure> {
         self.round_times.waiting();
         let sleeps = self.ports.inbox.sleeps();
         loop {
@@ -285,7 +286,7 @@ impl<'a> Rounds<'a> {
             self.after_wake()?;
         }
         self.waiting_for_peers_since_resume = false;
-        if self.recorded_step.is_none() {
+        if step_start || self.recorded_step.is_none() {
             let published = self.have.iter().flatten().map(|a| a.published_ns);
             let step = self.integration.step_of(self.round);
             self.peer_states

@@ -298,10 +298,10 @@ impl<'a> Follower<'a> {
                 .or_runtime_with(|| format!("cannot read the inputs of swarm {k}"))?
             {
                 let h = *sample.user_header();
-                self.inputs.record(h.step, h.t, k, sample.payload())?;
+                self.inputs.record(h.step, h.t, k, sample.payload());
             }
         }
-        Ok(())
+        self.inputs.write_before(self.logger.progress.step)
     }
 
     /// Logs a `deadline_miss` event for each swarm whose agents finished steps late since its

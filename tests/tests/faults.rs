@@ -89,6 +89,44 @@ fn assert_recovered(reference: &Path, r: &Run, what: &str) {
     assert_recovered_as(reference, r, what, 1, &LOGS);
 }
 
+/// `inputs.csv` of a recovered lockstep run holds every step of every agent once, in order,
+/// whatever was killed: successors record their own steps, a restarted monitor rewrites its
+/// predecessor's last ones.
+fn assert_inputs_once(r: &Run, what: &str) {
+    let steps = summary(&r.out)["steps"].as_u64().unwrap();
+    let rows: Vec<(u64, String, String, u64)> = read(&r.out, "inputs.csv")
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[0].parse().unwrap(),
+                f[2].into(),
+                f[3].into(),
+                f[4].parse().unwrap(),
+            )
+        })
+        .collect();
+    let per_step = rows.iter().take_while(|row| row.0 == 0).count() as u64;
+    assert!(per_step >= 2, "{what}: inputs.csv has no step 0: {rows:?}");
+    assert_eq!(
+        rows.len() as u64,
+        per_step * steps,
+        "{what}: rows of inputs.csv"
+    );
+    for (i, (step, swarm, peer, peer_step)) in rows.iter().enumerate() {
+        assert_eq!(
+            *step,
+            i as u64 / per_step,
+            "{what}: inputs.csv row {i} of {swarm}/{peer}"
+        );
+        assert_eq!(
+            peer_step, step,
+            "{what}: lockstep computes with the same step"
+        );
+    }
+}
+
 /// [`assert_recovered`] for a run that exits with `code` and must reproduce `logs`.
 fn assert_recovered_as(reference: &Path, r: &Run, what: &str, code: i32, logs: &[&str]) {
     assert_eq!(r.code, Some(code), "{what}: exit code\n{}", r.stderr);
@@ -109,6 +147,7 @@ fn assert_recovered_as(reference: &Path, r: &Run, what: &str, code: i32, logs: &
         model_events(&r.out),
         "{what}: events"
     );
+    assert_inputs_once(r, what);
     let (a, b) = (summary(reference), summary(&r.out));
     for key in [
         "verdict",

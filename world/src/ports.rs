@@ -10,7 +10,10 @@ use iceoryx2::prelude::*;
 use lbcs::error::{Context, Failure};
 use lbcs::integrate;
 use lbcs::integrate::Integrator;
-use lbcs::protocol::{Clock, Individual, LAYOUT_HASH, Phase, Progress, StateHeader, TrialHeader};
+use lbcs::protocol::{
+    Clock, Individual, InputsHeader, LAYOUT_HASH, PeerInput, Phase, Progress, StateHeader,
+    TrialHeader,
+};
 use lbcs::scenario::Resolved;
 use lbcs::transport::{self, Participant, StateQos, Svc};
 
@@ -32,6 +35,8 @@ pub struct WorldPorts {
     _recovery: Vec<transport::StateService>,
     /// dopri5: every swarm's trial checkpoints, handed over like the states.
     trials: Vec<TrialLink>,
+    /// Every swarm's records of what its steps used, handed over like the states.
+    records: Vec<RecordLink>,
     progress_service: transport::ProgressService,
     wake: Vec<transport::Notifier>,
     _services: Vec<transport::EventService>,
@@ -88,6 +93,53 @@ impl TrialLink {
                 payload,
                 &format!("the trials of swarm {k}"),
             )?;
+        }
+        Ok(())
+    }
+}
+
+/// The world's side of an agent's records (`lbcs/swarm/<k>/inputs`): it follows them and
+/// republishes the latest for a successor, which publishes them again: a monitor restarted
+/// after both were lost still finds the records of the steps it has to log again.
+struct RecordLink {
+    sub: transport::InputsSubscriber,
+    recent: VecDeque<(InputsHeader, Vec<PeerInput>)>,
+    history: usize,
+    recovery_pub: transport::InputsPublisher,
+    _services: [transport::InputsService; 2],
+}
+
+impl RecordLink {
+    fn new(node: &Participant, k: usize, qos: StateQos, peers: usize) -> Result<Self, Failure> {
+        let svc = node.inputs_service(k, qos)?;
+        let sub = svc
+            .subscriber_builder()
+            .buffer_size(qos.history())
+            .create()
+            .or_runtime_with(|| format!("cannot follow the inputs of swarm {k}"))?;
+        let recovery = node.inputs_recovery_service(k, qos)?;
+        let recovery_pub = recovery
+            .publisher_builder()
+            .initial_max_slice_len(peers.max(1))
+            .create()
+            .or_runtime_with(|| format!("cannot create inputs recovery for swarm {k}"))?;
+        Ok(RecordLink {
+            sub,
+            recent: Default::default(),
+            history: qos.history(),
+            recovery_pub,
+            _services: [svc, recovery],
+        })
+    }
+
+    fn stash(&mut self) {
+        transport::drain_records(&self.sub, &mut self.recent, self.history);
+    }
+
+    fn hand_over(&mut self) -> Result<(), Failure> {
+        self.stash();
+        for (header, payload) in &self.recent {
+            transport::send_record(&self.recovery_pub, header, payload)?;
         }
         Ok(())
     }
@@ -251,6 +303,9 @@ impl WorldPorts {
                 .collect::<Result<_, _>>()?,
             _ => Vec::new(),
         };
+        let records = (0..swarms)
+            .map(|k| RecordLink::new(&node, k, qos, swarms - 1))
+            .collect::<Result<_, _>>()?;
         let mut ports = WorldPorts {
             node,
             clock_pub,
@@ -263,6 +318,7 @@ impl WorldPorts {
             recovery_pubs: swarm_ports.recovery_pubs,
             _recovery: swarm_ports.recovery,
             trials,
+            records,
             progress_service,
             wake: wake_ups.wake,
             _services: wake_ups.services,
@@ -335,6 +391,11 @@ impl WorldPorts {
     /// [`WorldPorts::update_joining_connections`], and the ports a hand-over needs.
     pub fn update_connections(&self) {
         self.update_joining_connections();
+        // Records before states: a successor that has its states has their records.
+        for r in &self.records {
+            let _ = r.sub.update_connections();
+            let _ = r.recovery_pub.update_connections();
+        }
         for p in &self.recovery_pubs {
             let _ = p.update_connections();
         }
@@ -356,6 +417,7 @@ impl WorldPorts {
         if let Some(trials) = self.trials.get_mut(k) {
             trials.stash();
         }
+        self.records[k].stash();
         transport::drain_into(&self.state_subs[k], &mut self.recent[k], self.history);
     }
 
@@ -376,6 +438,7 @@ impl WorldPorts {
         if let Some(trials) = self.trials.get_mut(k) {
             trials.hand_over(k)?;
         }
+        self.records[k].hand_over()?;
         for (header, payload) in &self.recent[k] {
             transport::send_copy(
                 &self.recovery_pubs[k],

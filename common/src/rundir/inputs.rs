@@ -15,8 +15,9 @@ use crate::protocol::PeerInput;
 /// One swarm's record of a step: its start time and the peer states it used.
 type StepRecord = (f64, Vec<PeerInput>);
 
-/// The writer of `inputs.csv`: rows of a step are written once every swarm's record of it is
-/// in, in step order, so the file is the same however the records arrived.
+/// The writer of `inputs.csv`: the rows of a step are written, in step order, once every
+/// swarm's record of it is in and the step after it is logged — only then is it certain that
+/// no successor of a lost agent computes the step again (with a record of its own).
 #[derive(Debug)]
 pub struct InputsLog {
     out: BufWriter<File>,
@@ -79,16 +80,11 @@ impl InputsLog {
         })
     }
 
-    /// Takes swarm `swarm`'s record of step `step` (at t); writes every step now complete.
-    pub fn record(
-        &mut self,
-        step: u64,
-        t: f64,
-        swarm: usize,
-        inputs: &[PeerInput],
-    ) -> Result<(), Failure> {
+    /// Takes swarm `swarm`'s record of step `step` (at t); a later record of a step replaces
+    /// an earlier one.
+    pub fn record(&mut self, step: u64, t: f64, swarm: usize, inputs: &[PeerInput]) {
         if step < self.next || swarm >= self.names.len() {
-            return Ok(());
+            return;
         }
         let swarms = self.names.len();
         let row = self
@@ -96,12 +92,13 @@ impl InputsLog {
             .entry(step)
             .or_insert_with(|| vec![None; swarms]);
         row[swarm] = Some((t, inputs.to_vec()));
-        self.write_complete()
     }
 
-    fn write_complete(&mut self) -> Result<(), Failure> {
+    /// Writes the rows of every complete step before `logged`, the latest step logged.
+    pub fn write_before(&mut self, logged: u64) -> Result<(), Failure> {
         while let Some(entry) = self.waiting.first_entry() {
-            if *entry.key() != self.next || entry.get().iter().any(Option::is_none) {
+            let step = *entry.key();
+            if step != self.next || step >= logged || entry.get().iter().any(Option::is_none) {
                 break;
             }
             let (step, records) = entry.remove_entry();
@@ -221,13 +218,25 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let names = vec!["red".to_string(), "blue".to_string()];
         let mut log = InputsLog::create(&dir, names.clone()).unwrap();
-        log.record(1, 0.1, 0, &[input(1, 1)]).unwrap();
-        log.record(0, 0.0, 1, &[input(0, 0)]).unwrap();
-        log.record(0, 0.0, 0, &[input(1, 0)]).unwrap();
+        log.record(1, 0.1, 0, &[input(1, 1)]);
+        log.record(0, 0.0, 1, &[input(0, 0)]);
+        log.record(0, 0.0, 0, &[input(1, 0)]);
+        log.write_before(1).unwrap();
         // Swarm 0 records step 1 again (a successor): the later record counts.
-        log.record(1, 0.1, 0, &[input(1, 2)]).unwrap();
-        log.record(1, 0.1, 1, &[input(0, 0)]).unwrap();
-        log.record(2, 0.2, 0, &[input(1, 2)]).unwrap();
+        log.record(1, 0.1, 0, &[input(1, 2)]);
+        log.record(1, 0.1, 1, &[input(0, 0)]);
+        log.write_before(1).unwrap();
+        log.flush().unwrap();
+        assert_eq!(
+            std::fs::read_to_string(dir.join(INPUTS_CSV))
+                .unwrap()
+                .lines()
+                .count(),
+            3,
+            "step 1 waits for step 2 to be logged"
+        );
+        log.record(2, 0.2, 0, &[input(1, 2)]);
+        log.write_before(3).unwrap();
         log.flush().unwrap();
         assert_eq!(log.incomplete(), vec![2]);
         let text = std::fs::read_to_string(dir.join(INPUTS_CSV)).unwrap();
@@ -247,8 +256,9 @@ mod tests {
         );
         drop(log);
         let mut log = InputsLog::resume(&dir, names.clone(), 1).unwrap();
-        log.record(1, 0.1, 0, &[input(1, 1)]).unwrap();
-        log.record(1, 0.1, 1, &[input(0, 1)]).unwrap();
+        log.record(1, 0.1, 0, &[input(1, 1)]);
+        log.record(1, 0.1, 1, &[input(0, 1)]);
+        log.write_before(2).unwrap();
         log.flush().unwrap();
         let text = std::fs::read_to_string(dir.join(INPUTS_CSV)).unwrap();
         assert!(

@@ -7,7 +7,7 @@ use iceoryx2::prelude::*;
 use super::types::{StateSample, StateSampleUninit, StateSubscriber, Svc};
 use crate::error::{Context, Failure};
 use crate::model::SwarmPositions;
-use crate::protocol::{Individual, StateHeader, TrialHeader};
+use crate::protocol::{Individual, InputsHeader, PeerInput, StateHeader, TrialHeader};
 
 /// Publishes a copy of a sample taken from shared memory earlier (history handed over to a
 /// successor, a state published again); `what` names it in errors.
@@ -25,6 +25,53 @@ pub fn send_copy<H: std::fmt::Debug + ZeroCopySend + Copy + Default>(
     sample
         .send()
         .or_runtime_with(|| format!("cannot publish {what}"))?;
+    Ok(())
+}
+
+/// Moves the records `sub` holds into `ring`, which keeps the latest `capacity` steps: a
+/// record of a step already there replaces it (a successor recomputed that step), one of an
+/// earlier step is left out (a record published again).
+pub fn drain_records(
+    sub: &iceoryx2::port::subscriber::Subscriber<Svc, [PeerInput], InputsHeader>,
+    ring: &mut std::collections::VecDeque<(InputsHeader, Vec<PeerInput>)>,
+    capacity: usize,
+) {
+    while let Ok(Some(s)) = sub.receive() {
+        let record = (*s.user_header(), s.payload().to_vec());
+        match ring.back().map(|(h, _)| h.step) {
+            Some(last) if last > record.0.step => continue,
+            Some(last) if last == record.0.step => {
+                ring.pop_back();
+            }
+            _ => {}
+        }
+        if ring.len() == capacity {
+            ring.pop_front();
+        }
+        ring.push_back(record);
+    }
+}
+
+/// Publishes a copy of a record taken from shared memory earlier (a hand-over).
+pub fn send_record(
+    publisher: &super::types::InputsPublisher,
+    header: &InputsHeader,
+    payload: &[PeerInput],
+) -> Result<(), Failure> {
+    let what = || {
+        format!(
+            "the record of step {} of swarm {}",
+            header.step, header.swarm
+        )
+    };
+    let sample = publisher
+        .loan_slice_uninit(payload.len())
+        .or_runtime_with(|| format!("cannot loan a sample for {}", what()))?;
+    let mut sample = sample.write_from_slice(payload);
+    *sample.user_header_mut() = *header;
+    sample
+        .send()
+        .or_runtime_with(|| format!("cannot publish {}", what()))?;
     Ok(())
 }
 

@@ -51,6 +51,10 @@ pub mod names {
         format!("lbcs/swarm/{k}/inputs")
     }
 
+    pub fn inputs_recovery(k: usize) -> String {
+        format!("lbcs/swarm/{k}/inputs-recovery")
+    }
+
     pub fn trial_recovery(k: usize) -> String {
         format!("lbcs/swarm/{k}/trial-recovery")
     }
@@ -159,9 +163,23 @@ impl Participant {
     /// the peer states agent k computed that step with (read by the monitor for
     /// `inputs.csv`; the history lets a restarted monitor read what it has not logged yet).
     pub fn inputs_service(&self, k: usize, qos: StateQos) -> Result<InputsService, Failure> {
-        let name = names::inputs(k);
+        self.inputs_builder(&names::inputs(k), qos)
+    }
+
+    /// `lbcs/swarm/<k>/inputs-recovery`: the world hands a restarted agent its predecessor's
+    /// latest records here, as it does the states; the successor publishes them again, so a
+    /// monitor that restarts later still finds them.
+    pub fn inputs_recovery_service(
+        &self,
+        k: usize,
+        qos: StateQos,
+    ) -> Result<InputsService, Failure> {
+        self.inputs_builder(&names::inputs_recovery(k), qos)
+    }
+
+    fn inputs_builder(&self, name: &str, qos: StateQos) -> Result<InputsService, Failure> {
         self.node()
-            .service_builder(&service_name(&name)?)
+            .service_builder(&service_name(name)?)
             .publish_subscribe::<[PeerInput]>()
             .user_header::<InputsHeader>()
             .max_publishers(self.publisher_slots())
@@ -172,7 +190,7 @@ impl Participant {
             .subscriber_max_borrowed_samples(2)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| self.open_err(&name, e))
+            .map_err(|e| self.open_err(name, e))
     }
 
     /// `lbcs/clock`: the world's horizon and commands; history 1 so a late joiner reads it.
