@@ -108,13 +108,6 @@ impl Ports {
             ),
             None => None,
         };
-        let inputs_service = me.inputs_service(k, qos)?;
-        let inputs_publisher = inputs_service
-            .publisher_builder()
-            .initial_max_slice_len(peers.len().max(1))
-            .allocation_strategy(AllocationStrategy::Static)
-            .create()
-            .or_runtime_with(|| format!("cannot publish the inputs of swarm {k}"))?;
         let own_service = me.state_service(k, qos)?;
         let publisher = own_service
             .publisher_builder()
@@ -126,6 +119,14 @@ impl Ports {
                     "error: flag `--swarm`: swarm `{name}` of run `{run_id}` already has an agent ({e:?})\n  fix: each swarm takes exactly one agent; stop the other one first"
                 ))
             })?;
+        // After the state's publisher, which refuses a second agent of the swarm by name.
+        let inputs_service = me.inputs_service(k, qos)?;
+        let inputs_publisher = inputs_service
+            .publisher_builder()
+            .initial_max_slice_len(peers.len().max(1))
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .or_runtime_with(|| format!("cannot publish the inputs of swarm {k}"))?;
         let monitor_events = me.event_service(transport::names::MONITOR_EVENTS)?;
         let monitor = me.notifier(&monitor_events, transport::Bell::Monitor)?;
         let own_events = me.event_service(&transport::names::agent_events(k))?;

@@ -1,7 +1,7 @@
 //! Asynchronous coupling, link impairments, pacing and replay, with the real binaries:
 //! - a `latest` run with delay, jitter and loss replays byte for byte from its `inputs.csv`,
-//!   also with an agent killed (kill -9) and restarted mid-run, and a changed record does
-//!   not replay;
+//!   also with an agent killed (kill -9) and restarted mid-run, and with a peer that ran
+//!   ahead (a step computed with a peer's later step); a changed record does not replay;
 //! - every age in `inputs.csv` is at least the link's delay;
 //! - a lockstep run over delayed links equals `reference` byte for byte (and its replay);
 //! - `rate = 1` keeps to the wall clock, and a paced run that cannot keep up counts misses.
@@ -168,6 +168,34 @@ fn a_latest_run_with_an_agent_killed_and_restarted_replays() {
         assert_eq!(s["restarts"], 1, "{s}");
         assert_eq!(s["steps"], 100);
         assert_every_step_recorded(&run.out, 100);
+        let (code, said) = replay(&run.out);
+        assert_eq!(code, Some(0), "{said}");
+    });
+}
+
+#[test]
+fn a_peer_that_ran_ahead_is_replayed_in_causal_order() {
+    isolated("latest-ahead", |iso| {
+        // Red sleeps at step 30; blue goes on to the horizon, so red's next step uses a
+        // state of blue from a later step than its own.
+        let text = scenario("coupling = \"latest\"", "");
+        let run = world_on(
+            iso,
+            "run",
+            "ahead",
+            &text,
+            &["--fault", "delay agent:red at_step=30 duration_ms=200"],
+        );
+        assert!(matches!(run.code, Some(0 | 1)), "{}", run.stderr);
+        assert_every_step_recorded(&run.out, 100);
+        let ahead: Vec<_> = inputs(&run.out)
+            .into_iter()
+            .filter(|(step, swarm, _, peer_step, _)| swarm == "red" && peer_step > step)
+            .collect();
+        assert!(
+            !ahead.is_empty(),
+            "red never computed with a later state of blue"
+        );
         let (code, said) = replay(&run.out);
         assert_eq!(code, Some(0), "{said}");
     });

@@ -94,6 +94,7 @@ mod tunnel {
     struct RunServices {
         _states: Vec<transport::StateService>,
         _trials: Vec<transport::TrialService>,
+        _records: Vec<transport::InputsService>,
         events: Vec<transport::EventService>,
         clock: transport::ClockService,
         _progress: transport::ProgressService,
@@ -106,6 +107,7 @@ mod tunnel {
             let swarms = r.model.swarm_count();
             let mut states = Vec::new();
             let mut trials = Vec::new();
+            let mut records = Vec::new();
             let mut events = vec![
                 node.event_service(transport::names::WORLD_EVENTS)?,
                 node.event_service(transport::names::MONITOR_EVENTS)?,
@@ -113,6 +115,8 @@ mod tunnel {
             for k in 0..swarms {
                 states.push(node.state_service(k, qos)?);
                 states.push(node.recovery_service(k, qos)?);
+                records.push(node.inputs_service(k, qos)?);
+                records.push(node.inputs_recovery_service(k, qos)?);
                 if r.scenario.time.integrator == Integrator::Dopri5 {
                     trials.push(node.trial_service(k, qos)?);
                     trials.push(node.trial_recovery_service(k, qos)?);
@@ -122,6 +126,7 @@ mod tunnel {
             Ok(RunServices {
                 _states: states,
                 _trials: trials,
+                _records: records,
                 events,
                 clock: node.clock_service()?,
                 _progress: node.progress_service()?,

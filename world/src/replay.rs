@@ -210,7 +210,13 @@ impl Trajectories {
         if n as u64 >= last {
             return None;
         }
-        let peers = record[k].get(n)?.as_ref()?;
+        // A swarm without peers records nothing: its steps depend on itself alone.
+        let alone = Vec::new();
+        let peers = match record[k].get(n) {
+            Some(Some(peers)) => peers,
+            _ if self.states.len() == 1 => &alone,
+            _ => return None,
+        };
         peers
             .iter()
             .all(|&(l, p)| (p as usize) < self.states[l].len())
