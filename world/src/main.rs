@@ -17,6 +17,7 @@ mod replay;
 mod report;
 mod run;
 mod supervise;
+mod sweep;
 mod timeline;
 
 use std::path::PathBuf;
@@ -98,6 +99,10 @@ enum Command {
         #[arg(long)]
         dry_run: bool,
     },
+    /// A campaign: the runs of the product of scenario values (`--set KEY=V1,V2,…`) times
+    /// seeds, up to J at once; writes sweep.csv, sweep.png and a run directory per run.
+    /// `sweep merge DIR… --out DIR` merges the directories of a sweep's shards.
+    Sweep(sweep::SweepCommand),
     /// The other process of a bench measurement (started by `bench`).
     #[command(hide = true)]
     BenchPeer(bench::PeerArgs),
@@ -305,6 +310,7 @@ fn dispatch(command: Command) -> CommandResult {
         Command::Link(args) => link::link(&args),
         Command::Clean { dry_run } => clean::clean(dry_run),
         Command::Replay(args) => replay::replay(&args),
+        Command::Sweep(cmd) => sweep::command(cmd),
         Command::Reference(args) => {
             let r = args.load()?;
             if !r.scenario.fault.is_empty() {
