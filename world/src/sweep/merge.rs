@@ -83,6 +83,8 @@ fn check_one_sweep(parts: &[(&Path, Manifest, Table)]) -> Result<(), Failure> {
             ));
         }
         match (m.shard, first.shard) {
+            // One whole sweep: its table again, and its plot redrawn.
+            (None, None) if parts.len() == 1 => {}
             (Some(s), Some(f)) if s.count == f.count => {
                 if let Some((_, other)) = seen.iter().find(|(i, _)| *i == s.index) {
                     return Err(refuse(

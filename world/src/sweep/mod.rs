@@ -391,8 +391,12 @@ impl<'p> Campaign<'p> {
         self.fill_row(point);
         self.write_table()?;
         let mut line = format!("  {name}: {verdict} (exit {code}){l_final}");
-        if let Some(why) = self.differences.get(&point).filter(|_| self.jobs[j].twin) {
-            line.push_str(&format!("; faulted twin NOT identical: {why}"));
+        // The second of a point's two runs completes its row.
+        let twin_done = self.plan.chaos.is_some() && self.table.rows.contains_key(&point);
+        match self.differences.get(&point) {
+            Some(why) if twin_done => line.push_str(&format!("; logs NOT identical: {why}")),
+            None if twin_done => line.push_str("; logs identical to the fault-free run's"),
+            _ => {}
         }
         Ok((ok, line))
     }

@@ -148,7 +148,7 @@ fn against_value(
         }
     };
     let panels = root.split_evenly((2, 1));
-    let caption = format!("sweep over {}", axis.column);
+    let caption = format!("sweep over {} (✕ failed)", axis.column);
     let series: [Series; 2] = [
         ("L_final", true, |c| Some(c.l_final)),
         ("smallest clearance (edge gap)", false, |c| c.clearance),
@@ -174,6 +174,7 @@ fn against_value(
                 .x_desc(&axis.column)
                 .y_desc(name)
                 .x_label_formatter(&x_label)
+                .y_label_formatter(&|v: &f64| format!("{v:.0e}"))
                 .label_style((FONT, 15))
                 .draw()
                 .map_err(plot_err)?;
@@ -240,7 +241,7 @@ fn heat_map(
     let mut chart = ChartBuilder::on(&chart_area)
         .caption(
             format!(
-                "smallest clearance (edge gap) over {} × {}",
+                "smallest clearance (edge gap) over {} × {}; ✕ failed",
                 axes[0].column, axes[1].column
             ),
             (FONT, 22),
@@ -285,7 +286,8 @@ fn heat_map(
                 .map_err(plot_err)?;
             let words = match (ran, value) {
                 (false, _) => "not run".to_string(),
-                (true, Some(v)) => format!("{v:.4}"),
+                (true, Some(v)) if ok => format!("{v:.4}"),
+                (true, Some(v)) => format!("{v:.4} (failed)"),
                 (true, None) => "—".to_string(),
             };
             // Dark cells get white words.
@@ -295,7 +297,7 @@ fn heat_map(
                 .draw_series([Text::new(words, (x + 0.5, y + 0.5), style)])
                 .map_err(plot_err)?;
             if ran && !ok {
-                let cross = FAILED.stroke_width(3);
+                let cross = FAILED.mix(0.7).stroke_width(2);
                 let (a, b) = (0.15, 0.85);
                 chart
                     .draw_series([
