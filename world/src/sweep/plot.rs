@@ -244,7 +244,7 @@ fn heat_map(
                 "smallest clearance (edge gap) over {} × {}; ✕ failed",
                 axes[0].column, axes[1].column
             ),
-            (FONT, 22),
+            (FONT, 19),
         )
         .margin(15)
         .x_label_area_size(50)
