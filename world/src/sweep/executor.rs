@@ -2,14 +2,17 @@
 //! in a process group of its own, inside its slot's CPUs. A thread per child waits for its
 //! exit (without reaping it, so its pid cannot be reused before the scheduler is done with
 //! it) and says so on a channel, on which Ctrl-C and SIGTERM arrive too: the scheduler sleeps
-//! until one of them comes. On a signal it starts no further run, passes the signal to every
-//! running run's world (which stops its run in order, exit 130) and waits for them all.
+//! until one of them comes. On a signal it starts no further run, passes SIGINT to every
+//! running run's world (which stops its run in order, exit 130) and waits for them all. A run
+//! starts with SIGINT ignored until it handles it (see `signals`), so the sweep repeats the
+//! SIGINT every second to the runs that have not exited yet.
 
 use std::collections::{HashMap, VecDeque};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
+use std::time::Duration;
 
 use lbcs::error::{Failure, exit};
 
@@ -53,6 +56,9 @@ pub struct Outcome {
     pub interrupted: bool,
 }
 
+/// How often a stopping sweep repeats its SIGINT to the runs still running.
+const REPEAT_STOP: Duration = Duration::from_secs(1);
+
 /// What the caller makes of a run's end: whether it counts as ok, and the line to print.
 pub type Verdict = (bool, String);
 
@@ -94,14 +100,20 @@ impl Executor {
                     Err(f) => {
                         failure = Some(f);
                         stopping = Some(libc::SIGTERM);
-                        forward(libc::SIGTERM, &running);
+                        forward(&running);
                     }
                 }
             }
             if running.is_empty() {
                 break;
             }
-            match self.rx.recv() {
+            let event = match stopping {
+                None => self.rx.recv().map_err(|_| RecvTimeoutError::Disconnected),
+                Some(_) => self.rx.recv_timeout(REPEAT_STOP),
+            };
+            match event {
+                Err(RecvTimeoutError::Timeout) => forward(&running),
+                Err(RecvTimeoutError::Disconnected) => break,
                 Ok(Event::Exited(j)) => {
                     let Some((mut child, slot)) = running.remove(&j) else {
                         continue;
@@ -123,9 +135,8 @@ impl Executor {
                         ));
                     }
                     stopping = Some(sig);
-                    forward(sig, &running);
+                    forward(&running);
                 }
-                Err(_) => break,
             }
         }
         match failure {
@@ -164,6 +175,7 @@ impl Executor {
         unsafe {
             cmd.pre_exec(move || {
                 signals::unblock_all_in_child();
+                signals::ignore_interrupt_in_child();
                 if let Some(mask) = &mask {
                     libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), mask);
                 }
@@ -198,12 +210,13 @@ impl Executor {
     }
 }
 
-/// Passes `sig` on to every running run's world (a zombie at worst: not yet reaped).
-fn forward(sig: i32, running: &HashMap<usize, (Child, usize)>) {
+/// Asks every running run's world to stop: SIGINT, which a world takes as SIGTERM (and a
+/// zombie, not reaped yet, ignores).
+fn forward(running: &HashMap<usize, (Child, usize)>) {
     for (child, _) in running.values() {
         // SAFETY: kill on a child of ours that has not been reaped.
         unsafe {
-            libc::kill(child.id() as i32, sig);
+            libc::kill(child.id() as i32, libc::SIGINT);
         }
     }
 }

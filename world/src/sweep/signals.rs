@@ -44,3 +44,18 @@ pub fn unblock_all_in_child() {
         libc::sigprocmask(libc::SIG_SETMASK, &none, std::ptr::null_mut());
     }
 }
+
+/// In a child between fork and exec: SIGINT ignored until the run installs its own handler
+/// (iceoryx2's, which replaces the disposition whatever it was). A Ctrl-C the sweep passes on
+/// while a run is still starting then cannot kill its world halfway through creating its
+/// domain, which would leave files behind; the sweep repeats it until the run stops.
+pub fn ignore_interrupt_in_child() {
+    // SAFETY: sigaction is async-signal-safe; the action is a valid, zeroed sigaction with
+    // SIG_IGN as its handler.
+    unsafe {
+        let mut ignore: libc::sigaction = std::mem::zeroed();
+        ignore.sa_sigaction = libc::SIG_IGN;
+        libc::sigemptyset(&mut ignore.sa_mask);
+        libc::sigaction(libc::SIGINT, &ignore, std::ptr::null_mut());
+    }
+}
