@@ -319,7 +319,7 @@ fn a_chaos_campaign_of_six_runs_is_identical_to_its_fault_free_twins() {
 #[test]
 fn bad_keys_and_flags_exit_2_naming_them_before_any_run() {
     isolated("sweep-bad", |iso| {
-        let cases: [(&[&str], &str); 9] = [
+        let cases: [(&[&str], &str); 10] = [
             (&["--set", "time.dtt=0.1"], "key `time.dtt`"),
             (
                 &["--set", "swarm.green.count=2"],
@@ -335,6 +335,7 @@ fn bad_keys_and_flags_exit_2_naming_them_before_any_run() {
             (&["--shard", "0/2"], "counted from 1"),
             (&["--seeds", "5..2"], "--seeds"),
             (&["--jobs", "0"], "--jobs"),
+            (&["--chaos", "0"], "--chaos"),
         ];
         for (i, (args, names)) in cases.iter().enumerate() {
             let (out, o) = sweep(iso, &format!("bad{i}"), 0, args);

@@ -14,6 +14,16 @@ fn refuse(what: String, fix: &str) -> Failure {
 }
 
 pub fn merge(dirs: &[PathBuf], out: &Path) -> CommandResult {
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if let Some(d) = dirs.iter().find(|d| same(d, out)) {
+        return Err(refuse(
+            format!("--out `{}` is one of the shards", d.display()),
+            "merge into a directory of its own",
+        ));
+    }
     let parts = dirs
         .iter()
         .map(|d| {

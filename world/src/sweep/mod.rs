@@ -128,6 +128,16 @@ fn sweep(a: &SweepArgs) -> CommandResult {
         Some(j) => j,
         None => cpus.len().max(1),
     };
+    if let Some(n) = a
+        .chaos
+        .filter(|n| !(1..=lbcs::scenario::MAX_CHAOS).contains(n))
+    {
+        return Err(bad_flag(
+            "--chaos",
+            format!("--chaos {n} is out of range"),
+            "draw 1 to 100 random faults for each faulted twin",
+        ));
+    }
     let plan = Plan::build(&Request {
         scenario: a.scenario.as_deref(),
         sets: &a.sets,

@@ -312,7 +312,12 @@ fn digits(total: usize) -> usize {
 
 fn short_key(key: &str, all: &[&str]) -> String {
     let parts: Vec<&str> = key.split('.').filter(|p| *p != "*").collect();
-    for n in 1..=parts.len() {
+    // A tail that is only indices (`center.0` → `0`) says nothing: start at a name.
+    let named = parts
+        .iter()
+        .rposition(|p| p.parse::<usize>().is_err())
+        .map_or(1, |i| parts.len() - i);
+    for n in named..=parts.len() {
         let tail = parts[parts.len() - n..].join(".");
         let clash = all.iter().filter(|k| **k != key).any(|k| {
             let other: Vec<&str> = k.split('.').filter(|p| *p != "*").collect();
@@ -510,6 +515,11 @@ mod tests {
         assert_eq!(names[0], "000-alpha_25-beta_5-seed_1");
         assert_eq!(names[1], "001-alpha_25-beta_5-seed_2");
         assert_eq!(names[7], "007-alpha_50-beta_10-seed_2");
+        assert_eq!(short_key("swarm.red.target.center.0", &[]), "center.0");
+        assert_eq!(
+            short_key("swarm.red.gains.alpha", &["swarm.blue.gains.alpha"]),
+            "red.gains.alpha"
+        );
         let last = &p.points[7];
         assert_eq!(last.seed, 2);
         assert!(last.input.contains("alpha = 50.0"), "{}", last.input);
