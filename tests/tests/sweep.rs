@@ -377,3 +377,21 @@ fn bad_keys_and_flags_exit_2_naming_them_before_any_run() {
         assert!(stderr(&o).contains("holds no sweep.json"), "{}", stderr(&o));
     });
 }
+
+#[test]
+fn keys_reach_tables_added_to_the_schema_such_as_links() {
+    isolated("sweep-links", |iso| {
+        let linked = format!("{}\n[[link]]\ndelay_ms = 0.0\n", lbcs::scenario::PAPER_TOML);
+        let file = iso.scratch.file("linked.toml", &linked);
+        let mut args = vec![file.to_str().unwrap(), "--set", "link.*.delay_ms=0,2"];
+        args.extend(SHORT);
+        let (out, o) = sweep(iso, "links", 2, &args);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        let t = Table::read(&out);
+        assert_eq!(t.column("link.*.delay_ms"), ["0.0", "2.0"]);
+        let run = out.join("runs").join(&t.column("run")[1]);
+        assert!(read(&run, "scenario.toml").contains("delay_ms = 2.0"));
+        // A delay is wall time only: the lockstep results are the same.
+        assert_eq!(t.column("L_final")[0], t.column("L_final")[1]);
+    });
+}
