@@ -52,7 +52,9 @@ import json, sys
 out, rate, cases = sys.argv[1], float(sys.argv[2]), sys.argv[3:]
 def f(v, fmt="{:.3f}"):
     return "—" if v is None else fmt.format(v)
-print("| coupling | delay ms | jitter ms | loss | delay in simulated s | min gap within a swarm | min gap between swarms | min gap to an obstacle | violations | L final | red arrives at t | blue arrives at t | deadline misses | replay |")
+def rise(v):  # relative; negative: L fell at every step
+    return "none" if v is None or v <= 0 else f"{100 * v:.3g} %"
+print("| coupling | delay ms | jitter ms | loss | delay in simulated s | min gap within a swarm | min gap between swarms | largest rise of L in a step | violations | L final | red arrives at t | blue arrives at t | deadline misses | replay |")
 print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
 for c in cases:
     coupling, delay, jitter, loss = c.split()
@@ -60,5 +62,5 @@ for c in cases:
     s = json.load(open(f"{out}/{name}/summary.json"))
     gap = lambda k: (s["clearance"][k] or {}).get("gap")
     replayed = open(f"{out}/{name}/replayed").read().strip()
-    print(f"| {coupling} | {delay} | {jitter} | {loss} | {float(delay) * rate / 1000:.2f} | {f(gap('within_swarm'))} | {f(gap('between_swarms'))} | {f(gap('obstacle'))} | {s['violations']} | {f(s['L_final'], '{:.3e}')} | {f(s['arrival_t']['red'], '{:.2f}')} | {f(s['arrival_t']['blue'], '{:.2f}')} | {s.get('deadline_misses')} | {replayed} |")
+    print(f"| {coupling} | {delay} | {jitter} | {loss} | {float(delay) * rate / 1000:.2f} | {f(gap('within_swarm'))} | {f(gap('between_swarms'))} | {rise(s['max_relative_L_increase'])} | {s['violations']} | {f(s['L_final'], '{:.3e}')} | {f(s['arrival_t']['red'], '{:.2f}')} | {f(s['arrival_t']['blue'], '{:.2f}')} | {s.get('deadline_misses')} | {replayed} |")
 PY
