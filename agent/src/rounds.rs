@@ -268,17 +268,12 @@ impl<'a> Rounds<'a> {
                 return Ok(Inputs::Stop);
             }
             self.receive_peers()?;
-            let allowed = !self.done && self.round < self.final_round && self.round < clock.horizon;
+            let allowed = self.allowed(&clock);
             let arrived = self.have.iter().all(Option::is_some);
             let ready_at = self.have.iter().flatten().map(|a| a.delivered_ns).max();
             let ready_at = ready_at.filter(|&at| at > 0);
             if allowed && arrived && ready_at.is_none_or(|at| at <= unix_now_ns()) {
                 break;
-            }
-            if !allowed && self.horizon_notified != self.round {
-                // Blocked on the horizon: make sure the monitor knows there is work.
-                self.ports.wake_monitor();
-                self.horizon_notified = self.round;
             }
             let until = if allowed { ready_at } else { None };
             self.world
@@ -312,14 +307,10 @@ impl<'a> Rounds<'a> {
             self.peer_states.receive(&self.ports.peers)?;
             let now = unix_now_ns();
             let heard = self.peer_states.take_delivered(now, &mut self.positions);
-            let allowed = !self.done && self.round < self.final_round && self.round < clock.horizon;
+            let allowed = self.allowed(&clock);
             if allowed && heard {
                 self.peer_states.record_held(now);
                 break;
-            }
-            if !allowed && self.horizon_notified != self.round {
-                self.ports.wake_monitor();
-                self.horizon_notified = self.round;
             }
             let until = match allowed {
                 true => self.peer_states.next_arrival(),
@@ -334,6 +325,17 @@ impl<'a> Rounds<'a> {
         self.round_times
             .ready(self.ports.inbox.sleeps().wrapping_sub(sleeps));
         Ok(Inputs::Ready)
+    }
+
+    /// Whether the world lets this agent compute its round (before the horizon, the run not
+    /// over for it); when not, it makes sure the monitor knows there is work.
+    fn allowed(&mut self, clock: &Clock) -> bool {
+        let allowed = !self.done && self.round < self.final_round && self.round < clock.horizon;
+        if !allowed && self.horizon_notified != self.round {
+            self.ports.wake_monitor();
+            self.horizon_notified = self.round;
+        }
+        allowed
     }
 
     /// Reads the states labelled `round` that have arrived since the last look.

@@ -178,10 +178,27 @@ impl Participant {
     }
 
     fn inputs_builder(&self, name: &str, qos: StateQos) -> Result<InputsService, Failure> {
-        self.node()
+        let builder = self
+            .node()
             .service_builder(&service_name(name)?)
             .publish_subscribe::<[PeerInput]>()
-            .user_header::<InputsHeader>()
+            .user_header::<InputsHeader>();
+        self.with_state_qos(builder, qos)
+            .open_or_create()
+            .map_err(|e| self.open_err(name, e))
+    }
+
+    /// The sizes every per-swarm stream of a run has, the states' (see [`StateQos`]).
+    fn with_state_qos<T, H>(
+        &self,
+        builder: iceoryx2::service::builder::publish_subscribe::Builder<[T], H, Svc>,
+        qos: StateQos,
+    ) -> iceoryx2::service::builder::publish_subscribe::Builder<[T], H, Svc>
+    where
+        T: std::fmt::Debug + ZeroCopySend,
+        H: std::fmt::Debug + ZeroCopySend,
+    {
+        builder
             .max_publishers(self.publisher_slots())
             .max_subscribers(qos.max_subscribers())
             .max_nodes(qos.max_subscribers() + 4)
@@ -189,8 +206,6 @@ impl Participant {
             .subscriber_max_buffer_size(qos.history())
             .subscriber_max_borrowed_samples(2)
             .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| self.open_err(name, e))
     }
 
     /// `lbcs/clock`: the world's horizon and commands; history 1 so a late joiner reads it.
@@ -256,18 +271,12 @@ impl Participant {
         iceoryx2::service::builder::publish_subscribe::Builder<[Individual], StateHeader, Svc>,
         Failure,
     > {
-        Ok(self
+        let builder = self
             .node()
             .service_builder(&service_name(name)?)
             .publish_subscribe::<[Individual]>()
-            .user_header::<StateHeader>()
-            .max_publishers(self.publisher_slots())
-            .max_subscribers(qos.max_subscribers())
-            .max_nodes(qos.max_subscribers() + 4)
-            .history_size(qos.history())
-            .subscriber_max_buffer_size(qos.history())
-            .subscriber_max_borrowed_samples(2)
-            .enable_safe_overflow(true))
+            .user_header::<StateHeader>();
+        Ok(self.with_state_qos(builder, qos))
     }
 
     fn trial_builder(&self, name: &str, qos: StateQos) -> Result<TrialService, Failure> {
