@@ -223,6 +223,9 @@ fn main() {
 
 /// `lbcs-world run`: the scenario, the swarms on other hosts and the placement resolved.
 fn run_command(cmd: RunCommand) -> CommandResult {
+    // From the start, not from the first wait: a Ctrl-C while the run's domain is being made
+    // must stop the run in order (exit 130, nothing left in shared memory), not kill it.
+    lbcs::transport::catch_termination_signals();
     let RunCommand {
         args,
         no_spawn,
