@@ -16,6 +16,7 @@ mod ports;
 mod round_times;
 mod rounds;
 mod start;
+mod trace_writer;
 
 use std::time::Duration;
 
@@ -113,6 +114,7 @@ fn run(cli: &Cli) -> CommandResult {
     let ports = Ports::open(&me, &r, k, resume, &cli.run)?;
     // Pinned only now: opening the ports is most of a start-up, and K agents packed onto one
     // CPU would open theirs one after the other.
+    let cpus = lbcs::affinity::saved_mask();
     if let Some(slot) = cli.cpu_slot {
         pin(slot, name);
     }
@@ -138,8 +140,9 @@ fn run(cli: &Cli) -> CommandResult {
         coupling: r.scenario.time.coupling,
         links: lbcs::impairment::Links::of(&r.scenario),
         pace: lbcs::impairment::Pace::new(r.scenario.time.rate, world.clock.go_unix_ns),
+        cpus,
     };
-    Rounds::new(&ports, &mut world, guard, plan, standing).run()
+    Rounds::new(&ports, &mut world, guard, plan, standing)?.run()
 }
 
 /// The index of the swarm `--swarm` names (by name or index).

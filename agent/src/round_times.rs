@@ -1,17 +1,22 @@
-//! What each round cost: the timestamps of its phases, kept in memory while the rounds go
-//! and written when the agent stops — as laps for `lbcs-world bench` (`--round-times`) and as
-//! this agent's track of the run's timeline (`--trace`, see `lbcs::trace`).
+//! What each round cost: the timestamps of its phases, kept in memory while the rounds go —
+//! written when the agent stops as laps for `lbcs-world bench` (`--round-times`), and while
+//! the rounds go as this agent's track of the run's timeline (`--trace`, by the
+//! [`TraceWriter`]'s thread; see `lbcs::trace`).
 
 use std::path::Path;
+use std::sync::Arc;
 
+use lbcs::affinity::SavedMask;
 use lbcs::error::Failure;
-use lbcs::trace::{Track, now_ns};
+use lbcs::trace::{Track, now_ns, part_path};
+
+use crate::trace_writer::{BATCH, Slots, TraceWriter};
 
 /// One round's timestamps (CLOCK_MONOTONIC, ns), in the order of the round: its own share of
 /// the evaluation from `begin`, the wait for its inputs from `waiting` to `ready`, the rest of
 /// the evaluation and the integration up to `computed`, the publish up to `end`.
 #[derive(Debug, Clone, Copy, Default)]
-struct RoundStamps {
+pub struct RoundStamps {
     round: u64,
     begin: u64,
     waiting: u64,
@@ -30,7 +35,11 @@ struct RoundStamps {
 pub struct RoundTimes {
     created: u64,
     current: RoundStamps,
-    rounds: Vec<RoundStamps>,
+    slots: Arc<Slots>,
+    /// Slots filled.
+    filled: usize,
+    /// `--trace`: the thread that writes the track while the rounds go.
+    writer: Option<TraceWriter>,
 }
 
 impl RoundTimes {
@@ -45,12 +54,40 @@ impl RoundTimes {
         RoundTimes {
             created: now_ns(),
             current: RoundStamps::default(),
-            rounds: Vec::with_capacity(room),
+            slots: Arc::new(Slots::new(room)),
+            filled: 0,
+            writer: None,
         }
     }
 
+    /// Writes this agent's track (`agent <swarm>`, `order`-th in the timeline) into the parts
+    /// directory `dir` while the rounds go, from a thread on the CPUs of `cpus`.
+    pub fn traced_into(
+        mut self,
+        dir: &Path,
+        swarm: &str,
+        order: u32,
+        cpus: Option<SavedMask>,
+    ) -> Result<Self, Failure> {
+        let path = part_path(dir, &format!("agent-{swarm}"));
+        let mut track = Track::new(&format!("agent {swarm}"), order);
+        // About 5 events of under 100 bytes a round, a batch at a time.
+        track.reserve(BATCH * 5 * 100);
+        self.writer = Some(TraceWriter::start(
+            Arc::clone(&self.slots),
+            path,
+            track,
+            cpus,
+        )?);
+        Ok(self)
+    }
+
     fn recording(&self) -> bool {
-        self.rounds.len() < self.rounds.capacity()
+        self.filled < self.slots.room()
+    }
+
+    fn rounds(&self) -> &[RoundStamps] {
+        self.slots.filled(self.filled)
     }
 
     /// A round begins (before its own share of the evaluation).
@@ -97,7 +134,13 @@ impl RoundTimes {
         if self.recording() {
             self.current.end = now_ns();
             self.current.published = published;
-            self.rounds.push(self.current);
+            self.slots.fill(self.filled, self.current);
+            self.filled += 1;
+            if let Some(writer) = &self.writer
+                && self.filled.is_multiple_of(BATCH)
+            {
+                writer.hand_over(self.filled);
+            }
         }
     }
 
@@ -106,7 +149,7 @@ impl RoundTimes {
     /// peers' states, both in ns, and the sleeps of that wait.
     fn laps(&self) -> impl Iterator<Item = (u64, u64, u32)> + '_ {
         let mut last = self.created;
-        self.rounds.iter().filter(|r| r.published).map(move |r| {
+        self.rounds().iter().filter(|r| r.published).map(move |r| {
             let lap = r.end.saturating_sub(last);
             last = r.end;
             (lap, r.ready.saturating_sub(r.waiting).min(lap), r.sleeps)
@@ -122,28 +165,12 @@ impl RoundTimes {
         std::fs::write(path, text).map_err(|e| lbcs::error::io_failure("write", path, e))
     }
 
-    /// This agent's track: a `round` span per round, split into `evaluate own`, `wait`,
-    /// `compute` and `publish` (the phases that took any time).
-    pub fn write_trace(&self, dir: &Path, swarm: &str, order: u32) -> Result<(), Failure> {
-        let mut track = Track::new(&format!("agent {swarm}"), order);
-        // About 5 events of under 100 bytes a round: one allocation for them all.
-        track.reserve(self.rounds.len() * 5 * 100);
-        for r in &self.rounds {
-            track.span("round", r.begin, r.end, Some(("round", r.round)));
-            let phases = [
-                ("evaluate own", r.begin, r.waiting),
-                ("wait", r.waiting, r.ready),
-                ("compute", r.ready, r.computed),
-                ("publish", r.computed, r.end),
-            ];
-            for (name, from, to) in phases {
-                if to > from && (name != "publish" || r.published) {
-                    track.span(name, from, to, None);
-                }
-            }
+    /// Writes what is left of this agent's track and waits for its writer (`--trace`).
+    pub fn finish_trace(&mut self) -> Result<(), Failure> {
+        match self.writer.take() {
+            Some(writer) => writer.finish(self.filled),
+            None => Ok(()),
         }
-        track.write_part(dir, &format!("agent-{swarm}"))?;
-        Ok(())
     }
 
     pub fn report(&self, name: &str) {
@@ -162,5 +189,22 @@ impl RoundTimes {
             q(1.0),
             sleeps as f64 / sorted.len() as f64
         );
+    }
+}
+
+/// A round's spans on its agent's track: `round`, split into `evaluate own`, `wait`,
+/// `compute` and `publish` (the phases that took any time).
+pub fn spans_of(track: &mut Track, r: &RoundStamps) {
+    track.span("round", r.begin, r.end, Some(("round", r.round)));
+    let phases = [
+        ("evaluate own", r.begin, r.waiting),
+        ("wait", r.waiting, r.ready),
+        ("compute", r.ready, r.computed),
+        ("publish", r.computed, r.end),
+    ];
+    for (name, from, to) in phases {
+        if to > from && (name != "publish" || r.published) {
+            track.span(name, from, to, None);
+        }
     }
 }

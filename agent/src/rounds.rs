@@ -19,7 +19,9 @@
 //!   (a `latest` agent's copies of states on their links are reused too, and only grow
 //!   while more are in flight than ever before);
 //! - make a syscall beyond the wake-up: the wait in its inbox and the doorbells it rings
-//!   (reading the wall clock, which states carry and links delay, is a vDSO call);
+//!   (reading the wall clock, which states carry and links delay, is a vDSO call; a traced
+//!   agent hands its rounds' stamps to its trace writer every 4,096 rounds, a lock and a
+//!   wake-up, see [`crate::trace_writer`]);
 //!   no file I/O, no sleeping (a `delay` fault of the plan is the exception: it is the test);
 //! - log: not one `tracing` call per round (again only a fault of the plan warns);
 //! - reorder its steps: the evaluation's sums, the stepper's stages and the published labels
@@ -77,6 +79,8 @@ pub struct Plan<'a> {
     pub links: Links,
     /// `time.rate` from the world's go.
     pub pace: Pace,
+    /// The CPUs this agent had before it pinned itself (for its trace writer).
+    pub cpus: Option<lbcs::affinity::SavedMask>,
 }
 
 /// A peer's state of the round, read from shared memory.
@@ -99,7 +103,6 @@ pub struct Rounds<'a> {
     faults: Faults,
     null_controller: bool,
     round_times_file: Option<&'a Path>,
-    trace_dir: Option<&'a Path>,
     k: usize,
     final_round: u64,
     notify_every: u64,
@@ -152,13 +155,23 @@ impl<'a> Rounds<'a> {
         guard: WaitSetGuard<'a, 'a, Svc>,
         plan: Plan<'a>,
         standing: Standing,
-    ) -> Self {
+    ) -> Result<Self, Failure> {
         let final_round = plan.go.final_round;
         let window = u64::from(plan.go.window.max(1));
         let swarms = standing.positions.len();
         let deadline_misses = standing.last_sent.map_or(0, |h| h.deadline_misses);
+        // Kept when asked for, or for the statistics an info-level log reports at the end.
+        let record = plan.round_times.is_some()
+            || plan.trace.is_some()
+            || tracing::enabled!(tracing::Level::INFO);
+        let mut round_times = RoundTimes::new(final_round, record);
+        if let Some(dir) = plan.trace {
+            // Agents after the world and the monitor in the timeline, in swarm order.
+            let order = 2 + ports.k as u32;
+            round_times = round_times.traced_into(dir, &ports.name, order, plan.cpus)?;
+        }
         // Reused every round: no allocation on the per-round path.
-        Rounds {
+        Ok(Rounds {
             model: plan.model,
             ports,
             world,
@@ -166,7 +179,6 @@ impl<'a> Rounds<'a> {
             faults: plan.faults,
             null_controller: plan.null_controller,
             round_times_file: plan.round_times,
-            trace_dir: plan.trace,
             k: ports.k,
             final_round,
             notify_every: (window / 2).max(1),
@@ -180,12 +192,7 @@ impl<'a> Rounds<'a> {
             last_sent: standing.last_sent,
             centres: Vec::with_capacity(swarms),
             // Kept when asked for, or for the statistics an info-level log reports at the end.
-            round_times: RoundTimes::new(
-                final_round,
-                plan.round_times.is_some()
-                    || plan.trace.is_some()
-                    || tracing::enabled!(tracing::Level::INFO),
-            ),
+            round_times,
             have: vec![None; ports.peers.len()],
             coupling: plan.coupling,
             peer_states: PeerStates::new(plan.links, ports.k, &ports.peers),
@@ -197,7 +204,7 @@ impl<'a> Rounds<'a> {
             waiting_for_peers_since_resume: ports.recovery.is_some(),
             resend_requests: ResendRequests::default(),
             own_part: None,
-        }
+        })
     }
 
     /// Round after round until the world's stop.
@@ -516,16 +523,12 @@ impl<'a> Rounds<'a> {
     }
 
     /// The world stopped the run: the round times and the trace, if asked for.
-    fn stop(&self) -> CommandResult {
+    fn stop(&mut self) -> CommandResult {
         self.round_times.report(&self.ports.name);
         if let Some(path) = self.round_times_file {
             self.round_times.write_laps(path)?;
         }
-        if let Some(dir) = self.trace_dir {
-            // Agents after the world and the monitor in the timeline, in swarm order.
-            let order = 2 + self.k as u32;
-            self.round_times.write_trace(dir, &self.ports.name, order)?;
-        }
+        self.round_times.finish_trace()?;
         Ok(exit::OK)
     }
 }

@@ -28,6 +28,12 @@ fn current_mask() -> Option<libc::cpu_set_t> {
     }
 }
 
+/// The calling thread's CPU mask, to give another thread later with [`SavedMask::restore`]
+/// (an agent's trace writer keeps the CPUs the agent had before it pinned itself).
+pub fn saved_mask() -> Option<SavedMask> {
+    current_mask().map(SavedMask)
+}
+
 /// The CPUs the calling thread may run on, in ascending order.
 pub fn allowed_cpus() -> Option<Vec<usize>> {
     let mask = current_mask()?;

@@ -130,10 +130,9 @@ impl Track {
         out.extend_from_slice(b"}},\n");
     }
 
-    /// Writes the track into the parts directory `dir`, named by `file_stem` and the pid (a
-    /// restarted process writes a part of its own).
+    /// Writes the track into the parts directory `dir` (see [`part_path`]).
     pub fn write_part(&self, dir: &Path, file_stem: &str) -> Result<PathBuf, Failure> {
-        let path = dir.join(format!("{file_stem}-{}.jsonl", std::process::id()));
+        let path = part_path(dir, file_stem);
         std::fs::write(&path, &self.out).map_err(|e| io_failure("write", &path, e))?;
         Ok(path)
     }
@@ -142,7 +141,20 @@ impl Track {
     pub fn lines(&self) -> &[u8] {
         &self.out
     }
+
+    /// Forgets the rendered events (written elsewhere), keeping their room.
+    pub fn clear(&mut self) {
+        self.out.clear();
+    }
 }
+
+/// The part file of this process in the parts directory `dir`, named by `file_stem` and the
+/// pid (a restarted process writes a part of its own).
+pub fn part_path(dir: &Path, file_stem: &str) -> PathBuf {
+    dir.join(format!("{file_stem}-{}.jsonl", std::process::id()))
+}
+
+impl Track {}
 
 /// Merges the parts in `run_dir/trace.parts` and `extra` (the world's own track) into
 /// `run_dir/trace.json`, then removes the parts; returns the size of the file in bytes.
