@@ -209,7 +209,7 @@ impl Plan {
                     (4_096, 30),
                     (8_192, 8),
                 ],
-                paper_runs: 3,
+                paper_runs: 5,
                 kscale: (vec![2, 4, 8, 16, 32, 64], 3_200),
                 monitor: vec![(16, 4_000), (256, 400), (4_096, 40)],
                 // About a millisecond a round: 8,000 rounds.

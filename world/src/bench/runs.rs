@@ -495,33 +495,41 @@ pub struct EndToEnd {
 }
 
 pub fn paper_end_to_end(run_ids: &[String], scratch: &Path) -> Result<EndToEnd, Failure> {
-    let timed = |flags: &[&str], tag: &str| {
-        let mut runs_s = Vec::new();
-        for id in run_ids {
-            let dir = scratch.join(format!("{id}{tag}"));
-            let mut cmd = world()?;
-            cmd.args(["run", "--json", "-q", "--run-id", id])
-                .arg("--out")
-                .arg(&dir)
-                .args(flags);
-            let t0 = Instant::now();
-            finish(cmd, "the paper run")?;
-            runs_s.push(t0.elapsed().as_secs_f64());
-            let verdict = read_summary(&dir)?.verdict;
-            let _ = std::fs::remove_dir_all(&dir);
-            if verdict != lbcs::rundir::Verdict::Ok {
-                return Err(Failure::runtime(format!(
-                    "bench: the paper run ended {verdict:?}, not ok"
-                )));
-            }
+    let timed = |id: &str, flags: &[&str], tag: &str| {
+        let dir = scratch.join(format!("{id}{tag}"));
+        let mut cmd = world()?;
+        cmd.args(["run", "--json", "-q", "--run-id", id])
+            .arg("--out")
+            .arg(&dir)
+            .args(flags);
+        let t0 = Instant::now();
+        finish(cmd, "the paper run")?;
+        let took = t0.elapsed().as_secs_f64();
+        let verdict = read_summary(&dir)?.verdict;
+        let _ = std::fs::remove_dir_all(&dir);
+        if verdict != lbcs::rundir::Verdict::Ok {
+            return Err(Failure::runtime(format!(
+                "bench: the paper run ended {verdict:?}, not ok"
+            )));
         }
-        Ok::<_, Failure>(runs_s)
+        Ok::<_, Failure>(took)
     };
-    let runs_s = timed(&[], "")?;
     let scheduler = Placement::Scheduler.name();
-    let scheduler_runs_s = timed(&["--placement", &scheduler], "-scheduler")?;
-    let traced_runs_s = timed(&["--trace"], "-traced")?;
-    let trusting_runs_s = timed(&["--monitor-arg=--trust-agents"], "-trusting")?;
+    let variants: [(&[&str], &str); 4] = [
+        (&[], ""),
+        (&["--placement", &scheduler], "-scheduler"),
+        (&["--trace"], "-traced"),
+        (&["--monitor-arg=--trust-agents"], "-trusting"),
+    ];
+    // The variants take turns, so that a machine that drifts (another load, a cache, the
+    // disk writing back a trace) weighs on each alike.
+    let mut took: [Vec<f64>; 4] = Default::default();
+    for id in run_ids {
+        for ((flags, tag), runs) in variants.iter().zip(took.iter_mut()) {
+            runs.push(timed(id, flags, tag)?);
+        }
+    }
+    let [runs_s, scheduler_runs_s, traced_runs_s, trusting_runs_s] = took;
     Ok(EndToEnd {
         median_s: median(&runs_s),
         scheduler_median_s: median(&scheduler_runs_s),
