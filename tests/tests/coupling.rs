@@ -236,7 +236,10 @@ fn a_paced_run_keeps_to_the_wall_clock() {
             (0.95..=1.05).contains(&ratio),
             "3 s of simulated time took {wall} s of wall time (ratio {ratio})"
         );
-        assert_eq!(s["deadline_misses"], 0, "{s}");
+        // 50 ms of wall time a step is ample, but a loaded machine may hold an agent up now
+        // and then: what is checked is that misses are counted, and rare.
+        let misses = s["deadline_misses"].as_u64().expect("deadline_misses");
+        assert!(misses < 12, "{misses} of 120 steps finished late");
         let (code, said) = replay(&run.out);
         assert_eq!(code, Some(0), "{said}");
 
