@@ -15,7 +15,7 @@
 //! buffers are reused, and there are only ever as many as states in flight at once.
 
 use lbcs::error::Failure;
-use lbcs::impairment::{Fate, Links};
+use lbcs::impairment::Links;
 use lbcs::model::SwarmPositions;
 use lbcs::protocol::PeerInput;
 use lbcs::transport;
@@ -81,17 +81,12 @@ impl PeerStates {
     }
 
     /// When the state labelled `label` of `peer`, published at `published_ns`, is delivered
-    /// here (Unix ns; lockstep, whose links lose nothing). 0 on an ideal link: the clocks of
-    /// two hosts need not agree for a state to be read as soon as it is there.
+    /// here in lockstep, whose links lose nothing (see [`Links::delivery`]).
     pub fn delivery(&self, peer: usize, label: u64, published_ns: u64) -> u64 {
-        let link = self.links.of_link(peer, self.me);
-        if link.is_ideal() {
-            return 0;
-        }
-        match link.fate(self.links.seed(), peer, self.me, label) {
-            Fate::Arrives { after_ns } => published_ns + after_ns,
-            Fate::Lost => published_ns + link.delay_ns,
-        }
+        let delivered = self
+            .links
+            .delivery((peer, self.me), label, published_ns, true);
+        delivered.unwrap_or(published_ns)
     }
 
     /// `latest`: takes every state that has come from the peers into transit (or drops it,
@@ -112,15 +107,13 @@ impl PeerStates {
                     break;
                 };
                 let heard = view.held.is_some() || !view.in_transit.is_empty();
-                let link = self.links.of_link(p.index, self.me);
-                let arrives_ns = match link.fate(self.links.seed(), p.index, self.me, h.step) {
-                    _ if link.is_ideal() => 0,
-                    Fate::Arrives { after_ns } => h.published_unix_ns + after_ns,
-                    Fate::Lost if heard => {
-                        view.spare.push(positions);
-                        continue;
-                    }
-                    Fate::Lost => h.published_unix_ns + link.delay_ns,
+                let link = (p.index, self.me);
+                let delivery = self
+                    .links
+                    .delivery(link, h.step, h.published_unix_ns, !heard);
+                let Some(arrives_ns) = delivery else {
+                    view.spare.push(positions);
+                    continue;
                 };
                 view.in_transit.push(InTransit {
                     step: h.step,

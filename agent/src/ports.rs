@@ -218,7 +218,8 @@ impl Ports {
         header: &InputsHeader,
         payload: &[PeerInput],
     ) -> Result<(), Failure> {
-        transport::send_record(&self.inputs_publisher, header, payload)
+        let what = format!("the record of step {} again", header.step);
+        transport::send_copy(&self.inputs_publisher, header, payload, &what)
     }
 
     /// Publishes what step `step` was computed with (before the state it produced, so that
@@ -228,22 +229,14 @@ impl Ports {
         (step, t): (u64, f64),
         inputs: &[PeerInput],
     ) -> Result<(), Failure> {
-        let sample = self
-            .inputs_publisher
-            .loan_slice_uninit(inputs.len())
-            .or_runtime("cannot loan an inputs sample")?;
-        let mut sample = sample.write_from_slice(inputs);
-        *sample.user_header_mut() = InputsHeader {
+        let header = InputsHeader {
             layout_hash: LAYOUT_HASH,
             step,
             t,
             swarm: self.k as u32,
             count: inputs.len() as u32,
         };
-        sample
-            .send()
-            .or_runtime_with(|| format!("cannot publish the inputs of step {step}"))?;
-        Ok(())
+        transport::send_copy(&self.inputs_publisher, &header, inputs, "a step's record")
     }
 
     /// Publishes a state under `header` again (on request).

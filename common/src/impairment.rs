@@ -117,13 +117,31 @@ impl Links {
         }
     }
 
-    /// The scenario's seed, which every draw of a link starts from.
-    pub fn seed(&self) -> u64 {
-        self.seed
-    }
-
     pub fn of_link(&self, from: usize, to: usize) -> Impairment {
         self.table[from * self.swarms + to]
+    }
+
+    /// When the state labelled `label` of swarm `from`, published at `published_ns`, is
+    /// delivered to swarm `to`'s agent (Unix ns), or None when it is lost — never when
+    /// `lossless` (a lockstep round, or a receiver that has heard nothing of `from` yet: it
+    /// gets the state after the delay). 0 on an ideal link: the clocks of two hosts need not
+    /// agree for a state to be read as soon as it is there.
+    pub fn delivery(
+        &self,
+        (from, to): (usize, usize),
+        label: u64,
+        published_ns: u64,
+        lossless: bool,
+    ) -> Option<u64> {
+        let link = self.of_link(from, to);
+        if link.is_ideal() {
+            return Some(0);
+        }
+        match link.fate(self.seed, from, to, label) {
+            Fate::Arrives { after_ns } => Some(published_ns + after_ns),
+            Fate::Lost if lossless => Some(published_ns + link.delay_ns),
+            Fate::Lost => None,
+        }
     }
 
     /// The fate of the state labelled `label` of swarm `from` at swarm `to`'s agent.

@@ -139,7 +139,11 @@ impl RecordLink {
     fn hand_over(&mut self) -> Result<(), Failure> {
         self.stash();
         for (header, payload) in &self.recent {
-            transport::send_record(&self.recovery_pub, header, payload)?;
+            let what = format!(
+                "the record of step {} of swarm {}",
+                header.step, header.swarm
+            );
+            transport::send_copy(&self.recovery_pub, header, payload, &what)?;
         }
         Ok(())
     }

@@ -37,7 +37,7 @@ pub use domain::{
 pub use inbox::{Inbox, Notifier, Wake, WatchedFd};
 pub use samples::{
     Labelled, drain_into, drain_records, positions_from, receive_label, receive_label_with,
-    receive_next, send_copy, send_record, velocities_from, write_state,
+    receive_next, send_copy, velocities_from, write_state,
 };
 pub use services::{EXTRA_SUBSCRIBERS, JOINED_EVENT, RESEND_EVENT, StateQos, TRIAL_HISTORY, names};
 pub use types::{

@@ -10,13 +10,18 @@ use crate::model::SwarmPositions;
 use crate::protocol::{Individual, InputsHeader, PeerInput, StateHeader, TrialHeader};
 
 /// Publishes a copy of a sample taken from shared memory earlier (history handed over to a
-/// successor, a state published again); `what` names it in errors.
-pub fn send_copy<H: std::fmt::Debug + ZeroCopySend + Copy + Default>(
-    publisher: &iceoryx2::port::publisher::Publisher<Svc, [Individual], H>,
+/// successor, a state published again) or made whole beforehand (an agent's record of a
+/// step); `what` names it in errors.
+pub fn send_copy<T, H>(
+    publisher: &iceoryx2::port::publisher::Publisher<Svc, [T], H>,
     header: &H,
-    payload: &[Individual],
+    payload: &[T],
     what: &str,
-) -> Result<(), Failure> {
+) -> Result<(), Failure>
+where
+    T: std::fmt::Debug + ZeroCopySend + Copy,
+    H: std::fmt::Debug + ZeroCopySend + Copy + Default,
+{
     let sample = publisher
         .loan_slice_uninit(payload.len())
         .or_runtime_with(|| format!("cannot loan a sample for {what}"))?;
@@ -50,29 +55,6 @@ pub fn drain_records(
         }
         ring.push_back(record);
     }
-}
-
-/// Publishes a copy of a record taken from shared memory earlier (a hand-over).
-pub fn send_record(
-    publisher: &super::types::InputsPublisher,
-    header: &InputsHeader,
-    payload: &[PeerInput],
-) -> Result<(), Failure> {
-    let what = || {
-        format!(
-            "the record of step {} of swarm {}",
-            header.step, header.swarm
-        )
-    };
-    let sample = publisher
-        .loan_slice_uninit(payload.len())
-        .or_runtime_with(|| format!("cannot loan a sample for {}", what()))?;
-    let mut sample = sample.write_from_slice(payload);
-    *sample.user_header_mut() = *header;
-    sample
-        .send()
-        .or_runtime_with(|| format!("cannot publish {}", what()))?;
-    Ok(())
 }
 
 /// A sample header that carries the round it is labelled with.
