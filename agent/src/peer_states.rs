@@ -93,10 +93,11 @@ impl PeerStates {
     /// as its link says).
     pub fn receive(&mut self, subscribers: &[Peer]) -> Result<(), Failure> {
         for (view, p) in self.peers.iter_mut().zip(subscribers) {
+            let sub = p.subscriber()?;
             loop {
                 let mut got = None;
                 let spare = &mut view.spare;
-                let header = transport::receive_next(&p.sub, p.index, |h, payload| {
+                let header = transport::receive_next(sub, p.index, |h, payload| {
                     let mut positions = spare
                         .pop()
                         .unwrap_or_else(|| SwarmPositions::zeros(h.count as usize));

@@ -1,9 +1,11 @@
-//! Everything an agent opens in the run's domain, in one [`Ports`]: the peers' states and
-//! doorbells, its own state (and dopri5 trial) publisher, the monitor's doorbell, its own
-//! inbox and, for a successor, the world's hand-over; and publishing through them.
+//! Everything an agent opens in the run's domain, in one [`Ports`]: the peers' states (their
+//! subscriptions, or the run's state board) and doorbells, its own state (and dopri5 trial)
+//! publisher, the monitor's doorbell, its own inbox and, for a successor, the world's
+//! hand-over; and publishing and reading through them.
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use lbcs::board::{Posted, StateBoard};
 use lbcs::doorbell::Arrivals;
 use lbcs::error::{Context, Failure};
 use lbcs::integrate::Integrator;
@@ -32,10 +34,24 @@ pub struct Published {
 /// A peer swarm: its states and the doorbell that tells its agent a state of ours is out.
 pub struct Peer {
     pub index: usize,
-    pub sub: transport::StateSubscriber,
+    /// None where the run has a state board: the peer's states are read there.
+    sub: Option<transport::StateSubscriber>,
     pub notifier: transport::Notifier,
-    _svc: transport::StateService,
+    _svc: Option<transport::StateService>,
     _events: Option<transport::EventService>,
+}
+
+impl Peer {
+    /// The subscription to the peer's states; a run with a state board has none (a `latest`
+    /// run never has a board, see [`lbcs::board::counts_on_board`]).
+    pub fn subscriber(&self) -> Result<&transport::StateSubscriber, Failure> {
+        self.sub.as_ref().ok_or_else(|| {
+            Failure::runtime(format!(
+                "swarm {}'s states are on the run's state board, not subscribed to",
+                self.index
+            ))
+        })
+    }
 }
 
 /// What the world hands over to a successor: the predecessor's latest states, its records of
@@ -67,6 +83,9 @@ pub struct Ports {
     /// The run's round barrier, where it has doorbells: then only the state that completes a
     /// round wakes the peers (see [`Ports::publish_state`]).
     barrier: Option<Arrivals<'static>>,
+    /// The run's state board, where it has one: every state goes on it too, and the peers'
+    /// are read from it (see [`lbcs::board`]).
+    board: Option<StateBoard>,
     swarms: usize,
     /// Some for a successor of a lost agent.
     pub recovery: Option<Recovery>,
@@ -89,10 +108,12 @@ impl Ports {
         let qos = StateQos::of(r);
         let name = r.scenario.swarm[k].name.clone();
         let n = r.start[k].len();
-        let peers = subscribe_to_peers(me, r.model.swarm_count(), k, qos)?;
-        // Subscribed to every peer before publishing: the world starts the run once every state
-        // service has its publisher, and an agent's publisher must imply its subscriptions (a
-        // watcher's subscription may make the subscriber counts look complete early).
+        let board = me.domain().state_board(r)?;
+        let peers = open_peers(me, r.model.swarm_count(), k, qos, board.is_none())?;
+        // Subscribed to every peer (where the run has no board) before publishing: the world
+        // starts the run once every state service has its publisher, and an agent's publisher
+        // must imply its subscriptions (a watcher's subscription may make the subscriber
+        // counts look complete early).
         // dopri5: the trial checkpoints a successor of this agent would need.
         let trial_service = match r.scenario.time.integrator {
             Integrator::Dopri5 => Some(me.trial_service(k, qos)?),
@@ -148,6 +169,7 @@ impl Ports {
             monitor,
             inbox,
             barrier: me.domain().round_barrier(),
+            board,
             swarms: r.model.swarm_count(),
             recovery,
             _trial_service: trial_service,
@@ -212,6 +234,21 @@ impl Ports {
         })
     }
 
+    /// Reads peer `p`'s state labelled `round`, its positions into `into`, from the board or
+    /// its subscription; None while it has not arrived.
+    pub fn receive_peer(
+        &self,
+        p: &Peer,
+        round: u64,
+        into: &mut SwarmPositions,
+    ) -> Result<Option<Posted>, Failure> {
+        if let Some(board) = &self.board {
+            return board.read(p.index, round, into);
+        }
+        let header = transport::receive_label(p.subscriber()?, p.index, round, Some(into))?;
+        Ok(header.map(|h| posted(&h)))
+    }
+
     /// Publishes a predecessor's record again (the hand-over).
     pub fn publish_record_copy(
         &self,
@@ -272,9 +309,18 @@ impl Ports {
         {
             *x = f64::from_bits(x.to_bits() ^ 1);
         }
+        let flipped = flip_x.and_then(|i| Some((i, sample.payload().get(i)?.x)));
         sample
             .send()
             .or_runtime_with(|| format!("cannot publish state {}", header.round))?;
+        if let Some(board) = &self.board {
+            // What the sample says, the flipped bit of a `corrupt` fault too.
+            let x = |i: usize| match flipped {
+                Some((f, x)) if f == i => x,
+                _ => pos.xs[i],
+            };
+            board.post(self.k, posted(header), |i| (x(i), pos.ys[i]));
+        }
         Ok(())
     }
 
@@ -286,6 +332,9 @@ impl Ports {
     ) -> Result<(), Failure> {
         let what = format!("state {} again", header.round);
         transport::send_copy(&self.publisher, header, payload, &what)?;
+        if let Some(board) = &self.board {
+            board.post(self.k, posted(header), |i| (payload[i].x, payload[i].y));
+        }
         self.arrive_again(header.round);
         Ok(())
     }
@@ -325,9 +374,7 @@ impl Ports {
 
     /// Rings every peer's doorbell: a state of ours is out.
     pub fn wake_peers(&self) {
-        for p in &self.peers {
-            p.notifier.notify();
-        }
+        transport::Notifier::notify_all(self.peers.iter().map(|p| &p.notifier));
     }
 
     /// Rings the monitor's doorbell.
@@ -342,20 +389,39 @@ impl Ports {
     }
 }
 
-fn subscribe_to_peers(
+/// What a peer reads of a state's header.
+fn posted(h: &StateHeader) -> Posted {
+    Posted {
+        round: h.round,
+        error: h.error,
+        published_unix_ns: h.published_unix_ns,
+    }
+}
+
+/// The peers' doorbells and, unless the run has a state board (`subscribe` false), their
+/// state subscriptions: with a board an agent opens no peer's service, and a start-up of K
+/// agents opens O(K) services instead of K².
+fn open_peers(
     me: &Participant,
     swarms: usize,
     k: usize,
     qos: StateQos,
+    subscribe: bool,
 ) -> Result<Vec<Peer>, Failure> {
     let mut peers = Vec::new();
     for l in (0..swarms).filter(|&l| l != k) {
-        let svc = me.state_service(l, qos)?;
-        let sub = svc
-            .subscriber_builder()
-            .buffer_size(qos.buffer().min(4))
-            .create()
-            .or_runtime_with(|| format!("cannot subscribe to swarm {l}"))?;
+        let (svc, sub) = match subscribe {
+            true => {
+                let svc = me.state_service(l, qos)?;
+                let sub = svc
+                    .subscriber_builder()
+                    .buffer_size(qos.buffer().min(4))
+                    .create()
+                    .or_runtime_with(|| format!("cannot subscribe to swarm {l}"))?;
+                (Some(svc), Some(sub))
+            }
+            false => (None, None),
+        };
         let (notifier, events) = me.peer_notifier(
             &transport::names::agent_events(l),
             transport::Bell::Agent(l),

@@ -36,7 +36,7 @@ use lbcs::join::{ResendRequests, WorldLink};
 use lbcs::model::{Model, OwnPart, SwarmCentre, SwarmEval, SwarmPositions};
 use lbcs::protocol::{Clock, Phase, StateHeader};
 use lbcs::scenario::Coupling;
-use lbcs::transport::{self, Svc};
+use lbcs::transport::Svc;
 use std::path::Path;
 
 use crate::faults::{Fate, Faults};
@@ -350,17 +350,14 @@ impl<'a> Rounds<'a> {
         let peer_states = &self.peer_states;
         for (p, got) in self.ports.peers.iter().zip(self.have.iter_mut()) {
             if got.is_none() {
-                *got = transport::receive_label(
-                    &p.sub,
-                    p.index,
-                    self.round,
-                    Some(&mut self.positions[p.index]),
-                )?
-                .map(|h| Arrived {
-                    error: h.error,
-                    published_ns: h.published_unix_ns,
-                    delivered_ns: peer_states.delivery(p.index, h.round, h.published_unix_ns),
-                });
+                *got = self
+                    .ports
+                    .receive_peer(p, self.round, &mut self.positions[p.index])?
+                    .map(|s| Arrived {
+                        error: s.error,
+                        published_ns: s.published_unix_ns,
+                        delivered_ns: peer_states.delivery(p.index, s.round, s.published_unix_ns),
+                    });
             }
         }
         Ok(())

@@ -32,9 +32,11 @@ pub const INHERITED_FD: i32 = 197;
 /// The monitor's inbox, then one per agent.
 const SLOTS: usize = 1 + 255;
 const SLOT_BYTES: usize = 64;
-/// The round barrier's counters follow the doorbells, one per cache line (see [`Arrivals`]).
+/// The round barrier's counters follow the doorbells, one per cache line (see [`Arrivals`]),
+/// then the word the agents sleep on (see [`Doorbell`]).
 const ARRIVAL_SLOTS: usize = 4;
-const PAGE_BYTES: usize = (SLOTS + ARRIVAL_SLOTS) * SLOT_BYTES;
+const AGENTS_SLEEP_SLOT: usize = SLOTS + ARRIVAL_SLOTS;
+const PAGE_BYTES: usize = (AGENTS_SLEEP_SLOT + 1) * SLOT_BYTES;
 
 /// The most agents a doorbell page serves.
 pub const MAX_AGENTS: usize = SLOTS - 1;
@@ -49,81 +51,171 @@ pub enum Bell {
     Agent(usize),
 }
 
-/// One inbox's doorbell, on a cache line of its own.
+/// One inbox's doorbell in the page, on a cache line of its own.
 #[derive(Debug)]
 #[repr(C)]
-pub struct Doorbell {
-    /// The owner sleeps on this word: the rings so far times two, plus [`SLEEPING`] while the
-    /// owner is about to sleep or sleeps and no ring has come since.
+struct BellCell {
+    /// The rings so far times two, plus [`SLEEPING`] while the owner is about to sleep or
+    /// sleeps and no ring has come since.
     word: AtomicU32,
     /// Whether a notification with an event id went through the iceoryx2 service as well.
     with_id: AtomicU32,
+}
+
+/// One inbox's doorbell: its cell in the page and the futex word its owner sleeps on.
+///
+/// The monitor sleeps on its own cell's word. The agents all sleep on one word of the page, so
+/// that the state which completes a lockstep round wakes every waiting agent with one
+/// `FUTEX_WAKE` (see [`Ringing`]) rather than one each: at K = 32 those were 31 syscalls on
+/// the round's critical path. An agent woken for another's ring finds its own rings
+/// unchanged and sleeps again; in a lockstep every agent that sleeps waits for the same
+/// round, so that is rare.
+#[derive(Debug, Clone, Copy)]
+pub struct Doorbell<'a> {
+    cell: &'a BellCell,
+    /// None: the owner sleeps on its cell's word.
+    shared_sleep: Option<&'a AtomicU32>,
 }
 
 /// The bit of a doorbell's word that says its owner sleeps; the rings count above it.
 const SLEEPING: u32 = 1;
 const ONE_RING: u32 = 2;
 
-impl Doorbell {
+/// What a ring leaves to wake: the owner on its own word, or whoever sleeps on a shared one.
+enum Wakee<'a> {
+    Owner(&'a AtomicU32),
+    Sleepers(&'a AtomicU32),
+}
+
+impl Wakee<'_> {
+    fn wake(self) {
+        match self {
+            // Only the owner sleeps on its doorbell.
+            Wakee::Owner(word) => futex_wake(word, 1),
+            Wakee::Sleepers(word) => {
+                // A sleeper compares the word with what it read after arming: the change
+                // ends a sleep that begins after it.
+                word.fetch_add(1, SeqCst);
+                futex_wake(word, i32::MAX);
+            }
+        }
+    }
+}
+
+impl<'a> Doorbell<'a> {
     /// Rings: the owner looks at everything it waits for (again).
     pub fn ring(&self) {
+        if let Some(wakee) = self.ring_quietly() {
+            wakee.wake();
+        }
+    }
+
+    /// Counts a ring; what is left to wake if the owner sleeps.
+    fn ring_quietly(&self) -> Option<Wakee<'a>> {
         // One atomic step counts the ring, reads whether the owner sleeps and disarms it: only
         // the first ring after the owner went to sleep makes a syscall. Rings until it sleeps
         // again find it waking already (a second FUTEX_WAKE came once a round in a lockstep
         // of two, while the sleeper's CPU was still waking up). The owner's sleep compares
         // the whole word, so a ring between its arming and its sleep ends the sleep at once.
-        let before = self
-            .word
+        let word = &self.cell.word;
+        let before = word
             .fetch_update(SeqCst, SeqCst, |w| {
                 Some(w.wrapping_add(ONE_RING) & !SLEEPING)
             })
             .unwrap_or_else(|w| w);
-        if before & SLEEPING != 0 {
-            // Only the owner sleeps on its doorbell.
-            futex_wake(&self.word, 1);
+        if before & SLEEPING == 0 {
+            return None;
         }
+        Some(match self.shared_sleep {
+            None => Wakee::Owner(word),
+            Some(shared) => Wakee::Sleepers(shared),
+        })
     }
 
     /// Says that a notification with an event id is waiting in the iceoryx2 listener, then
     /// rings. Send the notification first.
     pub fn ring_with_id(&self) {
-        self.with_id.store(1, SeqCst);
+        self.cell.with_id.store(1, SeqCst);
         self.ring();
     }
 
     pub fn rings(&self) -> u32 {
-        self.word.load(SeqCst) / ONE_RING
+        self.cell.word.load(SeqCst) / ONE_RING
     }
 
     /// Whether the owner is armed to sleep (or sleeps) and no ring came since.
     #[cfg(test)]
     fn sleeping(&self) -> bool {
-        self.word.load(SeqCst) & SLEEPING != 0
+        self.cell.word.load(SeqCst) & SLEEPING != 0
     }
 
     /// Whether a notification with an event id came since the last call.
     pub fn take_with_id(&self) -> bool {
         // Read first: a swap at every wake-up would take the line from the ringers each time.
-        self.with_id.load(SeqCst) != 0 && self.with_id.swap(0, SeqCst) != 0
+        let with_id = &self.cell.with_id;
+        with_id.load(SeqCst) != 0 && with_id.swap(0, SeqCst) != 0
     }
 
     /// Sleeps until the doorbell has rung more than `seen` times (as [`Doorbell::rings`]
-    /// counts them), a signal arrives or the timeout passes. Only the owner waits.
+    /// counts them), a signal arrives or the timeout passes; on a shared word, also when
+    /// another owner's bell woke it (look anyway). Only the owner waits.
     pub fn wait(&self, seen: u32, timeout: Duration) -> Sleep {
         // Arms only if no ring came since `seen`: the word then says so to the next ringer.
+        let word = &self.cell.word;
         let unrung = seen.wrapping_mul(ONE_RING) & !SLEEPING;
         let armed = unrung | SLEEPING;
-        if self
-            .word
+        if word
             .compare_exchange(unrung, armed, SeqCst, SeqCst)
             .is_err()
         {
             return Sleep::Rung;
         }
-        let outcome = futex_wait(&self.word, armed, timeout);
+        let outcome = match self.shared_sleep {
+            None => futex_wait(word, armed, timeout),
+            Some(shared) => {
+                // A ring after this read changes the shared word before it wakes, and one
+                // before it shows in the own word read next: neither is slept through.
+                let sleepers_seen = shared.load(SeqCst);
+                match word.load(SeqCst) == armed {
+                    true => futex_wait(shared, sleepers_seen, timeout),
+                    false => Sleep::Rung,
+                }
+            }
+        };
         // Awake: a ringer that finds the bit still set (a timeout, a signal) need not wake.
-        self.word.fetch_and(!SLEEPING, SeqCst);
+        word.fetch_and(!SLEEPING, SeqCst);
         outcome
+    }
+}
+
+/// Rings several doorbells at once (a state that completes a round rings every peer): each
+/// owner that sleeps on its own word is woken as its bell rings, and those that sleep on the
+/// agents' shared word all with one `FUTEX_WAKE` at [`Ringing::wake`].
+#[derive(Debug, Default)]
+pub struct Ringing<'a> {
+    sleepers: Option<&'a AtomicU32>,
+}
+
+impl<'a> Ringing<'a> {
+    pub fn ring(&mut self, bell: Doorbell<'a>) {
+        match bell.ring_quietly() {
+            Some(Wakee::Sleepers(word)) => {
+                if let Some(other) = self.sleepers.replace(word)
+                    && !std::ptr::eq(other, word)
+                {
+                    Wakee::Sleepers(other).wake();
+                }
+            }
+            Some(owner) => owner.wake(),
+            None => {}
+        }
+    }
+
+    /// Wakes the sleepers of the shared word, if a bell rung asked for it.
+    pub fn wake(self) {
+        if let Some(word) = self.sleepers {
+            Wakee::Sleepers(word).wake();
+        }
     }
 }
 
@@ -220,10 +312,13 @@ pub fn futex_wake(word: &AtomicU32, sleepers: i32) {
     }
 }
 
-/// A run's doorbell page, mapped into this process.
+/// A run's doorbell page, mapped into this process, and the run's state board after it (see
+/// [`crate::board`]).
 #[derive(Debug)]
 pub struct Doorbells {
     base: *mut u8,
+    /// The page's bytes and the board's.
+    len: usize,
     fd: OwnedFd,
 }
 
@@ -233,13 +328,14 @@ unsafe impl Send for Doorbells {}
 unsafe impl Sync for Doorbells {}
 
 impl Doorbells {
-    /// A fresh page for a run whose processes this one spawns.
-    pub fn create() -> Result<Self, Failure> {
-        Self::map(Self::new_page()?)
+    /// A fresh page for a run whose processes this one spawns, followed by `board_bytes` for
+    /// its state board (see [`crate::board::bytes_for`]).
+    pub fn create(board_bytes: usize) -> Result<Self, Failure> {
+        Self::map(memfd(c"lbcs-doorbells", PAGE_BYTES + board_bytes)?)
     }
 
-    /// A fresh page's descriptor alone, for a process that hands the page on but rings no
-    /// bell (the bench for its peers).
+    /// A fresh page's descriptor alone, with no board, for a process that hands the page on
+    /// but rings no bell (the bench for its peers).
     pub fn new_page() -> Result<OwnedFd, Failure> {
         memfd(c"lbcs-doorbells", PAGE_BYTES)
     }
@@ -258,8 +354,16 @@ impl Doorbells {
             )));
         }
         // Kept for the process's life.
-        let base = map_shared(fd.as_raw_fd(), PAGE_BYTES)?;
-        Ok(Doorbells { base, fd })
+        let len = st.st_size as usize;
+        let base = map_shared(fd.as_raw_fd(), len)?;
+        Ok(Doorbells { base, len, fd })
+    }
+
+    /// The bytes after the doorbells and the barrier: the run's state board, if its world
+    /// made room for one (see [`crate::board::StateBoard::over`]).
+    pub fn board_region(&self) -> (*mut u8, usize) {
+        // SAFETY: PAGE_BYTES lies within the mapping (checked when it was mapped).
+        (unsafe { self.base.add(PAGE_BYTES) }, self.len - PAGE_BYTES)
     }
 
     /// The descriptor to hand to a spawned process (at [`INHERITED_FD`], with [`ENV`] set).
@@ -280,16 +384,28 @@ impl Doorbells {
         Arrivals { counters }
     }
 
-    pub fn get(&self, bell: Bell) -> Option<&Doorbell> {
-        let slot = match bell {
+    pub fn get(&self, bell: Bell) -> Option<Doorbell<'_>> {
+        let (slot, shared_sleep) = match bell {
             Bell::None => return None,
-            Bell::Monitor => 0,
-            Bell::Agent(k) if 1 + k < SLOTS => 1 + k,
+            Bell::Monitor => (0, None),
+            Bell::Agent(k) if 1 + k < SLOTS => (1 + k, Some(self.agents_sleep_word())),
             Bell::Agent(_) => return None,
         };
         // SAFETY: the slot lies inside the mapping, is 64-byte aligned, and its bytes are only
         // ever accessed as these atomics.
-        Some(unsafe { &*self.base.add(slot * SLOT_BYTES).cast::<Doorbell>() })
+        let cell = unsafe { &*self.base.add(slot * SLOT_BYTES).cast::<BellCell>() };
+        Some(Doorbell { cell, shared_sleep })
+    }
+
+    fn agents_sleep_word(&self) -> &AtomicU32 {
+        // SAFETY: the word lies inside the mapping on a cache line of its own, and is only
+        // ever accessed as this atomic.
+        unsafe {
+            &*self
+                .base
+                .add(AGENTS_SLEEP_SLOT * SLOT_BYTES)
+                .cast::<AtomicU32>()
+        }
     }
 }
 
@@ -384,11 +500,11 @@ mod tests {
     use std::time::Instant;
 
     fn page() -> Doorbells {
-        Doorbells::create().expect("a doorbell page")
+        Doorbells::create(0).expect("a doorbell page")
     }
 
     /// Returns once the owner of `bell` is armed to sleep (or sleeps).
-    fn until_asleep(bell: &Doorbell) {
+    fn until_asleep(bell: Doorbell<'_>) {
         while !bell.sleeping() {
             std::thread::sleep(Duration::from_millis(1));
         }
@@ -416,7 +532,12 @@ mod tests {
         let last_bell = bells
             .get(Bell::Agent(MAX_AGENTS - 1))
             .expect("the last agent");
-        assert!(at(0) >= last_bell as *const Doorbell as usize + SLOT_BYTES);
+        assert!(at(0) >= last_bell.cell as *const BellCell as usize + SLOT_BYTES);
+        let sleep_word = bells.agents_sleep_word() as *const AtomicU32 as usize;
+        assert!(
+            sleep_word >= at(3) + SLOT_BYTES
+                && sleep_word + SLOT_BYTES <= bells.base as usize + PAGE_BYTES
+        );
         assert!(at(3) + SLOT_BYTES <= bells.base as usize + PAGE_BYTES);
     }
 
@@ -501,7 +622,7 @@ mod tests {
         );
         // Each ring is a round; a lost wake-up would show as a wait that times out. The counts
         // start before either thread rings.
-        let lockstep = |own: &Doorbell, start: u32, other: &Doorbell| {
+        let lockstep = |own: Doorbell<'_>, start: u32, other: Doorbell<'_>| {
             for round in 1..=20_000u32 {
                 other.ring();
                 let mut seen = own.rings();
@@ -517,6 +638,75 @@ mod tests {
             s.spawn(|| lockstep(a, start_a, b));
             s.spawn(|| lockstep(b, start_b, a));
         });
+    }
+
+    #[test]
+    fn ringing_several_agents_wakes_every_sleeper_with_one_wake() {
+        let bells = page();
+        let agents: Vec<Doorbell<'_>> = (10..14)
+            .map(|k| bells.get(Bell::Agent(k)).expect("an agent"))
+            .collect();
+        let seen: Vec<u32> = agents.iter().map(|b| b.rings()).collect();
+        let before = bells.agents_sleep_word().load(SeqCst);
+        std::thread::scope(|s| {
+            for (bell, &seen) in agents.iter().zip(&seen) {
+                s.spawn(move || {
+                    // Woken for another's ring, it sleeps again until its own comes.
+                    while bell.rings() == seen {
+                        let slept = bell.wait(seen, Duration::from_secs(30));
+                        assert_ne!(slept, Sleep::TimedOut, "a wake-up was lost");
+                    }
+                });
+            }
+            for &bell in &agents {
+                until_asleep(bell);
+            }
+            let mut ringing = Ringing::default();
+            for &bell in &agents {
+                ringing.ring(bell);
+            }
+            ringing.wake();
+        });
+        // All four slept on the agents' word, and one wake ended every sleep.
+        assert_eq!(
+            bells.agents_sleep_word().load(SeqCst),
+            before.wrapping_add(1)
+        );
+        for (bell, seen) in agents.iter().zip(seen) {
+            assert_eq!(bell.rings(), seen.wrapping_add(1));
+        }
+    }
+
+    #[test]
+    fn an_agent_woken_for_another_agents_ring_finds_no_ring_of_its_own() {
+        let bells = page();
+        let (mine, other) = (
+            bells.get(Bell::Agent(20)).expect("agent 20"),
+            bells.get(Bell::Agent(21)).expect("agent 21"),
+        );
+        let (seen, other_seen) = (mine.rings(), other.rings());
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                until_asleep(mine);
+                until_asleep(other);
+                other.ring();
+                // The other is awake and disarmed; this one was woken too and sleeps again.
+                while other.sleeping() || !mine.sleeping() {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                mine.ring();
+            });
+            s.spawn(|| {
+                let _ = other.wait(other_seen, Duration::from_secs(30));
+            });
+            let mut woken = 0;
+            while mine.rings() == seen {
+                assert_ne!(mine.wait(seen, Duration::from_secs(30)), Sleep::TimedOut);
+                woken += 1;
+            }
+            assert!(woken >= 1);
+        });
+        assert_eq!(other.rings(), other_seen.wrapping_add(1));
     }
 
     #[test]
@@ -570,12 +760,12 @@ mod tests {
             bells.get(Bell::Agent(SLOTS - 1)).is_none(),
             "beyond the page"
         );
-        let at = |b: Bell| bells.get(b).map(|d| d as *const Doorbell as usize);
+        let at = |b: Bell| bells.get(b).map(|d| d.cell as *const BellCell as usize);
         let monitor = at(Bell::Monitor).expect("monitor");
         let agent0 = at(Bell::Agent(0)).expect("agent 0");
         let last = at(Bell::Agent(SLOTS - 2)).expect("the last agent");
         assert_eq!(agent0 - monitor, SLOT_BYTES);
         assert_eq!(monitor % SLOT_BYTES, 0);
-        assert!(last + std::mem::size_of::<Doorbell>() <= monitor + PAGE_BYTES);
+        assert!(last + std::mem::size_of::<BellCell>() <= monitor + PAGE_BYTES);
     }
 }

@@ -27,6 +27,8 @@
 //!   ([`transport::Participant`]), the services with their sizes, inboxes and notifiers,
 //!   copying states in and out of samples, and what a domain leaves behind.
 //! - [`doorbell`]: the futex doorbell page that wakes the inboxes of a run on one host.
+//! - [`board`]: the state board after it, where the agents of a lockstep run on one host
+//!   read their peers' states instead of subscribing to them.
 //! - [`join`]: joining a run: the scenario and clock from the world, the layout check, the
 //!   world's liveness, resend requests across hosts.
 //!
@@ -37,6 +39,7 @@
 //! - [`trace`]: the timeline of a traced run (`trace.json`, Chrome trace events for Perfetto).
 
 pub mod affinity;
+pub mod board;
 pub mod clearance;
 pub mod cli;
 pub mod doorbell;

@@ -151,8 +151,10 @@ fn bit_identical(test: &str, scenario: Option<&Path>, common: &[&str], variants:
                 let s = summary(&out);
                 assert_eq!(s["verdict"], expected, "{flags:?}: {s}");
                 assert_eq!(s["mode"], "run");
-                // Spawned on one host: the agents and the monitor are woken by doorbells.
+                // Spawned on one host: the agents and the monitor are woken by doorbells, and
+                // the agents of a lockstep read each other's states on the state board.
                 assert_eq!(meta(&out)["wake_ups"], "doorbells", "{flags:?}");
+                assert_eq!(meta(&out)["peer_states"], "state board", "{flags:?}");
                 assert_eq!(
                     meta(&out)["placement"],
                     expected_placement(flags),
@@ -374,6 +376,8 @@ fn no_spawn_runs_with_processes_started_by_hand() {
         assert_identical(&reference, &out);
         // Processes started by hand have no doorbell page: iceoryx2's events wake them.
         assert_eq!(meta(&out)["wake_ups"], "iceoryx2 events");
+        // Without a page there is no board: the agents subscribe to each other.
+        assert_eq!(meta(&out)["peer_states"], "subscriptions");
         // Nor does the world pin them: whoever starts them places them.
         assert_eq!(meta(&out)["placement"], "scheduler");
     });
@@ -589,6 +593,7 @@ fn many_swarms(iso: &Isolated, swarms: usize, t_end: f64, extra: &[&str]) -> std
     assert_eq!(summary(&out)["steps"], summary(&reference)["steps"]);
     assert_eq!(meta(&out)["placement"], "scheduler");
     assert_eq!(meta(&out)["wake_ups"], "doorbells");
+    assert_eq!(meta(&out)["peer_states"], "state board");
     out
 }
 

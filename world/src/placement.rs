@@ -31,13 +31,15 @@ pub enum Placement {
 /// 1.4× at 2 × 64 (8,192 pairs) and 0.6× at 2 × 128 (32,768 pairs).
 pub const PACK_MAX_PAIRS: usize = 8_192;
 
-/// The most agents `auto` packs onto one CPU. Besides its share of the pairs, each agent
-/// receives K − 1 states and publishes to K + 1 subscribers a round, so the exchange alone
-/// grows with K² and soon fills one CPU, whatever the pairs. Measured on the 2-core VM with
-/// 8 individuals a swarm (rounds of a 20 s rk4 run, one run each): packed against left to
-/// the scheduler, K = 4 0.73 s against 0.69 s, K = 8 1.52 s against 1.71 s, K = 16 1.98 s
-/// against 1.59 s and K = 32 9.9 s against 6.9 s.
-pub const PACK_MAX_AGENTS: usize = 8;
+/// The most agents `auto` packs onto one CPU. Packed, every wake-up is a switch on one CPU,
+/// but the other CPU is left to the monitor and the world; past a few agents the rounds'
+/// work and switches fill the one CPU. Measured on the 2-core VM with the state board and
+/// the one-wake-up barrier (rings of 8 individuals a swarm, rk4 dt 0.01, rounds/s from the
+/// go to the last step, two runs each): K = 2 pack 56,845–57,765 against 44,956–49,058 left to
+/// the scheduler, K = 4 34,510–35,542 against 19,321–32,889, K = 8 11,551–12,142 against
+/// 15,097–15,635 (spread 16,257–16,611), K = 16 2,804–3,736 against 4,429–5,148. (Before the
+/// board, when the exchange grew with K², 8 still packed faster.)
+pub const PACK_MAX_AGENTS: usize = 4;
 
 impl Placement {
     /// What `auto` means for `model`; every other placement stands for itself.
@@ -107,10 +109,10 @@ mod tests {
             Placement::Auto.resolve(&model(&[100, 5, 5])),
             Placement::Scheduler
         );
-        // Many small swarms fill one CPU with their exchange: 8 pack, 9 do not.
-        assert_eq!(Placement::Auto.resolve(&model(&[8; 8])), Placement::Pack);
+        // Many small swarms fill one CPU: 4 pack, 5 do not.
+        assert_eq!(Placement::Auto.resolve(&model(&[8; 4])), Placement::Pack);
         assert_eq!(
-            Placement::Auto.resolve(&model(&[8; 9])),
+            Placement::Auto.resolve(&model(&[8; 5])),
             Placement::Scheduler
         );
         for p in [Placement::Spread, Placement::Pack, Placement::Scheduler] {

@@ -21,6 +21,8 @@ type Publisher<T> = iceoryx2::port::publisher::Publisher<Svc, T, ()>;
 type StatePublisher = iceoryx2::port::publisher::Publisher<Svc, [Individual], StateHeader>;
 
 pub struct WorldPorts {
+    /// Subscribers each state service has once every process connected.
+    subscribers_when_connected: usize,
     pub node: Participant,
     clock_pub: Publisher<Clock>,
     scenario_pub: Publisher<[u8]>,
@@ -31,8 +33,10 @@ pub struct WorldPorts {
     /// or stalls, for its successor (see [`WorldPorts::hand_over`]).
     pub recent: Vec<VecDeque<(StateHeader, Vec<Individual>)>>,
     history: usize,
-    recovery_pubs: Vec<StatePublisher>,
-    _recovery: Vec<transport::StateService>,
+    /// Every swarm's `lbcs/swarm/<k>/recovery`, made at its first hand-over.
+    recovery: Vec<OnFirstHandOver<transport::StateService, StatePublisher>>,
+    qos: StateQos,
+    counts: Vec<usize>,
     /// dopri5: every swarm's trial checkpoints, handed over like the states.
     trials: Vec<TrialLink>,
     /// Every swarm's records of what its steps used, handed over like the states.
@@ -49,13 +53,43 @@ pub struct WorldPorts {
     pub clock_sent: Instant,
 }
 
+/// A hand-over service and its publisher, made at the first hand-over of its swarm: a run
+/// that loses no agent never makes them, and a start-up of K agents creates 2K services fewer
+/// (3K for dopri5), each a file in iceoryx2's root path and a node tag per process.
+struct OnFirstHandOver<S, P> {
+    made: Option<(S, P)>,
+}
+
+impl<S, P: UpdateConnections> OnFirstHandOver<S, P> {
+    fn new() -> Self {
+        OnFirstHandOver { made: None }
+    }
+
+    /// The publisher, made by `make` the first time.
+    fn publisher(&mut self, make: impl FnOnce() -> Result<(S, P), Failure>) -> Result<&P, Failure> {
+        let made = match self.made.take() {
+            Some(made) => made,
+            None => make()?,
+        };
+        Ok(&self.made.insert(made).1)
+    }
+
+    fn update_connections(&self) {
+        if let Some((_, publisher)) = &self.made {
+            let _ = publisher.update_connections();
+        }
+    }
+}
+
 /// The world's side of a dopri5 agent's trial checkpoints: it follows them (its buffer holds
 /// the latest [`transport::TRIAL_HISTORY`]) and republishes them for a successor.
 struct TrialLink {
     sub: transport::TrialSubscriber,
     recent: VecDeque<(TrialHeader, Vec<Individual>)>,
-    recovery_pub: transport::TrialPublisher,
-    _services: [transport::TrialService; 2],
+    recovery: OnFirstHandOver<transport::TrialService, transport::TrialPublisher>,
+    qos: StateQos,
+    n: usize,
+    _service: transport::TrialService,
 }
 
 impl TrialLink {
@@ -66,17 +100,13 @@ impl TrialLink {
             .buffer_size(transport::TRIAL_HISTORY)
             .create()
             .or_runtime_with(|| format!("cannot follow the trials of swarm {k}"))?;
-        let recovery = node.trial_recovery_service(k, qos)?;
-        let recovery_pub = recovery
-            .publisher_builder()
-            .initial_max_slice_len(n)
-            .create()
-            .or_runtime_with(|| format!("cannot create trial recovery for swarm {k}"))?;
         Ok(TrialLink {
             sub,
             recent: Default::default(),
-            recovery_pub,
-            _services: [svc, recovery],
+            recovery: OnFirstHandOver::new(),
+            qos,
+            n,
+            _service: svc,
         })
     }
 
@@ -84,11 +114,21 @@ impl TrialLink {
         transport::drain_into(&self.sub, &mut self.recent, transport::TRIAL_HISTORY);
     }
 
-    fn hand_over(&mut self, k: usize) -> Result<(), Failure> {
+    fn hand_over(&mut self, node: &Participant, k: usize) -> Result<(), Failure> {
         self.stash();
+        let (qos, n) = (self.qos, self.n);
+        let publisher = self.recovery.publisher(|| {
+            let svc = node.trial_recovery_service(k, qos)?;
+            let publisher = svc
+                .publisher_builder()
+                .initial_max_slice_len(n)
+                .create()
+                .or_runtime_with(|| format!("cannot create trial recovery for swarm {k}"))?;
+            Ok((svc, publisher))
+        })?;
         for (header, payload) in &self.recent {
             transport::send_copy(
-                &self.recovery_pub,
+                publisher,
                 header,
                 payload,
                 &format!("the trials of swarm {k}"),
@@ -104,9 +144,10 @@ impl TrialLink {
 struct RecordLink {
     sub: transport::InputsSubscriber,
     recent: VecDeque<(InputsHeader, Vec<PeerInput>)>,
-    history: usize,
-    recovery_pub: transport::InputsPublisher,
-    _services: [transport::InputsService; 2],
+    qos: StateQos,
+    peers: usize,
+    recovery: OnFirstHandOver<transport::InputsService, transport::InputsPublisher>,
+    _service: transport::InputsService,
 }
 
 impl RecordLink {
@@ -117,45 +158,47 @@ impl RecordLink {
             .buffer_size(qos.history())
             .create()
             .or_runtime_with(|| format!("cannot follow the inputs of swarm {k}"))?;
-        let recovery = node.inputs_recovery_service(k, qos)?;
-        let recovery_pub = recovery
-            .publisher_builder()
-            .initial_max_slice_len(peers.max(1))
-            .create()
-            .or_runtime_with(|| format!("cannot create inputs recovery for swarm {k}"))?;
         Ok(RecordLink {
             sub,
             recent: Default::default(),
-            history: qos.history(),
-            recovery_pub,
-            _services: [svc, recovery],
+            qos,
+            peers,
+            recovery: OnFirstHandOver::new(),
+            _service: svc,
         })
     }
 
     fn stash(&mut self) {
-        transport::drain_records(&self.sub, &mut self.recent, self.history);
+        transport::drain_records(&self.sub, &mut self.recent, self.qos.history());
     }
 
-    fn hand_over(&mut self) -> Result<(), Failure> {
+    fn hand_over(&mut self, node: &Participant, k: usize) -> Result<(), Failure> {
         self.stash();
+        let (qos, peers) = (self.qos, self.peers);
+        let publisher = self.recovery.publisher(|| {
+            let svc = node.inputs_recovery_service(k, qos)?;
+            let publisher = svc
+                .publisher_builder()
+                .initial_max_slice_len(peers.max(1))
+                .create()
+                .or_runtime_with(|| format!("cannot create inputs recovery for swarm {k}"))?;
+            Ok((svc, publisher))
+        })?;
         for (header, payload) in &self.recent {
             let what = format!(
                 "the record of step {} of swarm {}",
                 header.step, header.swarm
             );
-            transport::send_copy(&self.recovery_pub, header, payload, &what)?;
+            transport::send_copy(publisher, header, payload, &what)?;
         }
         Ok(())
     }
 }
 
-/// Every swarm's state services as the world uses them: followed, and republished for a
-/// successor.
+/// Every swarm's state services as the world follows them.
 struct SwarmPorts {
     states: Vec<transport::StateService>,
     state_subs: Vec<transport::StateSubscriber>,
-    recovery: Vec<transport::StateService>,
-    recovery_pubs: Vec<StatePublisher>,
 }
 
 impl SwarmPorts {
@@ -163,8 +206,6 @@ impl SwarmPorts {
         let mut ports = SwarmPorts {
             states: Vec::new(),
             state_subs: Vec::new(),
-            recovery: Vec::new(),
-            recovery_pubs: Vec::new(),
         };
         for k in 0..r.model.swarm_count() {
             let s = node.state_service(k, qos)?;
@@ -175,14 +216,6 @@ impl SwarmPorts {
                     .or_runtime_with(|| format!("cannot follow swarm {k}"))?,
             );
             ports.states.push(s);
-            let rs = node.recovery_service(k, qos)?;
-            ports.recovery_pubs.push(
-                rs.publisher_builder()
-                    .initial_max_slice_len(r.start[k].len())
-                    .create()
-                    .or_runtime_with(|| format!("cannot create recovery for swarm {k}"))?,
-            );
-            ports.recovery.push(rs);
         }
         Ok(ports)
     }
@@ -310,7 +343,13 @@ impl WorldPorts {
         let records = (0..swarms)
             .map(|k| RecordLink::new(&node, k, qos, swarms - 1))
             .collect::<Result<_, _>>()?;
+        // The world and the monitor, and every peer unless the peers read the run's board.
+        let subscribers_when_connected = match domain.has_state_board(r) {
+            true => 2,
+            false => swarms + 1,
+        };
         let mut ports = WorldPorts {
+            subscribers_when_connected,
             node,
             clock_pub,
             scenario_pub,
@@ -319,8 +358,9 @@ impl WorldPorts {
             states: swarm_ports.states,
             recent: vec![Default::default(); swarms],
             history: qos.history(),
-            recovery_pubs: swarm_ports.recovery_pubs,
-            _recovery: swarm_ports.recovery,
+            recovery: (0..swarms).map(|_| OnFirstHandOver::new()).collect(),
+            qos,
+            counts: r.start.iter().map(|p| p.len()).collect(),
             trials,
             records,
             progress_service,
@@ -344,9 +384,7 @@ impl WorldPorts {
 
     /// Wakes every agent and the monitor.
     pub fn notify_everyone(&self) {
-        for n in &self.wake {
-            n.notify();
-        }
+        transport::Notifier::notify_all(&self.wake);
     }
 
     /// Sends the clock without waking anyone: the heartbeat of a run spread over hosts.
@@ -368,9 +406,7 @@ impl WorldPorts {
     /// on its path for nothing).
     pub fn publish_horizon(&mut self, swarms: usize) -> Result<(), Failure> {
         self.send_clock()?;
-        for n in &self.wake[..swarms] {
-            n.notify();
-        }
+        transport::Notifier::notify_all(&self.wake[..swarms]);
         Ok(())
     }
 
@@ -398,10 +434,10 @@ impl WorldPorts {
         // Records before states: a successor that has its states has their records.
         for r in &self.records {
             let _ = r.sub.update_connections();
-            let _ = r.recovery_pub.update_connections();
+            r.recovery.update_connections();
         }
-        for p in &self.recovery_pubs {
-            let _ = p.update_connections();
+        for p in &self.recovery {
+            p.update_connections();
         }
         // Connect to every (new) agent's data segment while it lives: its queued samples then
         // stay readable after it exits, also when it exits cleanly and removes the segment.
@@ -410,7 +446,7 @@ impl WorldPorts {
         }
         for t in &self.trials {
             let _ = t.sub.update_connections();
-            let _ = t.recovery_pub.update_connections();
+            t.recovery.update_connections();
         }
     }
 
@@ -439,13 +475,24 @@ impl WorldPorts {
     /// restarted agent reads to rebuild its step exactly.
     pub fn hand_over(&mut self, k: usize) -> Result<(), Failure> {
         self.stash_recent(k);
+        let node = &self.node;
         if let Some(trials) = self.trials.get_mut(k) {
-            trials.hand_over(k)?;
+            trials.hand_over(node, k)?;
         }
-        self.records[k].hand_over()?;
+        self.records[k].hand_over(node, k)?;
+        let (qos, n) = (self.qos, self.counts[k]);
+        let publisher = self.recovery[k].publisher(|| {
+            let svc = node.recovery_service(k, qos)?;
+            let publisher = svc
+                .publisher_builder()
+                .initial_max_slice_len(n)
+                .create()
+                .or_runtime_with(|| format!("cannot create recovery for swarm {k}"))?;
+            Ok((svc, publisher))
+        })?;
         for (header, payload) in &self.recent[k] {
             transport::send_copy(
-                &self.recovery_pubs[k],
+                publisher,
                 header,
                 payload,
                 &format!("the hand-over of swarm {k}"),
@@ -459,11 +506,12 @@ impl WorldPorts {
     /// publisher, so a publisher on every state service and on the progress service means no
     /// start sample can be missed. The subscriber count alone would not do: watchers
     /// subscribe too.
-    pub fn not_connected(&self, swarms: usize) -> Vec<Option<usize>> {
+    pub fn not_connected(&self) -> Vec<Option<usize>> {
         let mut missing: Vec<Option<usize>> = (self.states.iter().enumerate())
             .filter(|(_, s)| {
                 let d = s.dynamic_config();
-                d.number_of_publishers() != 1 || d.number_of_subscribers() <= swarms
+                d.number_of_publishers() != 1
+                    || d.number_of_subscribers() < self.subscribers_when_connected
             })
             .map(|(k, _)| Some(k))
             .collect();

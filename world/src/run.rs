@@ -64,8 +64,8 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     // A stale summary from an earlier run in the same place must not be taken for this one.
     let summary_path = out.join(SUMMARY_JSON);
     let _ = std::fs::remove_file(&summary_path);
-    let (domain, bells_fd) = run_domain(&run_id, opts, r.model.swarm_count())?;
-    write_meta(r, opts, &run_id, bells_fd.is_some())?;
+    let (domain, bells_fd) = run_domain(&run_id, opts, r)?;
+    write_meta(r, opts, &domain)?;
 
     let started = Instant::now();
     let mut timeline = opts.trace.then(|| Timeline::start(out)).transpose()?;
@@ -162,40 +162,38 @@ fn run_id_of(r: &Resolved, opts: &RunOptions) -> String {
 fn run_domain(
     run_id: &str,
     opts: &RunOptions,
-    swarms: usize,
+    r: &Resolved,
 ) -> Result<(transport::Domain, Option<i32>), Failure> {
-    let domain = transport::Domain::new(run_id, opts.domain.as_deref())?.with_swarms(swarms);
+    let domain =
+        transport::Domain::new(run_id, opts.domain.as_deref())?.with_swarms(r.model.swarm_count());
     // One host and every process spawned here: they share a doorbell page, handed to each
-    // child (see lbcs::doorbell).
+    // child (see lbcs::doorbell), and a lockstep's state board after it (lbcs::board).
     let wakeups = match !opts.doorbells
         || opts.no_spawn
         || domain.is_spread_over_hosts()
         || !opts.remote.is_empty()
     {
         true => Wakeups::Events,
-        false => Wakeups::fresh_doorbells()?,
+        false => Wakeups::fresh_doorbells(lbcs::board::counts_on_board(r).as_deref())?,
     };
     let bells_fd = wakeups.doorbells().map(doorbell::Doorbells::fd);
     Ok((domain.with_wakeups(wakeups), bells_fd))
 }
 
-fn write_meta(
-    r: &Resolved,
-    opts: &RunOptions,
-    run_id: &str,
-    doorbells: bool,
-) -> Result<(), Failure> {
+fn write_meta(r: &Resolved, opts: &RunOptions, domain: &transport::Domain) -> Result<(), Failure> {
+    let name = |s: &str| Some(s.to_string());
     let meta = Meta {
-        iceoryx2_prefix: Some(transport::prefix_for(run_id, opts.domain.as_deref())),
-        wake_ups: Some(
-            match doorbells {
-                true => "doorbells",
-                false => "iceoryx2 events",
-            }
-            .into(),
-        ),
+        iceoryx2_prefix: Some(domain.prefix().to_string()),
+        wake_ups: match domain.wakeups().doorbells() {
+            Some(_) => name("doorbells"),
+            None => name("iceoryx2 events"),
+        },
+        peer_states: match domain.has_state_board(r) {
+            true => name("state board"),
+            false => name("subscriptions"),
+        },
         placement: Some(opts.placement.name()),
-        ..Meta::new(run_id, "run", r)
+        ..Meta::new(domain.run_id(), "run", r)
     };
     write_json(&opts.out.join(META_JSON), &meta)
 }

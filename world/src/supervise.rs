@@ -220,7 +220,7 @@ impl<'a> Supervisor<'a> {
                     return Ok(None);
                 }
             } else {
-                let not_connected = self.ports.not_connected(self.swarms);
+                let not_connected = self.ports.not_connected();
                 if monitor_ready && not_connected.is_empty() {
                     return Ok(None);
                 }
@@ -257,7 +257,7 @@ impl<'a> Supervisor<'a> {
     /// Why the start-up deadline passed: which processes did not connect, and what to do.
     fn not_connected_message(&self, monitor_ready: bool) -> String {
         let mut names: Vec<String> = Vec::new();
-        for p in self.ports.not_connected(self.swarms) {
+        for p in self.ports.not_connected() {
             names.push(match p {
                 Some(k) => format!("agent `{}`", self.r.scenario.swarm[k].name),
                 None => "the monitor".to_string(),

@@ -28,6 +28,8 @@ pub struct InputsLog {
     waiting: BTreeMap<u64, Vec<Option<StepRecord>>>,
     /// The next step to write.
     next: u64,
+    /// A row as it is put together (reused).
+    line: Vec<u8>,
 }
 
 impl InputsLog {
@@ -43,6 +45,7 @@ impl InputsLog {
             names,
             waiting: BTreeMap::new(),
             next: 0,
+            line: Vec::new(),
         })
     }
 
@@ -77,6 +80,7 @@ impl InputsLog {
             names,
             waiting: BTreeMap::new(),
             next: from_step,
+            line: Vec::new(),
         })
     }
 
@@ -102,20 +106,34 @@ impl InputsLog {
                 break;
             }
             let (step, records) = entry.remove_entry();
+            // K (K − 1) rows a step, the monitor's largest write at many swarms: each row is
+            // put together in one reused line from bytes, with no formatting machinery.
+            let mut line = std::mem::take(&mut self.line);
+            let mut digits = itoa::Buffer::new();
             for (k, (t, inputs)) in records.into_iter().flatten().enumerate() {
+                line.clear();
+                line.extend_from_slice(digits.format(step).as_bytes());
+                line.push(b',');
+                line.extend_from_slice(num(t).as_bytes());
+                line.push(b',');
+                line.extend_from_slice(self.names[k].as_bytes());
+                line.push(b',');
+                let prefix = line.len();
                 for p in inputs {
+                    line.truncate(prefix);
                     let peer = self.names.get(p.peer as usize).map_or("?", String::as_str);
-                    writeln!(
-                        self.out,
-                        "{step},{},{},{peer},{},{}",
-                        num(t),
-                        self.names[k],
-                        p.peer_step,
-                        milliseconds(p.age_ns)
-                    )
-                    .map_err(|e| io_failure("write", &self.path, e))?;
+                    line.extend_from_slice(peer.as_bytes());
+                    line.push(b',');
+                    line.extend_from_slice(digits.format(p.peer_step).as_bytes());
+                    line.push(b',');
+                    push_milliseconds(&mut line, p.age_ns);
+                    line.push(b'\n');
+                    self.out
+                        .write_all(&line)
+                        .map_err(|e| io_failure("write", &self.path, e))?;
                 }
             }
+            self.line = line;
             self.next = step + 1;
         }
         Ok(())
@@ -133,9 +151,16 @@ impl InputsLog {
     }
 }
 
-/// Nanoseconds as milliseconds, exactly (`1.500000`).
-fn milliseconds(ns: u64) -> String {
-    format!("{}.{:06}", ns / 1_000_000, ns % 1_000_000)
+/// Appends nanoseconds as milliseconds, exactly (`1.500000`).
+fn push_milliseconds(line: &mut Vec<u8>, ns: u64) {
+    line.extend_from_slice(itoa::Buffer::new().format(ns / 1_000_000).as_bytes());
+    line.push(b'.');
+    let (mut fraction, mut six) = (ns % 1_000_000, [b'0'; 6]);
+    for digit in six.iter_mut().rev() {
+        *digit = b'0' + (fraction % 10) as u8;
+        fraction /= 10;
+    }
+    line.extend_from_slice(&six);
 }
 
 /// Bytes of whole lines of `inputs.csv` (the header and the rows of steps before `from_step`).
@@ -203,6 +228,24 @@ pub fn read_inputs(path: &Path, names: &[String]) -> Result<Vec<InputRow>, Failu
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ages_are_written_as_exact_milliseconds() {
+        for ns in [
+            0,
+            7,
+            999_999,
+            1_000_000,
+            1_500_000,
+            12_345_678_901,
+            u64::MAX,
+        ] {
+            let mut line = b"x,".to_vec();
+            push_milliseconds(&mut line, ns);
+            let expected = format!("x,{}.{:06}", ns / 1_000_000, ns % 1_000_000);
+            assert_eq!(String::from_utf8(line).unwrap(), expected);
+        }
+    }
 
     fn input(peer: u64, peer_step: u64) -> PeerInput {
         PeerInput {

@@ -28,6 +28,10 @@ pub struct Meta {
     /// spawned by the world on one host, see `doorbell`) or `iceoryx2 events`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wake_ups: Option<String>,
+    /// Where a distributed run's agents read their peers' states: `state board` (a lockstep
+    /// with doorbells, see `board`) or `subscriptions` (iceoryx2).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub peer_states: Option<String>,
     /// Where a distributed run's spawned agents ran: `spread` (one CPU each), `pack` (all on
     /// one CPU) or `scheduler` (not pinned); `lbcs-world run --placement`.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -50,6 +54,7 @@ impl Meta {
             individuals: resolved.model.individual_count(),
             iceoryx2_prefix: None,
             wake_ups: None,
+            peer_states: None,
             placement: None,
         }
     }

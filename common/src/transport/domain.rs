@@ -4,6 +4,7 @@ use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
 use super::types::Svc;
+use crate::board::{StateBoard, counts_on_board};
 use crate::cli::{validate_domain, validate_run_id};
 use crate::doorbell::{Arrivals, Bell, Doorbell, Doorbells};
 use crate::error::{Context, Failure};
@@ -36,11 +37,14 @@ impl Wakeups {
         })
     }
 
-    /// A fresh doorbell page for the processes this one spawns (see [`Doorbells::fd`]).
-    pub fn fresh_doorbells() -> Result<Wakeups, Failure> {
-        Ok(Wakeups::Doorbells(Box::leak(
-            Box::new(Doorbells::create()?),
-        )))
+    /// A fresh doorbell page for the processes this one spawns (see [`Doorbells::fd`]), with
+    /// room for the state board of swarms of `board` individuals each, if any (see
+    /// [`crate::board::counts_on_board`]).
+    pub fn fresh_doorbells(board: Option<&[usize]>) -> Result<Wakeups, Failure> {
+        let board_bytes = board.map_or(0, crate::board::bytes_for);
+        Ok(Wakeups::Doorbells(Box::leak(Box::new(Doorbells::create(
+            board_bytes,
+        )?))))
     }
 
     pub fn doorbells(&self) -> Option<&'static Doorbells> {
@@ -136,7 +140,7 @@ impl Domain {
     }
 
     /// The doorbell of `bell`'s owner, if this domain rings doorbells.
-    pub(super) fn doorbell(&self, bell: Bell) -> Option<&'static Doorbell> {
+    pub(super) fn doorbell(&self, bell: Bell) -> Option<Doorbell<'static>> {
         if self.spread_over_hosts {
             return None;
         }
@@ -146,10 +150,37 @@ impl Domain {
     /// The round barrier of the domain's lockstep, if its processes share a doorbell page (see
     /// [`crate::doorbell::Arrivals`]).
     pub fn round_barrier(&self) -> Option<Arrivals<'static>> {
-        if self.spread_over_hosts {
-            return None;
+        self.round_barrier_page().map(Doorbells::arrivals)
+    }
+
+    /// The state board of the run's lockstep, if its processes share a doorbell page and the
+    /// run puts its states on one (see [`crate::board`]): a process's peers then read its
+    /// states there, and it theirs.
+    pub fn state_board(
+        &self,
+        r: &crate::scenario::Resolved,
+    ) -> Result<Option<StateBoard>, Failure> {
+        let (Some(page), Some(counts)) = (self.round_barrier_page(), counts_on_board(r)) else {
+            return Ok(None);
+        };
+        let (base, len) = page.board_region();
+        // SAFETY: the region follows the doorbells in the page this process keeps mapped for
+        // its life; its world created it zeroed, and only boards access it.
+        unsafe { StateBoard::over(base, len, &counts) }.map(Some)
+    }
+
+    /// Whether the run's agents exchange their states on a board (see
+    /// [`Domain::state_board`]) rather than subscribe to each other.
+    pub fn has_state_board(&self, r: &crate::scenario::Resolved) -> bool {
+        self.round_barrier_page().is_some() && counts_on_board(r).is_some()
+    }
+
+    /// The doorbell page whose barrier the run's lockstep counts on, if any.
+    fn round_barrier_page(&self) -> Option<&'static Doorbells> {
+        match self.spread_over_hosts {
+            true => None,
+            false => self.wakeups.doorbells(),
         }
-        self.wakeups.doorbells().map(Doorbells::arrivals)
     }
 
     /// Whether a live node of that name exists in the domain (dead ones are cleaned up on

@@ -9,7 +9,7 @@ use iceoryx2::waitset::WaitSetRunResult;
 use super::domain::{Participant, catch_termination_signals};
 use super::services::{JOINED_EVENT, RESEND_EVENT};
 use super::types::{EventService, Svc};
-use crate::doorbell::{Bell, Doorbell, Sleep};
+use crate::doorbell::{Bell, Doorbell, Ringing, Sleep};
 use crate::error::{Context, Failure};
 
 /// What a wait ended with.
@@ -28,7 +28,7 @@ pub enum Wake {
 pub struct Inbox {
     listener: iceoryx2::port::listener::Listener<Svc>,
     waitset: WaitSet<Svc>,
-    bell: Option<&'static Doorbell>,
+    bell: Option<Doorbell<'static>>,
     /// The doorbell's rings when the last wait returned: what its caller has looked at.
     seen: std::cell::Cell<u32>,
     /// Agents that announced themselves ([`JOINED_EVENT`] + k) since the last look.
@@ -89,7 +89,7 @@ impl std::fmt::Debug for Inbox {
 }
 
 impl Inbox {
-    fn new(service: &EventService, bell: Option<&'static Doorbell>) -> Result<Self, Failure> {
+    fn new(service: &EventService, bell: Option<Doorbell<'static>>) -> Result<Self, Failure> {
         // Sleeping on a doorbell, only the handler's EINTR reports a termination request.
         catch_termination_signals();
         let listener = service
@@ -103,7 +103,7 @@ impl Inbox {
             listener,
             waitset,
             bell,
-            seen: std::cell::Cell::new(bell.map_or(0, Doorbell::rings)),
+            seen: std::cell::Cell::new(bell.map_or(0, |b| b.rings())),
             announced: Default::default(),
             resend_requested: Default::default(),
             sleeps: Default::default(),
@@ -169,7 +169,7 @@ impl Inbox {
         })
     }
 
-    fn wait_on_bell(&self, bell: &Doorbell, timeout: Duration) -> Result<Wake, Failure> {
+    fn wait_on_bell(&self, bell: Doorbell<'static>, timeout: Duration) -> Result<Wake, Failure> {
         let terminating = iceoryx2_bb_posix::signal::SignalHandler::termination_requested;
         let seen = self.seen.get();
         let mut rings = bell.rings();
@@ -267,7 +267,7 @@ impl iceoryx2_bb_posix::file_descriptor_set::SynchronousMultiplexing for Watched
 pub struct Notifier {
     /// None for a doorbell alone (see [`Participant::peer_notifier`]).
     port: Option<iceoryx2::port::notifier::Notifier<Svc>>,
-    bell: Option<&'static Doorbell>,
+    bell: Option<Doorbell<'static>>,
 }
 
 impl std::fmt::Debug for Notifier {
@@ -291,6 +291,19 @@ impl Notifier {
             }
             (None, None) => {}
         }
+    }
+
+    /// "Look again" to every inbox of `notifiers`: where they are agents' doorbells, every
+    /// sleeping owner is woken with one syscall (see [`Ringing`]).
+    pub fn notify_all<'n>(notifiers: impl IntoIterator<Item = &'n Notifier>) {
+        let mut ringing = Ringing::default();
+        for n in notifiers {
+            match n.bell {
+                Some(bell) => ringing.ring(bell),
+                None => n.notify(),
+            }
+        }
+        ringing.wake();
     }
 
     /// A notification with event id `id` ([`RESEND_EVENT`], [`JOINED_EVENT`] + k); a

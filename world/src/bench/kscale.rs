@@ -38,15 +38,25 @@ pub struct KRow {
     /// The mean round of `run` after start-up, and of the futex barrier.
     pub run_round_us: f64,
     pub floor_round_us: f64,
+    /// The futex barrier's rounds/s over `reference`'s: the run / reference that a run whose
+    /// rounds cost nothing but the barrier would reach, no model work nor exchange. A
+    /// target above it cannot be met on this machine.
+    pub barrier_bound: f64,
     /// `lyapunov.csv` of the run equals the reference's byte for byte.
     pub identical: bool,
 }
+
+/// The step of the ring's rk4. At 0.05 (the step the many-swarms issue was filed with) the
+/// ring diverged in its first step at K = 32 (L rose 73,000-fold, speeds reached 10⁶, then
+/// positions went non-finite), so the rows measured a monitor writing violations at every
+/// step; at 0.01 L falls over the whole 20 s at K = 32.
+const DT: f64 = 0.01;
 
 /// The ring of `swarms` swarms for `t_end` simulated seconds.
 fn ring_scenario(swarms: usize, t_end: f64) -> String {
     let radius = 10.0 * swarms as f64 / std::f64::consts::PI + 20.0;
     let mut s = format!(
-        "name = \"ring-{swarms}\"\nseed = 1\n[time]\nt_end = {t_end}\ndt = 0.05\nintegrator = \"rk4\"\n\
+        "name = \"ring-{swarms}\"\nseed = 1\n[time]\nt_end = {t_end}\ndt = {DT}\nintegrator = \"rk4\"\n\
          [monitor]\non_violation = \"continue\"\nsnapshots = [0.0]\n"
     );
     for k in 0..swarms {
@@ -96,8 +106,8 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
             .map_err(|e| lbcs::error::io_failure("write", &file, e))?;
         Ok::<_, Failure>(file)
     };
-    let long = write("long.toml", steps as f64 * 0.05)?;
-    let one = write("one.toml", 0.05)?;
+    let long = write("long.toml", steps as f64 * DT)?;
+    let one = write("one.toml", DT)?;
     let ids = |tag: &str| vec!["--run-id".to_string(), format!("{run_id}-{tag}")];
     let laps = dir.join("agent-{k}.laps");
     let mut long_args = ids("long");
@@ -139,6 +149,7 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
         wake_ups_per_round,
         run_round_us: 1e6 / run_rate,
         floor_round_us: floor.mean_us,
+        barrier_bound: 1e6 / floor.mean_us / reference_rate,
         identical,
     })
 }

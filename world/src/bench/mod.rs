@@ -1065,19 +1065,21 @@ fn markdown(report: &serde_json::Value, r: &Results, targets: &[Target]) -> Stri
 fn kscale_markdown(rows: &[kscale::KRow]) -> String {
     let mut s = format!(
         "\n### Many swarms: K swarms of {} individuals, rk4 (rounds/s after start-up)\n\n\
-         | K | placement | start-up (s) | `run` rounds/s | `reference` rounds/s | run / reference | wake-ups per agent and round | `run` round (µs) | futex barrier round (µs) | round / barrier | bit-identical |\n\
-         |---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+         *barrier / reference* is the futex barrier's rounds/s over `reference`'s: what run / reference would be if a round cost only the barrier, with no model work and no exchange; no run can pass it.\n\n\
+         | K | placement | start-up (s) | `run` rounds/s | `reference` rounds/s | run / reference | barrier / reference | wake-ups per agent and round | `run` round (µs) | futex barrier round (µs) | round / barrier | bit-identical |\n\
+         |---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
         kscale::INDIVIDUALS
     );
     for r in rows {
         s.push_str(&format!(
-            "| {} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {:.0} | {:.1} | {:.1} | {} |\n",
+            "| {} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {:.2} | {:.0} | {:.1} | {:.1} | {} |\n",
             r.swarms,
             r.placement,
             r.startup_s,
             r.run_rounds_per_s,
             r.reference_rounds_per_s,
             r.ratio,
+            r.barrier_bound,
             r.wake_ups_per_round,
             r.run_round_us,
             r.floor_round_us,

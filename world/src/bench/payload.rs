@@ -284,9 +284,7 @@ impl<'g, 'i> LbcsExchange<'g, 'i> {
     }
 
     fn wake_all(&self) {
-        for p in &self.peers {
-            p.notifier.notify();
-        }
+        transport::Notifier::notify_all(self.peers.iter().map(|p| &p.notifier));
     }
 
     /// Everyone subscribed to everyone before the first state: none is missed.
