@@ -7,6 +7,7 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubService;
 use lbcs::error::{Context, Failure};
 use lbcs::integrate;
 use lbcs::integrate::Integrator;
@@ -18,7 +19,8 @@ use lbcs::scenario::Resolved;
 use lbcs::transport::{self, Participant, StateQos, Svc};
 
 type Publisher<T> = iceoryx2::port::publisher::Publisher<Svc, T, ()>;
-type StatePublisher = iceoryx2::port::publisher::Publisher<Svc, [Individual], StateHeader>;
+/// A publisher of `[T]` samples with an `H` header.
+type SlicePublisher<T, H> = iceoryx2::port::publisher::Publisher<Svc, [T], H>;
 
 pub struct WorldPorts {
     /// Subscribers each state service has once every process connected.
@@ -34,7 +36,7 @@ pub struct WorldPorts {
     pub recent: Vec<VecDeque<(StateHeader, Vec<Individual>)>>,
     history: usize,
     /// Every swarm's `lbcs/swarm/<k>/recovery`, made at its first hand-over.
-    recovery: Vec<OnFirstHandOver<transport::StateService, StatePublisher>>,
+    recovery: Vec<OnFirstHandOver<Individual, StateHeader>>,
     qos: StateQos,
     counts: Vec<usize>,
     /// dopri5: every swarm's trial checkpoints, handed over like the states.
@@ -53,30 +55,61 @@ pub struct WorldPorts {
     pub clock_sent: Instant,
 }
 
-/// A hand-over service and its publisher, made at the first hand-over of its swarm: a run
-/// that loses no agent never makes them, and a start-up of K agents creates 2K services fewer
-/// (3K for dopri5), each a file in iceoryx2's root path and a node tag per process.
-struct OnFirstHandOver<S, P> {
-    made: Option<(S, P)>,
+/// A hand-over service of `[T]` samples with an `H` header and its publisher, made at the
+/// first hand-over of its swarm: a run that loses no agent never makes them, and a start-up
+/// of K agents creates 2K services fewer (3K for dopri5), each a file in iceoryx2's root path
+/// and a node tag per process.
+struct OnFirstHandOver<
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+    H: std::fmt::Debug + ZeroCopySend,
+> {
+    made: Option<Publishing<T, H>>,
 }
 
-impl<S, P: UpdateConnections> OnFirstHandOver<S, P> {
+/// A publisher and the service it publishes on (dropped after it).
+struct Publishing<T: std::fmt::Debug + ZeroCopySend + 'static, H: std::fmt::Debug + ZeroCopySend> {
+    publisher: SlicePublisher<T, H>,
+    _service: PubSubService<Svc, [T], H>,
+}
+
+impl<T, H> OnFirstHandOver<T, H>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+    H: std::fmt::Debug + ZeroCopySend,
+{
     fn new() -> Self {
         OnFirstHandOver { made: None }
     }
 
-    /// The publisher, made by `make` the first time.
-    fn publisher(&mut self, make: impl FnOnce() -> Result<(S, P), Failure>) -> Result<&P, Failure> {
+    /// The publisher of samples of up to `len` elements on the service `open` opens, made the
+    /// first time; `what` names it in errors.
+    fn publisher(
+        &mut self,
+        open: impl FnOnce() -> Result<PubSubService<Svc, [T], H>, Failure>,
+        len: usize,
+        what: &str,
+    ) -> Result<&SlicePublisher<T, H>, Failure> {
         let made = match self.made.take() {
             Some(made) => made,
-            None => make()?,
+            None => {
+                let service = open()?;
+                let publisher = service
+                    .publisher_builder()
+                    .initial_max_slice_len(len)
+                    .create()
+                    .or_runtime_with(|| format!("cannot create {what}"))?;
+                Publishing {
+                    publisher,
+                    _service: service,
+                }
+            }
         };
-        Ok(&self.made.insert(made).1)
+        Ok(&self.made.insert(made).publisher)
     }
 
     fn update_connections(&self) {
-        if let Some((_, publisher)) = &self.made {
-            let _ = publisher.update_connections();
+        if let Some(made) = &self.made {
+            let _ = made.publisher.update_connections();
         }
     }
 }
@@ -86,7 +119,7 @@ impl<S, P: UpdateConnections> OnFirstHandOver<S, P> {
 struct TrialLink {
     sub: transport::TrialSubscriber,
     recent: VecDeque<(TrialHeader, Vec<Individual>)>,
-    recovery: OnFirstHandOver<transport::TrialService, transport::TrialPublisher>,
+    recovery: OnFirstHandOver<Individual, TrialHeader>,
     qos: StateQos,
     n: usize,
     _service: transport::TrialService,
@@ -116,16 +149,11 @@ impl TrialLink {
 
     fn hand_over(&mut self, node: &Participant, k: usize) -> Result<(), Failure> {
         self.stash();
-        let (qos, n) = (self.qos, self.n);
-        let publisher = self.recovery.publisher(|| {
-            let svc = node.trial_recovery_service(k, qos)?;
-            let publisher = svc
-                .publisher_builder()
-                .initial_max_slice_len(n)
-                .create()
-                .or_runtime_with(|| format!("cannot create trial recovery for swarm {k}"))?;
-            Ok((svc, publisher))
-        })?;
+        let publisher = self.recovery.publisher(
+            || node.trial_recovery_service(k, self.qos),
+            self.n,
+            &format!("trial recovery for swarm {k}"),
+        )?;
         for (header, payload) in &self.recent {
             transport::send_copy(
                 publisher,
@@ -146,7 +174,7 @@ struct RecordLink {
     recent: VecDeque<(InputsHeader, Vec<PeerInput>)>,
     qos: StateQos,
     peers: usize,
-    recovery: OnFirstHandOver<transport::InputsService, transport::InputsPublisher>,
+    recovery: OnFirstHandOver<PeerInput, InputsHeader>,
     _service: transport::InputsService,
 }
 
@@ -174,16 +202,11 @@ impl RecordLink {
 
     fn hand_over(&mut self, node: &Participant, k: usize) -> Result<(), Failure> {
         self.stash();
-        let (qos, peers) = (self.qos, self.peers);
-        let publisher = self.recovery.publisher(|| {
-            let svc = node.inputs_recovery_service(k, qos)?;
-            let publisher = svc
-                .publisher_builder()
-                .initial_max_slice_len(peers.max(1))
-                .create()
-                .or_runtime_with(|| format!("cannot create inputs recovery for swarm {k}"))?;
-            Ok((svc, publisher))
-        })?;
+        let publisher = self.recovery.publisher(
+            || node.inputs_recovery_service(k, self.qos),
+            self.peers.max(1),
+            &format!("inputs recovery for swarm {k}"),
+        )?;
         for (header, payload) in &self.recent {
             let what = format!(
                 "the record of step {} of swarm {}",
@@ -480,16 +503,12 @@ impl WorldPorts {
             trials.hand_over(node, k)?;
         }
         self.records[k].hand_over(node, k)?;
-        let (qos, n) = (self.qos, self.counts[k]);
-        let publisher = self.recovery[k].publisher(|| {
-            let svc = node.recovery_service(k, qos)?;
-            let publisher = svc
-                .publisher_builder()
-                .initial_max_slice_len(n)
-                .create()
-                .or_runtime_with(|| format!("cannot create recovery for swarm {k}"))?;
-            Ok((svc, publisher))
-        })?;
+        let qos = self.qos;
+        let publisher = self.recovery[k].publisher(
+            || node.recovery_service(k, qos),
+            self.counts[k],
+            &format!("recovery for swarm {k}"),
+        )?;
         for (header, payload) in &self.recent[k] {
             transport::send_copy(
                 publisher,
