@@ -1177,16 +1177,17 @@ fn model_markdown(model: &[runs::ModelSpeed]) -> String {
             .join(", ")
     };
     let mut s = String::from(
-        "\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s (placement) | run / reference | `run --pin` steps/s (both) | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+        "\n### Full model, rk4: steps per second\n\n| N (total) | steps | reference steps/s (before, after) | run steps/s (both; placement) | run / reference | `run --pin` steps/s (both) | `run --pin` / reference | run wall s | reference wall s | CPUs used: run | CPUs used: reference | bit-identical |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
     );
     for m in model {
         s.push_str(&format!(
-            "| {} | {} | {:.1} ({}) | {:.1} ({}) | {:.2}× | {:.1} ({}) | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
+            "| {} | {} | {:.1} ({}) | {:.1} ({}; {}) | {:.2}× | {:.1} ({}) | {:.2}× | {:.2} | {:.2} | {:.2} | {:.2} | {} |\n",
             m.individuals,
             m.steps,
             m.reference_steps_per_s,
             runs_s(&m.reference_runs_steps_per_s),
             m.run_steps_per_s,
+            runs_s(&m.run_runs_steps_per_s),
             m.run_placement,
             m.ratio,
             m.run_pinned_steps_per_s,
@@ -1202,8 +1203,8 @@ fn model_markdown(model: &[runs::ModelSpeed]) -> String {
     s.push_str(
         "\n`run` is `lbcs-world run` as a user starts it: its default placement packs the agents \
          onto one CPU when their rounds are small and leaves them to the scheduler otherwise. The \
-         reference runs once before and once after the runs, and `run --pin` once before and \
-         once after `run`; for each the faster of the two is the one the ratios use.\n",
+         reference runs once before and once after the runs, `run --pin` once before and once \
+         after the two runs of `run`; for each the faster of the two is the one the ratios use.\n",
     );
     s
 }

@@ -210,6 +210,8 @@ pub struct ModelSpeed {
     pub run_pinned_steps_per_s: f64,
     /// Both `run --pin` runs.
     pub run_pinned_runs_steps_per_s: Vec<f64>,
+    /// Both runs with default flags, in order (the faster is `run_steps_per_s`).
+    pub run_runs_steps_per_s: Vec<f64>,
     /// The agents' rounds in the `run --pin` that counts.
     pub run_pinned_agents: Vec<AgentRounds>,
     /// `lbcs-world run` from spawn to exit (start-up, joining, plots included).
@@ -347,13 +349,17 @@ pub fn model_speed(
         Ok::<_, Failure>((summary, wall_s, cores))
     };
     let before = reference("reference-before")?;
-    // `run --pin`, the target's, also twice around the unpinned run, the faster counting:
-    // a best of two on both sides of the ratio.
+    // `run` with default flags and `run --pin` twice each, in the order A B B A, the faster of
+    // each counting: a best of two on both sides of every ratio. (`run` once against a best of
+    // two references and a best-of-two ceiling put a single slow minute on one side only: at
+    // 2 × 2,048 one bench read 63 % of the ceiling where the pinned runs of the same bench,
+    // and three other benches' runs, read 80–98 %.)
     let pinned_first = timed_run(run_id, &file, &dir, true)?;
     let (t0, cpu0) = (Instant::now(), children_cpu_s());
-    let unpinned = timed_run(run_id, &file, &dir, false)?;
+    let unpinned_first = timed_run(run_id, &file, &dir, false)?;
     let run_placement = read_placement(&dir.join("run"))?;
     let run_cores = (children_cpu_s() - cpu0) / t0.elapsed().as_secs_f64();
+    let unpinned_second = timed_run(run_id, &file, &dir, false)?;
     let pinned_second = timed_run(run_id, &file, &dir, true)?;
     let after = reference("reference-after")?;
     // Twice the steps: one swarm's step is half the work of two.
@@ -361,15 +367,14 @@ pub fn model_speed(
         .then(|| two_process_ceiling(individuals, 2 * steps, &dir))
         .transpose()?;
     let pinned_runs_steps_per_s = vec![pinned_first.steps_per_s, pinned_second.steps_per_s];
-    let identical = [&after.0, &unpinned.summary]
+    let identical = [&after.0, &unpinned_first.summary, &unpinned_second.summary]
         .into_iter()
         .chain([&pinned_first.summary, &pinned_second.summary])
         .all(|s| s.steps == before.0.steps && s.l_final.to_bits() == before.0.l_final.to_bits());
-    let pinned = if pinned_second.steps_per_s > pinned_first.steps_per_s {
-        pinned_second
-    } else {
-        pinned_first
-    };
+    let run_runs_steps_per_s = vec![unpinned_first.steps_per_s, unpinned_second.steps_per_s];
+    let faster = |a: TimedRun, b: TimedRun| if b.steps_per_s > a.steps_per_s { b } else { a };
+    let unpinned = faster(unpinned_first, unpinned_second);
+    let pinned = faster(pinned_first, pinned_second);
     let _ = std::fs::remove_dir_all(&dir);
     let steps_per_s = |s: &Summary| s.steps as f64 / s.wall_s;
     let reference_runs_steps_per_s = vec![steps_per_s(&before.0), steps_per_s(&after.0)];
@@ -388,6 +393,7 @@ pub fn model_speed(
         run_placement,
         run_pinned_steps_per_s: pinned.steps_per_s,
         run_pinned_runs_steps_per_s: pinned_runs_steps_per_s,
+        run_runs_steps_per_s,
         run_pinned_agents: pinned.agents,
         run_wall_s: unpinned.wall_s,
         reference_steps_per_s,
