@@ -303,21 +303,17 @@ impl Ports {
             .or_runtime("cannot loan a state sample")?;
         *sample.user_header_mut() = *header;
         let mut sample = transport::write_state(sample, pos, vel)?;
-        if let Some(x) = flip_x
-            .and_then(|i| sample.payload_mut().get_mut(i))
-            .map(|o| &mut o.x)
-        {
-            *x = f64::from_bits(x.to_bits() ^ 1);
+        if let Some(o) = flip_x.and_then(|i| sample.payload_mut().get_mut(i)) {
+            o.x = corrupted(o.x);
         }
-        let flipped = flip_x.and_then(|i| Some((i, sample.payload().get(i)?.x)));
         sample
             .send()
             .or_runtime_with(|| format!("cannot publish state {}", header.round))?;
         if let Some(board) = &self.board {
             // What the sample says, the flipped bit of a `corrupt` fault too.
-            let x = |i: usize| match flipped {
-                Some((f, x)) if f == i => x,
-                _ => pos.xs[i],
+            let x = |i: usize| match flip_x == Some(i) {
+                true => corrupted(pos.xs[i]),
+                false => pos.xs[i],
             };
             board.post(self.k, posted(header), |i| (x(i), pos.ys[i]));
         }
@@ -486,6 +482,11 @@ pub struct Outgoing<'s> {
     pub tamper: Tamper,
     /// Steps this swarm finished late so far (`time.rate`).
     pub deadline_misses: u64,
+}
+
+/// A coordinate with its lowest bit flipped (a `corrupt` fault).
+fn corrupted(x: f64) -> f64 {
+    f64::from_bits(x.to_bits() ^ 1)
 }
 
 /// A value that is certainly not `v` (a `lie` fault's claim): finite, and never equal.

@@ -191,7 +191,6 @@ impl<'a> Rounds<'a> {
             round: standing.round,
             last_sent: standing.last_sent,
             centres: Vec::with_capacity(swarms),
-            // Kept when asked for, or for the statistics an info-level log reports at the end.
             round_times,
             have: vec![None; ports.peers.len()],
             coupling: plan.coupling,

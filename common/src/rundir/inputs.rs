@@ -106,35 +106,40 @@ impl InputsLog {
                 break;
             }
             let (step, records) = entry.remove_entry();
-            // K (K − 1) rows a step, the monitor's largest write at many swarms: each row is
-            // put together in one reused line from bytes, with no formatting machinery.
-            let mut line = std::mem::take(&mut self.line);
-            let mut digits = itoa::Buffer::new();
-            for (k, (t, inputs)) in records.into_iter().flatten().enumerate() {
-                line.clear();
-                line.extend_from_slice(digits.format(step).as_bytes());
-                line.push(b',');
-                line.extend_from_slice(num(t).as_bytes());
-                line.push(b',');
-                line.extend_from_slice(self.names[k].as_bytes());
-                line.push(b',');
-                let prefix = line.len();
-                for p in inputs {
-                    line.truncate(prefix);
-                    let peer = self.names.get(p.peer as usize).map_or("?", String::as_str);
-                    line.extend_from_slice(peer.as_bytes());
-                    line.push(b',');
-                    line.extend_from_slice(digits.format(p.peer_step).as_bytes());
-                    line.push(b',');
-                    push_milliseconds(&mut line, p.age_ns);
-                    line.push(b'\n');
-                    self.out
-                        .write_all(&line)
-                        .map_err(|e| io_failure("write", &self.path, e))?;
-                }
-            }
-            self.line = line;
+            self.write_step(step, records)?;
             self.next = step + 1;
+        }
+        Ok(())
+    }
+
+    /// Writes the rows of one complete step: K (K − 1) a step, the monitor's largest write at
+    /// many swarms, each put together in one reused line from bytes, with no formatting
+    /// machinery.
+    fn write_step(&mut self, step: u64, records: Vec<Option<StepRecord>>) -> Result<(), Failure> {
+        let (line, names) = (&mut self.line, &self.names);
+        let mut digits = itoa::Buffer::new();
+        for (k, (t, inputs)) in records.into_iter().flatten().enumerate() {
+            line.clear();
+            line.extend_from_slice(digits.format(step).as_bytes());
+            line.push(b',');
+            line.extend_from_slice(num(t).as_bytes());
+            line.push(b',');
+            line.extend_from_slice(names[k].as_bytes());
+            line.push(b',');
+            let prefix = line.len();
+            for p in inputs {
+                line.truncate(prefix);
+                let peer = names.get(p.peer as usize).map_or("?", String::as_str);
+                line.extend_from_slice(peer.as_bytes());
+                line.push(b',');
+                line.extend_from_slice(digits.format(p.peer_step).as_bytes());
+                line.push(b',');
+                push_milliseconds(line, p.age_ns);
+                line.push(b'\n');
+                self.out
+                    .write_all(line)
+                    .map_err(|e| io_failure("write", &self.path, e))?;
+            }
         }
         Ok(())
     }

@@ -141,16 +141,13 @@ impl Domain {
 
     /// The doorbell of `bell`'s owner, if this domain rings doorbells.
     pub(super) fn doorbell(&self, bell: Bell) -> Option<Doorbell<'static>> {
-        if self.spread_over_hosts {
-            return None;
-        }
-        self.wakeups.doorbells().and_then(|page| page.get(bell))
+        self.one_host_page().and_then(|page| page.get(bell))
     }
 
     /// The round barrier of the domain's lockstep, if its processes share a doorbell page (see
     /// [`crate::doorbell::Arrivals`]).
     pub fn round_barrier(&self) -> Option<Arrivals<'static>> {
-        self.round_barrier_page().map(Doorbells::arrivals)
+        self.one_host_page().map(Doorbells::arrivals)
     }
 
     /// The state board of the run's lockstep, if its processes share a doorbell page and the
@@ -160,7 +157,7 @@ impl Domain {
         &self,
         r: &crate::scenario::Resolved,
     ) -> Result<Option<StateBoard>, Failure> {
-        let (Some(page), Some(counts)) = (self.round_barrier_page(), counts_on_board(r)) else {
+        let Some((page, counts)) = self.board_page(r) else {
             return Ok(None);
         };
         let (base, len) = page.board_region();
@@ -172,11 +169,19 @@ impl Domain {
     /// Whether the run's agents exchange their states on a board (see
     /// [`Domain::state_board`]) rather than subscribe to each other.
     pub fn has_state_board(&self, r: &crate::scenario::Resolved) -> bool {
-        self.round_barrier_page().is_some() && counts_on_board(r).is_some()
+        self.board_page(r).is_some()
     }
 
-    /// The doorbell page whose barrier the run's lockstep counts on, if any.
-    fn round_barrier_page(&self) -> Option<&'static Doorbells> {
+    /// The page that holds the run's state board, and the board's swarm sizes, if it has one.
+    fn board_page(
+        &self,
+        r: &crate::scenario::Resolved,
+    ) -> Option<(&'static Doorbells, Vec<usize>)> {
+        Some((self.one_host_page()?, counts_on_board(r)?))
+    }
+
+    /// The doorbell page the processes of a run on one host share, if any.
+    fn one_host_page(&self) -> Option<&'static Doorbells> {
         match self.spread_over_hosts {
             true => None,
             false => self.wakeups.doorbells(),
