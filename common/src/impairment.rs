@@ -85,6 +85,8 @@ fn unit(h: u64) -> f64 {
 pub struct Links {
     swarms: usize,
     seed: u64,
+    /// By receiver: the links into `to` are `table[to * swarms..][..swarms]`, the ones an
+    /// agent looks up every round, side by side.
     table: Vec<Impairment>,
 }
 
@@ -106,7 +108,7 @@ impl Links {
                     .enumerate()
                     .max_by_key(|(i, spec)| (specificity(spec), *i));
                 if let Some((_, spec)) = best {
-                    table[from * k + to] = Impairment::of(spec);
+                    table[to * k + from] = Impairment::of(spec);
                 }
             }
         }
@@ -118,7 +120,7 @@ impl Links {
     }
 
     pub fn of_link(&self, from: usize, to: usize) -> Impairment {
-        self.table[from * self.swarms + to]
+        self.table[to * self.swarms + from]
     }
 
     /// When the state labelled `label` of swarm `from`, published at `published_ns`, is

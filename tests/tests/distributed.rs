@@ -560,10 +560,15 @@ fn dopri5_run_at_tight_tolerance_agrees_with_fine_rk4() {
 
 /// A ring of `swarms` swarms of 8 individuals, each starting in its own box and heading for
 /// the opposite side, for `t_end` (rk4, dt 0.05), with every other setting at its default.
+/// The ring's rk4 step: at the default 0.05 the ring of 64 diverged in its first step (L
+/// rose 10³⁶-fold) and the run stopped there, on a violation; at 0.005 L falls for every K up
+/// to 64 (as in the bench's K-scaling rows).
+const RING_DT: f64 = 0.005;
+
 fn ring_scenario(iso: &Isolated, swarms: usize, t_end: f64) -> std::path::PathBuf {
     let radius = 10.0 * swarms as f64 / std::f64::consts::PI + 20.0;
     let mut text = format!(
-        "name = \"ring-{swarms}\"\n[time]\nt_end = {t_end}\n[monitor]\nsnapshots = [0.0]\n"
+        "name = \"ring-{swarms}\"\n[time]\nt_end = {t_end}\ndt = {RING_DT}\n[monitor]\nsnapshots = [0.0]\n"
     );
     for k in 0..swarms {
         let a = std::f64::consts::TAU * k as f64 / swarms as f64;
@@ -583,15 +588,19 @@ fn ring_scenario(iso: &Isolated, swarms: usize, t_end: f64) -> std::path::PathBu
 }
 
 /// K swarms on 2 cores, default supervision: the run starts (however long K processes take
-/// to open their K² ports) and ends bit-identical to the reference; the agents are left to
-/// the scheduler (more than 8 of them fill one CPU); returns the run directory.
+/// to open their K² ports) and ends bit-identical to the reference; the agents are spread
+/// over the CPUs (more than 4 small ones fill one CPU); returns the run directory.
 fn many_swarms(iso: &Isolated, swarms: usize, t_end: f64, extra: &[&str]) -> std::path::PathBuf {
     let s = ring_scenario(iso, swarms, t_end);
     let reference = reference(iso, "reference", Some(&s), &[]);
     let out = distributed(iso, "run", Some(&s), extra);
     assert_identical(&reference, &out);
-    assert_eq!(summary(&out)["steps"], summary(&reference)["steps"]);
-    assert_eq!(meta(&out)["placement"], "scheduler");
+    // Every step ran, none of them a violation: the rounds compared are the whole run's.
+    let steps = (t_end / RING_DT).round() as u64;
+    assert_eq!(summary(&reference)["steps"], steps);
+    assert_eq!(summary(&reference)["violations"], 0);
+    assert_eq!(summary(&out)["steps"], steps);
+    assert_eq!(meta(&out)["placement"], "spread");
     assert_eq!(meta(&out)["wake_ups"], "doorbells");
     assert_eq!(meta(&out)["peer_states"], "state board");
     out
@@ -602,7 +611,7 @@ fn sixteen_swarms_are_bit_identical_and_wake_each_agent_about_once_a_round() {
     isolated("ring16", |iso| {
         let laps = iso.scratch.join("agent-{k}.laps");
         let laps_arg = format!("--agent-arg=--round-times={}", laps.display());
-        many_swarms(iso, 16, 1.0, &[&laps_arg]);
+        many_swarms(iso, 16, 0.1, &[&laps_arg]);
         // Only the state that completes a round wakes the peers: each agent sleeps about once
         // a round, where a ring from each of its 15 peers would wake it up to 15 times.
         let (mut sleeps, mut rounds) = (0u64, 0u64);

@@ -13,8 +13,8 @@ use lbcs::model::Model;
 /// The placement a user asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Placement {
-    /// `pack` when every agent's round is small (see [`PACK_MAX_PAIRS`]) and there are few
-    /// agents (see [`PACK_MAX_AGENTS`]), else `scheduler`.
+    /// When every agent's round is small (see [`PACK_MAX_PAIRS`]): `pack` for a few agents
+    /// (see [`PACK_MAX_AGENTS`]), `spread` for more. Else `scheduler`.
     Auto,
     /// Agent k on the (k mod n)-th of the n CPUs the world may use (what `--pin` asks for).
     Spread,
@@ -31,14 +31,20 @@ pub enum Placement {
 /// 1.4× at 2 × 64 (8,192 pairs) and 0.6× at 2 × 128 (32,768 pairs).
 pub const PACK_MAX_PAIRS: usize = 8_192;
 
-/// The most agents `auto` packs onto one CPU. Packed, every wake-up is a switch on one CPU,
-/// but the other CPU is left to the monitor and the world; past a few agents the rounds'
-/// work and switches fill the one CPU. Measured on the 2-core VM with the state board and
-/// the one-wake-up barrier (rings of 8 individuals a swarm, rk4 dt 0.01, rounds/s from the
-/// go to the last step, two runs each): K = 2 pack 56,845–57,765 against 44,956–49,058 left to
-/// the scheduler, K = 4 34,510–35,542 against 19,321–32,889, K = 8 11,551–12,142 against
-/// 15,097–15,635 (spread 16,257–16,611), K = 16 2,804–3,736 against 4,429–5,148. (Before the
-/// board, when the exchange grew with K², 8 still packed faster.)
+/// The most agents `auto` packs onto one CPU; more agents with small rounds it spreads.
+/// Packed, every wake-up is a switch on one CPU, but the other CPU is left to the monitor and
+/// the world; past a few agents the rounds' work and switches fill the one CPU. Measured on
+/// the 2-core VM with the state board and the one-wake-up barrier (rings of 8 individuals a
+/// swarm, rk4 dt 0.01, rounds/s from the go to the last step, two runs each): K = 2 pack
+/// 56,845–57,765 against 44,956–49,058 left to the scheduler, K = 4 34,510–35,542 against
+/// 19,321–32,889, K = 8 11,551–12,142 against 15,097–15,635 (spread 16,257–16,611), K = 16
+/// 2,804–3,736 against 4,429–5,148. (Before the board, when the exchange grew with K², 8 still
+/// packed faster.) Spread, each CPU takes the same share of a round's agents, where the
+/// scheduler's split drifts and a CPU that finished its share idles until the other's last
+/// agent is done. Rounds/s after start-up (the agents' own round times, dt 0.005, two runs
+/// each, spread against scheduler): K = 8 16,160–16,366 against 14,902–15,022, K = 16
+/// 6,207–6,325 against 5,870–5,876, K = 32 2,093–2,395 against 1,951–2,140, K = 64 750–950
+/// against 663–820.
 pub const PACK_MAX_AGENTS: usize = 4;
 
 impl Placement {
@@ -53,8 +59,9 @@ impl Placement {
             .unwrap_or(0);
         let few = model.swarm_count() <= PACK_MAX_AGENTS;
         match self {
-            Placement::Auto if few && most_pairs <= PACK_MAX_PAIRS => Placement::Pack,
-            Placement::Auto => Placement::Scheduler,
+            Placement::Auto if most_pairs > PACK_MAX_PAIRS => Placement::Scheduler,
+            Placement::Auto if few => Placement::Pack,
+            Placement::Auto => Placement::Spread,
             other => other,
         }
     }
@@ -109,10 +116,13 @@ mod tests {
             Placement::Auto.resolve(&model(&[100, 5, 5])),
             Placement::Scheduler
         );
-        // Many small swarms fill one CPU: 4 pack, 5 do not.
+        // Many small swarms fill one CPU: 4 pack, 5 spread.
         assert_eq!(Placement::Auto.resolve(&model(&[8; 4])), Placement::Pack);
+        assert_eq!(Placement::Auto.resolve(&model(&[8; 5])), Placement::Spread);
+        assert_eq!(Placement::Auto.resolve(&model(&[8; 64])), Placement::Spread);
+        // Many swarms with large rounds stay with the scheduler: 8 × 2,048 pairs.
         assert_eq!(
-            Placement::Auto.resolve(&model(&[8; 5])),
+            Placement::Auto.resolve(&model(&[256; 8])),
             Placement::Scheduler
         );
         for p in [Placement::Spread, Placement::Pack, Placement::Scheduler] {

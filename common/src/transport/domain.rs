@@ -284,13 +284,19 @@ fn config_for(run_id: &str, domain: Option<&str>) -> Result<Config, Failure> {
     cfg.defaults
         .publish_subscribe
         .subscriber_expired_connection_buffer = EXPIRED_CONNECTIONS;
-    // By default every service open reads the details of every node attached to the service
-    // (a TOML file of the node's whole configuration each) to clean up dead ones: an agent
-    // opens 2K services of K + 2 nodes each, so a run's start-up parsed 2K³ files, 12 s of
-    // CPU at K = 32. Node creation still cleans up the domain's dead nodes (once per
-    // process), and so does every process that takes over from a dead one (a successor
-    // agent, the world before a restart): nothing relies on the cleanup at each open.
+    // By default iceoryx2 cleans up dead nodes at every service open, node creation and node
+    // destruction, and each cleanup reads the details of every node of the domain (a TOML
+    // file of the node's whole configuration each, formatted three times over for messages
+    // that are never shown). At every open an agent read the K + 2 nodes of 2K services: 2K³
+    // files, 12 s of CPU at K = 32. At creation and destruction it is K² reads per run: at
+    // K = 64 a run of one step spent 1.7–1.8 s of user CPU, 0.7–0.8 s without them. lbcs
+    // cleans up where a dead node's ports are in the way, and only there: the world at its
+    // start and before every restart, a successor agent as it takes over, a link at every
+    // discovery; a process that finds its world gone removes the world's node on the way
+    // (`node_alive`), and the world clears its whole domain at its end.
     cfg.global.service.cleanup_dead_nodes_on_open = false;
+    cfg.global.node.cleanup_dead_nodes_on_creation = false;
+    cfg.global.node.cleanup_dead_nodes_on_destruction = false;
     Ok(cfg)
 }
 

@@ -44,13 +44,19 @@ pub struct KRow {
     pub barrier_bound: f64,
     /// `lyapunov.csv` of the run equals the reference's byte for byte.
     pub identical: bool,
+    /// Violations the reference's monitor found: a ring that diverged (any but 0) times a
+    /// monitor reporting every step, not the runtime.
+    pub violations: u64,
 }
 
 /// The step of the ring's rk4. At 0.05 (the step the many-swarms issue was filed with) the
 /// ring diverged in its first step at K = 32 (L rose 73,000-fold, speeds reached 10⁶, then
-/// positions went non-finite), so the rows measured a monitor writing violations at every
-/// step; at 0.01 L falls over the whole 20 s at K = 32.
-const DT: f64 = 0.01;
+/// positions went non-finite), and at 0.01 it still did at K = 64 (L rose 8-fold in the first
+/// step, two individuals overlapped), so those rows measured a monitor writing violations at
+/// every step. At 0.005 L falls over the whole 20 s for every K up to 64; the row's
+/// `violations` column shows it stays so. The step sets no cost: a row runs a number of
+/// rounds, not of simulated seconds.
+const DT: f64 = 0.005;
 
 /// The ring of `swarms` swarms for `t_end` simulated seconds.
 fn ring_scenario(swarms: usize, t_end: f64) -> String {
@@ -151,6 +157,7 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
         floor_round_us: floor.mean_us,
         barrier_bound: 1e6 / floor.mean_us / reference_rate,
         identical,
+        violations: reference.violations,
     })
 }
 

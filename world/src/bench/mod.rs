@@ -1066,13 +1066,13 @@ fn kscale_markdown(rows: &[kscale::KRow]) -> String {
     let mut s = format!(
         "\n### Many swarms: K swarms of {} individuals, rk4 (rounds/s after start-up)\n\n\
          *barrier / reference* is the futex barrier's rounds/s over `reference`'s: what run / reference would be if a round cost only the barrier, with no model work and no exchange; no run can pass it.\n\n\
-         | K | placement | start-up (s) | `run` rounds/s | `reference` rounds/s | run / reference | barrier / reference | wake-ups per agent and round | `run` round (µs) | futex barrier round (µs) | round / barrier | bit-identical |\n\
-         |---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n",
+         | K | placement | start-up (s) | `run` rounds/s | `reference` rounds/s | run / reference | barrier / reference | wake-ups per agent and round | `run` round (µs) | futex barrier round (µs) | round / barrier | bit-identical | violations |\n\
+         |---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|\n",
         kscale::INDIVIDUALS
     );
     for r in rows {
         s.push_str(&format!(
-            "| {} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {:.2} | {:.0} | {:.1} | {:.1} | {} |\n",
+            "| {} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {:.2} | {:.0} | {:.1} | {:.1} | {} | {} |\n",
             r.swarms,
             r.placement,
             r.startup_s,
@@ -1084,7 +1084,8 @@ fn kscale_markdown(rows: &[kscale::KRow]) -> String {
             r.run_round_us,
             r.floor_round_us,
             r.run_round_us / r.floor_round_us,
-            if r.identical { "yes" } else { "**no**" }
+            if r.identical { "yes" } else { "**no**" },
+            r.violations
         ));
     }
     s
