@@ -10,7 +10,7 @@
 //! time against the run of one step; with start-ups that vary by a second that difference
 //! once gave 72,476 rounds/s at K = 32, beyond any bound.) `reference`'s rate is its rounds
 //! over its own integration time (`wall_s` of its summary), which leaves out its process
-//! start and its plots.
+//! start and its plots. Each runs twice, A B B A, and the faster of each counts.
 
 use std::path::Path;
 use std::time::Instant;
@@ -115,18 +115,37 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
     let long = write("long.toml", steps as f64 * DT)?;
     let one = write("one.toml", DT)?;
     let ids = |tag: &str| vec!["--run-id".to_string(), format!("{run_id}-{tag}")];
-    let laps = dir.join("agent-{k}.laps");
-    let mut long_args = ids("long");
-    long_args.push(format!("--agent-arg=--round-times={}", laps.display()));
     let run_one = timed(&dir, "run-one", "run", &one, &ids("one"))?;
-    let run_long = timed(&dir, "run-long", "run", &long, &long_args)?;
-    let ref_long = timed(&dir, "reference-long", "reference", &long, &[])?;
-    let reference = read_summary(&ref_long.1)?;
-    let reference_rate = reference.rounds as f64 / reference.wall_s.max(1e-9);
-    let identical = std::fs::read(run_long.1.join("lyapunov.csv")).ok()
-        == std::fs::read(ref_long.1.join("lyapunov.csv")).ok();
+    // A B B A, the faster of each counting (as in the model rows): on this VM a single run
+    // of either can lose a third to a neighbour, and the ratio would take it for lbcs's.
+    let ref_first = timed(&dir, "reference-1", "reference", &long, &[])?;
+    let runs = [1, 2].map(|n| {
+        let mut args = ids(&format!("long-{n}"));
+        let laps = dir.join(format!("run-{n}-agent-{{k}}.laps"));
+        args.push(format!("--agent-arg=--round-times={}", laps.display()));
+        timed(&dir, &format!("run-{n}"), "run", &long, &args)
+    });
+    let ref_second = timed(&dir, "reference-2", "reference", &long, &[])?;
+    let reference_rate = [&ref_first, &ref_second]
+        .into_iter()
+        .map(|(_, out)| read_summary(out).map(|s| s.rounds as f64 / s.wall_s.max(1e-9)))
+        .try_fold(0.0f64, |best, rate| rate.map(|r| best.max(r)))?;
+    let [run_first, run_second] = runs;
+    let (run_first, run_second) = (run_first?, run_second?);
+    let lyapunov = |out: &Path| std::fs::read(out.join("lyapunov.csv")).ok();
+    let reference_log = lyapunov(&ref_first.1);
+    let identical = [&ref_second.1, &run_first.1, &run_second.1]
+        .into_iter()
+        .all(|out| reference_log.is_some() && lyapunov(out) == reference_log);
+    let reference = read_summary(&ref_first.1)?;
+    let first = agent_rounds(&dir, 1, swarms)?;
+    let second = agent_rounds(&dir, 2, swarms)?;
+    let (wake_ups_per_round, run_rate, run_long) = if first.1 >= second.1 {
+        (first.0, first.1, run_first)
+    } else {
+        (second.0, second.1, run_second)
+    };
     let placement = read_placement(&run_long.1)?;
-    let (wake_ups_per_round, run_rate) = agent_rounds(&dir, swarms)?;
     let cpus = match placement.as_str() {
         "pack" => PeerCpus::Shared,
         "spread" => PeerCpus::OnePerPeer,
@@ -161,15 +180,15 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
     })
 }
 
-/// From every agent's rounds after the first: the sleeps per agent and round, and the
-/// rounds per second of the slowest agent (in lockstep every agent does every round, and the
-/// run goes at the pace of the one that took longest).
-fn agent_rounds(dir: &Path, swarms: usize) -> Result<(f64, f64), Failure> {
+/// From every agent's rounds after the first in the `n`-th run: the sleeps per agent and
+/// round, and the rounds per second of the slowest agent (in lockstep every agent does every
+/// round, and the run goes at the pace of the one that took longest).
+fn agent_rounds(dir: &Path, n: usize, swarms: usize) -> Result<(f64, f64), Failure> {
     let (mut sleeps, mut rounds) = (0u64, 0u64);
     let mut slowest = (0u64, 0usize);
     for k in 0..swarms {
-        let laps =
-            read_agent_laps(&dir.join(format!("agent-{k}.laps"))).map_err(Failure::runtime)?;
+        let laps = read_agent_laps(&dir.join(format!("run-{n}-agent-{k}.laps")))
+            .map_err(Failure::runtime)?;
         let laps = laps.get(1..).unwrap_or_default();
         sleeps += laps.iter().map(|l| u64::from(l.sleeps)).sum::<u64>();
         rounds += laps.len() as u64;

@@ -278,8 +278,8 @@ fn model_scenario(individuals: usize, steps: u64, swarms: usize) -> String {
 }
 
 /// This machine's own ceiling for two processes of the model at once: the steps per second
-/// of two `reference`s of one swarm of N/2 each, started together, summed, against one
-/// alone (the faster of one before and one after). It is what two processes get from two
+/// of two `reference`s of one swarm of N/2 each, started together, summed (the faster of two
+/// such pairs), against one alone (the faster of one before and one after). It is what two processes get from two
 /// cores that share caches, memory and a power budget: the most a `run` of two swarms (two
 /// agents) could reach against `reference` of both in one process.
 fn two_process_ceiling(individuals: usize, steps: u64, dir: &Path) -> Result<f64, Failure> {
@@ -307,9 +307,15 @@ fn two_process_ceiling(individuals: usize, steps: u64, dir: &Path) -> Result<f64
         let summary = read_summary(&dir.join(name))?;
         Ok::<_, Failure>(summary.steps as f64 / summary.wall_s)
     };
+    // Both sides best of two: a single pair once read 0.98× on a machine where `run` then
+    // reached 1.50×, a ceiling below what it bounds.
+    let together = |n: u32| {
+        let names = [format!("together-{n}-a"), format!("together-{n}-b")];
+        let (a, b) = (start(&names[0])?, start(&names[1])?);
+        Ok::<_, Failure>(rate(&names[0], a)? + rate(&names[1], b)?)
+    };
     let before = rate("alone-before", start("alone-before")?)?;
-    let (a, b) = (start("together-a")?, start("together-b")?);
-    let together = rate("together-a", a)? + rate("together-b", b)?;
+    let together = together(1)?.max(together(2)?);
     let after = rate("alone-after", start("alone-after")?)?;
     Ok(together / before.max(after))
 }
