@@ -16,6 +16,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use lbcs::error::Failure;
+use lbcs::rundir::Summary;
 use serde::Serialize;
 
 use super::payload::{PeerCpus, Transport};
@@ -114,70 +115,103 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
     };
     let long = write("long.toml", steps as f64 * DT)?;
     let one = write("one.toml", DT)?;
-    let ids = |tag: &str| vec!["--run-id".to_string(), format!("{run_id}-{tag}")];
-    let run_one = timed(&dir, "run-one", "run", &one, &ids("one"))?;
-    // A B B A, the faster of each counting (as in the model rows): on this VM a single run
-    // of either can lose a third to a neighbour, and the ratio would take it for lbcs's.
-    let ref_first = timed(&dir, "reference-1", "reference", &long, &[])?;
-    let runs = [1, 2].map(|n| {
-        let mut args = ids(&format!("long-{n}"));
+    let run_one = timed(&dir, "run-one", "run", &one, &run_ids(run_id, "one"))?;
+    let long = long_runs(&dir, run_id, swarms, &long)?;
+    let floor_round_us = barrier_floor(run_id, swarms, &long, &dir)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(KRow {
+        swarms,
+        placement: long.placement,
+        startup_s: run_one.0,
+        run_rounds_per_s: long.run_rate,
+        reference_rounds_per_s: long.reference_rate,
+        ratio: long.run_rate / long.reference_rate,
+        wake_ups_per_round: long.wake_ups_per_round,
+        run_round_us: 1e6 / long.run_rate,
+        floor_round_us,
+        barrier_bound: 1e6 / floor_round_us / long.reference_rate,
+        identical: long.identical,
+        violations: long.violations,
+    })
+}
+
+fn run_ids(run_id: &str, tag: &str) -> Vec<String> {
+    vec!["--run-id".to_string(), format!("{run_id}-{tag}")]
+}
+
+/// What the long ring's `reference` and `run` measured.
+struct LongRuns {
+    reference_rate: f64,
+    /// The faster run's rounds/s after start-up, its wake-ups, its placement and rounds.
+    run_rate: f64,
+    wake_ups_per_round: f64,
+    placement: String,
+    rounds: u64,
+    identical: bool,
+    violations: u64,
+}
+
+/// `reference` and `run` of the long ring, A B B A, the faster of each counting (as in the
+/// model rows): on this VM a single run of either can lose a third to a neighbour, and the
+/// ratio would take it for lbcs's.
+fn long_runs(dir: &Path, run_id: &str, swarms: usize, long: &Path) -> Result<LongRuns, Failure> {
+    let run = |n: usize| {
+        let mut args = run_ids(run_id, &format!("long-{n}"));
         let laps = dir.join(format!("run-{n}-agent-{{k}}.laps"));
         args.push(format!("--agent-arg=--round-times={}", laps.display()));
-        timed(&dir, &format!("run-{n}"), "run", &long, &args)
-    });
-    let ref_second = timed(&dir, "reference-2", "reference", &long, &[])?;
-    let reference_rate = [&ref_first, &ref_second]
-        .into_iter()
-        .map(|(_, out)| read_summary(out).map(|s| s.rounds as f64 / s.wall_s.max(1e-9)))
-        .try_fold(0.0f64, |best, rate| rate.map(|r| best.max(r)))?;
-    let [run_first, run_second] = runs;
-    let (run_first, run_second) = (run_first?, run_second?);
-    let lyapunov = |out: &Path| std::fs::read(out.join("lyapunov.csv")).ok();
-    let reference_log = lyapunov(&ref_first.1);
-    let identical = [&ref_second.1, &run_first.1, &run_second.1]
-        .into_iter()
-        .all(|out| reference_log.is_some() && lyapunov(out) == reference_log);
-    let reference = read_summary(&ref_first.1)?;
-    let first = agent_rounds(&dir, 1, swarms)?;
-    let second = agent_rounds(&dir, 2, swarms)?;
-    let (wake_ups_per_round, run_rate, run_long) = if first.1 >= second.1 {
-        (first.0, first.1, run_first)
-    } else {
-        (second.0, second.1, run_second)
+        Ok::<_, Failure>(timed(dir, &format!("run-{n}"), "run", long, &args)?.1)
     };
-    let placement = read_placement(&run_long.1)?;
-    let cpus = match placement.as_str() {
+    let reference = |n: usize| {
+        Ok::<_, Failure>(timed(dir, &format!("reference-{n}"), "reference", long, &[])?.1)
+    };
+    let outs = [reference(1)?, run(1)?, run(2)?, reference(2)?];
+    let lyapunov = |out: &Path| std::fs::read(out.join("lyapunov.csv")).ok();
+    let reference_log = lyapunov(&outs[0]);
+    let identical =
+        reference_log.is_some() && outs[1..].iter().all(|out| lyapunov(out) == reference_log);
+    let (first, second) = (read_summary(&outs[0])?, read_summary(&outs[3])?);
+    let rate = |s: &Summary| s.rounds as f64 / s.wall_s.max(1e-9);
+    let (a, b) = (agent_rounds(dir, 1, swarms)?, agent_rounds(dir, 2, swarms)?);
+    // `outs[n]` is the n-th run.
+    let (wake_ups_per_round, run_rate, n) = if a.1 >= b.1 {
+        (a.0, a.1, 1)
+    } else {
+        (b.0, b.1, 2)
+    };
+    Ok(LongRuns {
+        reference_rate: rate(&first).max(rate(&second)),
+        run_rate,
+        wake_ups_per_round,
+        placement: read_placement(&outs[n])?,
+        rounds: read_summary(&outs[n])?.rounds,
+        identical,
+        violations: first.violations,
+    })
+}
+
+/// The mean round of the same K processes doing only the futex barrier, placed as `run`
+/// placed its agents, for about as many rounds; the faster of two, as a floor should be (a
+/// single one, slowed by a neighbour, once put a run above its bound).
+fn barrier_floor(run_id: &str, swarms: usize, long: &LongRuns, dir: &Path) -> Result<f64, Failure> {
+    let cpus = match long.placement.as_str() {
         "pack" => PeerCpus::Shared,
         "spread" => PeerCpus::OnePerPeer,
         _ => PeerCpus::Scheduler,
     };
-    let rounds = read_summary(&run_long.1)?.rounds as usize;
-    let floor = super::payload::measure(
-        Transport::Barrier,
-        &format!("{run_id}-floor"),
-        swarms,
-        // The barrier exchanges no state; a peer still takes an individual count.
-        1,
-        rounds.clamp(200, 4_000),
-        cpus,
-        &dir,
-    )?
-    .0;
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(KRow {
-        swarms,
-        placement,
-        startup_s: run_one.0,
-        run_rounds_per_s: run_rate,
-        reference_rounds_per_s: reference_rate,
-        ratio: run_rate / reference_rate,
-        wake_ups_per_round,
-        run_round_us: 1e6 / run_rate,
-        floor_round_us: floor.mean_us,
-        barrier_bound: 1e6 / floor.mean_us / reference_rate,
-        identical,
-        violations: reference.violations,
-    })
+    let barrier = |n: usize| {
+        super::payload::measure(
+            Transport::Barrier,
+            &format!("{run_id}-floor-{n}"),
+            swarms,
+            // The barrier exchanges no state; a peer still takes an individual count.
+            1,
+            (long.rounds as usize).clamp(200, 4_000),
+            cpus,
+            dir,
+        )
+        .map(|(floor, ..)| floor.mean_us)
+    };
+    Ok(barrier(1)?.min(barrier(2)?))
 }
 
 /// From every agent's rounds after the first in the `n`-th run: the sleeps per agent and

@@ -524,7 +524,7 @@ impl Bench<'_> {
             self.say(&format!("K = {k} swarms of {}", kscale::INDIVIDUALS));
             let id = self.domain(format!("kscale-{k}"));
             rows.push(kscale::measure(&id, k, steps, self.scratch)?);
-            for part in ["one", "long-1", "long-2", "floor"] {
+            for part in ["one", "long-1", "long-2", "floor-1", "floor-2"] {
                 self.check(&format!("{id}-{part}"));
             }
         }
