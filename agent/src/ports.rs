@@ -35,17 +35,22 @@ pub struct Published {
 pub struct Peer {
     pub index: usize,
     /// None where the run has a state board: the peer's states are read there.
-    sub: Option<transport::StateSubscriber>,
+    subscription: Option<Subscription>,
     pub notifier: transport::Notifier,
-    _svc: Option<transport::StateService>,
     _events: Option<transport::EventService>,
+}
+
+/// A subscription to a peer's states and the service it is on (dropped after it).
+struct Subscription {
+    sub: transport::StateSubscriber,
+    _svc: transport::StateService,
 }
 
 impl Peer {
     /// The subscription to the peer's states; a run with a state board has none (a `latest`
     /// run never has a board, see [`lbcs::board::counts_on_board`]).
     pub fn subscriber(&self) -> Result<&transport::StateSubscriber, Failure> {
-        self.sub.as_ref().ok_or_else(|| {
+        self.subscription.as_ref().map(|s| &s.sub).ok_or_else(|| {
             Failure::runtime(format!(
                 "swarm {}'s states are on the run's state board, not subscribed to",
                 self.index
@@ -406,17 +411,12 @@ fn open_peers(
 ) -> Result<Vec<Peer>, Failure> {
     let mut peers = Vec::new();
     for l in (0..swarms).filter(|&l| l != k) {
-        let (svc, sub) = match subscribe {
+        let subscription = match subscribe {
             true => {
-                let svc = me.state_service(l, qos)?;
-                let sub = svc
-                    .subscriber_builder()
-                    .buffer_size(qos.buffer().min(4))
-                    .create()
-                    .or_runtime_with(|| format!("cannot subscribe to swarm {l}"))?;
-                (Some(svc), Some(sub))
+                let (svc, sub) = me.subscribe_to_peer(l, qos)?;
+                Some(Subscription { sub, _svc: svc })
             }
-            false => (None, None),
+            false => None,
         };
         let (notifier, events) = me.peer_notifier(
             &transport::names::agent_events(l),
@@ -424,9 +424,8 @@ fn open_peers(
         )?;
         peers.push(Peer {
             index: l,
-            sub,
+            subscription,
             notifier,
-            _svc: svc,
             _events: events,
         });
     }

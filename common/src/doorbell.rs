@@ -503,6 +503,18 @@ mod tests {
         Doorbells::create(0).expect("a doorbell page")
     }
 
+    /// Sleeps on `bell` until it has rung more than `seen` times, again whenever a ring for
+    /// another owner woke it; how many sleeps that took. A lost wake-up fails the test.
+    fn sleep_until_rung(bell: Doorbell<'_>, seen: u32) -> usize {
+        let mut sleeps = 0;
+        while bell.rings() == seen {
+            let slept = bell.wait(seen, Duration::from_secs(30));
+            assert_ne!(slept, Sleep::TimedOut, "a wake-up was lost");
+            sleeps += 1;
+        }
+        sleeps
+    }
+
     /// Returns once the owner of `bell` is armed to sleep (or sleeps).
     fn until_asleep(bell: Doorbell<'_>) {
         while !bell.sleeping() {
@@ -650,13 +662,8 @@ mod tests {
         let before = bells.agents_sleep_word().load(SeqCst);
         std::thread::scope(|s| {
             for (bell, &seen) in agents.iter().zip(&seen) {
-                s.spawn(move || {
-                    // Woken for another's ring, it sleeps again until its own comes.
-                    while bell.rings() == seen {
-                        let slept = bell.wait(seen, Duration::from_secs(30));
-                        assert_ne!(slept, Sleep::TimedOut, "a wake-up was lost");
-                    }
-                });
+                // Woken for another's ring, it sleeps again until its own comes.
+                s.spawn(move || sleep_until_rung(*bell, seen));
             }
             for &bell in &agents {
                 until_asleep(bell);
@@ -699,12 +706,7 @@ mod tests {
             s.spawn(|| {
                 let _ = other.wait(other_seen, Duration::from_secs(30));
             });
-            let mut woken = 0;
-            while mine.rings() == seen {
-                assert_ne!(mine.wait(seen, Duration::from_secs(30)), Sleep::TimedOut);
-                woken += 1;
-            }
-            assert!(woken >= 1);
+            assert!(sleep_until_rung(mine, seen) >= 1);
         });
         assert_eq!(other.rings(), other_seen.wrapping_add(1));
     }

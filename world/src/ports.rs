@@ -34,7 +34,6 @@ pub struct WorldPorts {
     /// The latest samples of every swarm, taken from `state_subs` only when an agent is lost
     /// or stalls, for its successor (see [`WorldPorts::hand_over`]).
     pub recent: Vec<VecDeque<(StateHeader, Vec<Individual>)>>,
-    history: usize,
     /// Every swarm's `lbcs/swarm/<k>/recovery`, made at its first hand-over.
     recovery: Vec<OnFirstHandOver<Individual, StateHeader>>,
     qos: StateQos,
@@ -380,7 +379,6 @@ impl WorldPorts {
             state_subs: swarm_ports.state_subs,
             states: swarm_ports.states,
             recent: vec![Default::default(); swarms],
-            history: qos.history(),
             recovery: (0..swarms).map(|_| OnFirstHandOver::new()).collect(),
             qos,
             counts: r.start.iter().map(|p| p.len()).collect(),
@@ -473,7 +471,7 @@ impl WorldPorts {
         }
     }
 
-    /// Moves what the world's subscription to swarm k holds (its latest `history` samples,
+    /// Moves what the world's subscription to swarm k holds (its latest `qos.history()` samples,
     /// queued in shared memory) into `recent`. Samples of a dead agent stay readable here:
     /// the world mapped them while the agent lived.
     pub fn stash_recent(&mut self, k: usize) {
@@ -481,7 +479,7 @@ impl WorldPorts {
             trials.stash();
         }
         self.records[k].stash();
-        transport::drain_into(&self.state_subs[k], &mut self.recent[k], self.history);
+        transport::drain_into(&self.state_subs[k], &mut self.recent[k], self.qos.history());
     }
 
     /// Latest round each agent has published.

@@ -7,8 +7,8 @@ use iceoryx2::service::port_factory::publish_subscribe;
 
 use super::domain::Participant;
 use super::types::{
-    ClockService, EventService, InputsService, ProgressService, ScenarioService, StateService, Svc,
-    TrialService,
+    ClockService, EventService, InputsService, ProgressService, ScenarioService, StateService,
+    StateSubscriber, Svc, TrialService,
 };
 use crate::error::{Context, Failure};
 use crate::protocol::{Individual, InputsHeader, PeerInput, StateHeader, TrialHeader};
@@ -127,6 +127,24 @@ impl Participant {
         self.state_builder(&name, qos)?
             .open_or_create()
             .map_err(|e| self.open_err(&name, e))
+    }
+
+    /// Swarm `k`'s state service and an agent's subscription to it. In a lockstep a peer is
+    /// at most one state ahead of the one this agent awaits (it needs this agent's state to
+    /// go further), and a state sent again adds one: the buffer holds a few, no more than the
+    /// monitor's.
+    pub fn subscribe_to_peer(
+        &self,
+        k: usize,
+        qos: StateQos,
+    ) -> Result<(StateService, StateSubscriber), Failure> {
+        let service = self.state_service(k, qos)?;
+        let sub = service
+            .subscriber_builder()
+            .buffer_size(qos.buffer().min(4))
+            .create()
+            .or_runtime_with(|| format!("cannot subscribe to swarm {k}"))?;
+        Ok((service, sub))
     }
 
     /// `lbcs/swarm/<k>/recovery`: the world hands a restarted agent k the latest samples of

@@ -244,12 +244,7 @@ impl<'g, 'i> LbcsExchange<'g, 'i> {
         };
         let mut peers = Vec::new();
         for l in (0..swarms).filter(|&l| l != k) {
-            let svc = node.state_service(l, qos)?;
-            let sub = svc
-                .subscriber_builder()
-                .buffer_size(qos.buffer().min(4))
-                .create()
-                .or_runtime_with(|| format!("bench: subscribe to {l}"))?;
+            let (svc, sub) = node.subscribe_to_peer(l, qos)?;
             let events = node.event_service(&transport::names::agent_events(l))?;
             let notifier = node.notifier(&events, transport::Bell::Agent(l))?;
             peers.push(LbcsPeer {
