@@ -15,6 +15,7 @@ use lbcs::protocol::{Individual, InputsHeader, PeerInput, StateHeader, TrialHead
 use lbcs::scenario::Resolved;
 use lbcs::transport::{self, Svc};
 
+use crate::host::Host;
 use crate::integration::{Adaptive, Integration};
 use crate::ports::{Ports, Recovery};
 use crate::rounds::Standing;
@@ -24,15 +25,14 @@ type TrialSample = (TrialHeader, Vec<Individual>);
 
 /// Takes over from a lost predecessor: waits for the world's hand-over (up to `deadline`
 /// across hosts), restores the integration and publishes the hand-over again.
-pub fn take_over(
+pub async fn take_over(
     r: &Resolved,
     ports: &Ports,
     recovery: &Recovery,
-    world: &mut WorldLink,
-    guard: &WaitSetGuard<'_, '_, Svc>,
+    link: (&mut WorldLink, &WaitSetGuard<'_, '_, Svc>, &Host),
     deadline: Duration,
 ) -> Result<Standing, Failure> {
-    let (mut hand_over, restored) = receive(r, ports, recovery, world, guard, deadline)?;
+    let (mut hand_over, restored) = receive(r, ports, recovery, link, deadline).await?;
     // The world publishes the records before the states, so they are in by now.
     hand_over.drain(recovery)?;
     let last_sent = hand_over.publish_again(ports)?;
@@ -70,12 +70,11 @@ struct Restored {
 }
 
 /// Receives the hand-over until it is complete and restores the integration from it.
-fn receive(
+async fn receive(
     r: &Resolved,
     ports: &Ports,
     recovery: &Recovery,
-    world: &mut WorldLink,
-    guard: &WaitSetGuard<'_, '_, Svc>,
+    (world, guard, host): (&mut WorldLink, &WaitSetGuard<'_, '_, Svc>, &Host),
     deadline: Duration,
 ) -> Result<(HandOver, Restored), Failure> {
     let spread = ports.spread;
@@ -101,7 +100,10 @@ fn receive(
         // The world's and the peers' publishers deliver history when they next look.
         world.notify_world();
         ports.wake_peers();
-        world.check_wake(ports.inbox.wait(guard, Duration::from_millis(20))?)?;
+        let wake = host
+            .wait_for(&ports.inbox, guard, Duration::from_millis(20))
+            .await?;
+        world.check_wake(wake)?;
     }
 }
 

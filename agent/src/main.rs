@@ -10,6 +10,7 @@
 
 mod faults;
 mod handover;
+mod host;
 mod integration;
 mod peer_states;
 mod ports;
@@ -28,7 +29,8 @@ use lbcs::scenario::Resolved;
 use lbcs::transport::Participant;
 
 use faults::Faults;
-use lbcs::fault::AgentFault;
+use host::Host;
+use lbcs::fault::{AgentFault, FaultSpec, FaultTarget};
 use ports::Ports;
 use rounds::{Plan, Rounds};
 use start::Go;
@@ -43,9 +45,10 @@ struct Cli {
     /// Run id (lbcs-world prints it; it selects the run's iceoryx2 domain).
     #[arg(long)]
     run: String,
-    /// Swarm to serve: its name or its index in the scenario.
-    #[arg(long)]
-    swarm: String,
+    /// Swarm to serve: its name or its index in the scenario. Given more than once, this
+    /// process serves each of them (a run with doorbells only, see `host`).
+    #[arg(long = "swarm", required = true)]
+    swarms: Vec<String>,
     /// This host's iceoryx2 domain in a run spread over several hosts (see `lbcs-world link`);
     /// every process of such a run names the domain of its host.
     #[arg(long)]
@@ -58,10 +61,11 @@ struct Cli {
     /// that finds the run under way does so without it).
     #[arg(long)]
     resume: bool,
-    /// A fault this agent carries out itself, `ACTION@STEP[:MS]` (delay, drop, nan, lie, corrupt, panic);
-    /// the world passes it from the run's fault plan.
-    #[arg(long = "fault", hide = true, value_parser = AgentFault::parse_flag)]
-    faults: Vec<AgentFault>,
+    /// A fault this agent carries out itself, in the `--fault` grammar of `lbcs-world run`
+    /// (delay, drop, nan, lie, corrupt, panic; each goes to the swarm it is aimed at); the
+    /// world passes it from the run's fault plan.
+    #[arg(long = "fault", hide = true, value_parser = FaultSpec::parse)]
+    faults: Vec<FaultSpec>,
     /// Pretend to speak another wire layout (hex); only for testing the refusal.
     #[arg(long, hide = true, value_parser = parse_hex)]
     layout_hash: Option<u64>,
@@ -75,7 +79,8 @@ struct Cli {
     #[arg(long, hide = true, value_name = "S")]
     cpu_slot: Option<usize>,
     /// Benchmarks only: write every round, one per line: its time (ns between publications)
-    /// and the part of it spent waiting for the horizon and the peers' states (ns).
+    /// and the part of it spent waiting for the horizon and the peers' states (ns). `{k}` in
+    /// the path becomes the swarm's index.
     #[arg(long, hide = true)]
     round_times: Option<std::path::PathBuf>,
     /// Write this agent's track of the run's timeline into this directory when it stops
@@ -98,35 +103,54 @@ fn main() {
     lbcs::cli::exit_with(run(&cli));
 }
 
-/// The agent's life: join the run, open its ports, await the go, start (or take over from a
-/// lost predecessor), then the rounds until the world's stop.
+/// The process's life: each swarm's, on one thread (see [`host`]).
 fn run(cli: &Cli) -> CommandResult {
+    let host = Host::new(cli.swarms.len());
+    let lives = cli
+        .swarms
+        .iter()
+        .map(|swarm| Box::pin(serve(cli, swarm, &host)) as host::Life<'_>)
+        .collect();
+    host.run(lives)
+}
+
+/// A swarm's life: join the run, open its ports, await the go, start (or take over from a
+/// lost predecessor), then the rounds until the world's stop.
+async fn serve(cli: &Cli, swarm: &str, host: &Host) -> CommandResult {
     let mut me = Participant::start(
         &cli.run,
         cli.domain.as_deref(),
-        &format!("lbcs-agent:{}", cli.swarm),
+        &format!("lbcs-agent:{swarm}"),
     )?;
     let join_timeout = Duration::from_millis(cli.join_timeout_ms);
     let (mut world, r) = join::join(&mut me, join_timeout, cli.layout_hash)?;
-    let k = swarm_index(cli, &r)?;
+    let k = swarm_index(cli, swarm, &r)?;
+    let laps = cli.round_times.as_deref().map(|path| laps_path(path, k));
     let name = &r.scenario.swarm[k].name;
     let resume = takes_over(cli, &me, world.phase(), name);
     let ports = Ports::open(&me, &r, k, resume, &cli.run)?;
-    // Pinned only now: opening the ports is most of a start-up, and K agents packed onto one
-    // CPU would open theirs one after the other.
+    if host.shares_the_thread() && ports.inbox.doorbell_seen().is_none() {
+        return Err(Failure::bad_input(format!(
+            "error: flag `--swarm`: one agent process serves several swarms only in a run with doorbells (one host, spawned by `lbcs-world run`); run `{}` has none\n  fix: start one `lbcs-agent` per swarm",
+            cli.run
+        )));
+    }
+    // Pinned only once every swarm has its ports: opening the ports is most of a start-up,
+    // and K agents packed onto one CPU would open theirs one after the other.
     let cpus = lbcs::affinity::saved_mask();
-    if let Some(slot) = cli.cpu_slot {
+    if let (Some(slot), true) = (cli.cpu_slot, host.ports_opened()) {
         pin(slot, name);
     }
     let guard = ports.inbox.attach()?;
-    let Go::Running(go) = start::await_go(&mut world, &ports, &guard, &cli.run)? else {
+    let Go::Running(go) = start::await_go(&mut world, &ports, &guard, host, &cli.run).await? else {
         return Ok(exit::OK);
     };
     let adaptive = r.scenario.time.integrator == lbcs::integrate::Integrator::Dopri5;
-    let mut faults = Faults::new(cli.faults.clone(), name, adaptive);
+    let mut faults = Faults::new(faults_of(cli, &r, k)?, name, adaptive);
     let standing = match &ports.recovery {
         Some(recovery) => {
-            handover::take_over(&r, &ports, recovery, &mut world, &guard, join_timeout)?
+            let link = (&mut world, &guard, host);
+            handover::take_over(&r, &ports, recovery, link, join_timeout).await?
         }
         None => start::publish_start_state(&r, &ports, &mut faults)?,
     };
@@ -135,23 +159,46 @@ fn run(cli: &Cli) -> CommandResult {
         go,
         faults,
         null_controller: cli.null_controller,
-        round_times: cli.round_times.as_deref(),
+        round_times: laps.as_deref(),
         trace: cli.trace.as_deref(),
         coupling: r.scenario.time.coupling,
         links: lbcs::impairment::Links::of(&r.scenario),
         pace: lbcs::impairment::Pace::new(r.scenario.time.rate, world.clock.go_unix_ns),
         cpus,
     };
-    Rounds::new(&ports, &mut world, guard, plan, standing)?.run()
+    Rounds::new(&ports, &mut world, guard, plan, standing)?
+        .run(host)
+        .await
+}
+
+/// `--round-times` for swarm k: `{k}` in the path is its index.
+fn laps_path(path: &std::path::Path, k: usize) -> std::path::PathBuf {
+    path.to_string_lossy().replace("{k}", &k.to_string()).into()
+}
+
+/// The faults of `--fault` aimed at swarm k's agent.
+fn faults_of(cli: &Cli, r: &Resolved, k: usize) -> Result<Vec<AgentFault>, Failure> {
+    cli.faults
+        .iter()
+        .filter(|f| r.fault_target(f) == Some(FaultTarget::Agent(k)))
+        .map(|f| {
+            AgentFault::of(f).map_err(|why| {
+                Failure::bad_input(format!(
+                    "error: flag `--fault`: `{}`: {why}\n  fix: give the step, as `at_step=N`",
+                    f.to_flag()
+                ))
+            })
+        })
+        .collect()
 }
 
 /// The index of the swarm `--swarm` names (by name or index).
-fn swarm_index(cli: &Cli, r: &Resolved) -> Result<usize, Failure> {
-    r.swarm_index(&cli.swarm).ok_or_else(|| {
+fn swarm_index(cli: &Cli, swarm: &str, r: &Resolved) -> Result<usize, Failure> {
+    r.swarm_index(swarm).ok_or_else(|| {
         let names: Vec<&str> = r.scenario.swarm.iter().map(|s| s.name.as_str()).collect();
         Failure::bad_input(format!(
             "error: flag `--swarm`: `{}` names no swarm of run `{}`\n  fix: use one of {} or an index 0..{}",
-            cli.swarm,
+            swarm,
             cli.run,
             names.join(", "),
             names.len() - 1

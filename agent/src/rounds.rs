@@ -40,6 +40,7 @@ use lbcs::transport::Svc;
 use std::path::Path;
 
 use crate::faults::{Fate, Faults};
+use crate::host::Host;
 use crate::integration::{Integration, Label};
 use crate::peer_states::PeerStates;
 use crate::ports::{Outgoing, Ports};
@@ -206,17 +207,18 @@ impl<'a> Rounds<'a> {
         })
     }
 
-    /// Round after round until the world's stop.
-    pub fn run(mut self) -> CommandResult {
+    /// Round after round until the world's stop; where this process serves several swarms,
+    /// every wait lets the others go on (see [`crate::host`]).
+    pub async fn run(mut self, host: &Host) -> CommandResult {
         loop {
             self.round_times.begin(self.round);
             let step_start = self.integration.step_start(self.round);
             let inputs = match (self.coupling, step_start) {
                 (Coupling::Lockstep, _) => {
                     self.evaluate_own_part();
-                    self.await_inputs(step_start.is_some())?
+                    self.await_inputs(step_start.is_some(), host).await?
                 }
-                (Coupling::Latest, Some(start)) => self.await_step(start)?,
+                (Coupling::Latest, Some(start)) => self.await_step(start, host).await?,
                 (Coupling::Latest, None) => Inputs::Ready,
             };
             if let Inputs::Stop = inputs {
@@ -240,7 +242,7 @@ impl<'a> Rounds<'a> {
                 self.round_times.end(false);
                 continue;
             }
-            let published = self.publish(&label, eval.as_ref())?;
+            let published = self.publish(&label, eval.as_ref(), host).await?;
             self.round_times.end(published);
         }
     }
@@ -265,7 +267,7 @@ impl<'a> Rounds<'a> {
     /// Waits for permission (the horizon) and for every peer's state labelled `round`,
     /// delivered by its link; records them when the round begins a step (`step_start`), or
     /// when this agent has no record of its step yet (a successor that resumes mid-step).
-    fn await_inputs(&mut self, step_start: bool) -> Result<Inputs, Failure> {
+    async fn await_inputs(&mut self, step_start: bool, host: &Host) -> Result<Inputs, Failure> {
         self.round_times.waiting();
         let sleeps = self.ports.inbox.sleeps();
         loop {
@@ -282,8 +284,8 @@ impl<'a> Rounds<'a> {
                 break;
             }
             let until = if allowed { ready_at } else { None };
-            self.world
-                .wait_until(&self.ports.inbox, &self.guard, until)?;
+            host.wait_until(self.world, &self.ports.inbox, &self.guard, until)
+                .await?;
             self.after_wake()?;
         }
         self.waiting_for_peers_since_resume = false;
@@ -302,7 +304,7 @@ impl<'a> Rounds<'a> {
     /// `latest`: waits at the start of step `step` (at t) for the horizon and, before the
     /// first step, a state of every peer; then holds the newest state of each peer its link
     /// has delivered, and records them.
-    fn await_step(&mut self, (step, t): (u64, f64)) -> Result<Inputs, Failure> {
+    async fn await_step(&mut self, (step, t): (u64, f64), host: &Host) -> Result<Inputs, Failure> {
         self.round_times.waiting();
         let sleeps = self.ports.inbox.sleeps();
         loop {
@@ -322,8 +324,8 @@ impl<'a> Rounds<'a> {
                 true => self.peer_states.next_arrival(),
                 false => None,
             };
-            self.world
-                .wait_until(&self.ports.inbox, &self.guard, until)?;
+            host.wait_until(self.world, &self.ports.inbox, &self.guard, until)
+                .await?;
             self.after_wake()?;
         }
         self.waiting_for_peers_since_resume = false;
@@ -448,7 +450,12 @@ impl<'a> Rounds<'a> {
 
     /// Publishes the next state (labelled `round`, which has just been counted) unless a
     /// fault drops it, and wakes whoever waits for it; whether it published.
-    fn publish(&mut self, label: &Label, eval: Option<&SwarmEval>) -> Result<bool, Failure> {
+    async fn publish(
+        &mut self,
+        label: &Label,
+        eval: Option<&SwarmEval>,
+        host: &Host,
+    ) -> Result<bool, Failure> {
         let tamper = match self.faults.on_state(label, &mut self.next) {
             Fate::Publish(tamper) => tamper,
             Fate::Drop => {
@@ -460,7 +467,7 @@ impl<'a> Rounds<'a> {
             }
         };
         if label.stage == 0 {
-            self.end_step(label)?;
+            self.end_step(label, host).await?;
         }
         let out = Outgoing {
             pos: &self.next,
@@ -492,12 +499,12 @@ impl<'a> Rounds<'a> {
     /// The state labelled `label` ends a step. In a paced run it goes out when its time is
     /// due — a state at t exists at t — or, late, counts a miss; the step's inputs go out
     /// before it.
-    fn end_step(&mut self, label: &Label) -> Result<(), Failure> {
+    async fn end_step(&mut self, label: &Label, host: &Host) -> Result<(), Failure> {
         if let Some(due) = self.pace.due(label.t) {
             if unix_now_ns() > due {
                 self.deadline_misses += 1;
             } else {
-                self.hold_until(due)?;
+                self.hold_until(due, host).await?;
             }
         }
         if let Some(step) = self.recorded_step.take()
@@ -509,10 +516,10 @@ impl<'a> Rounds<'a> {
     }
 
     /// Sleeps until `due` (Unix ns), answering what wakes it meanwhile.
-    fn hold_until(&mut self, due: u64) -> Result<(), Failure> {
+    async fn hold_until(&mut self, due: u64, host: &Host) -> Result<(), Failure> {
         while unix_now_ns() < due {
-            self.world
-                .wait_until(&self.ports.inbox, &self.guard, Some(due))?;
+            host.wait_until(self.world, &self.ports.inbox, &self.guard, Some(due))
+                .await?;
             self.after_wake()?;
         }
         Ok(())

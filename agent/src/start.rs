@@ -10,6 +10,7 @@ use lbcs::scenario::Resolved;
 use lbcs::transport::Svc;
 
 use crate::faults::{Fate, Faults};
+use crate::host::Host;
 use crate::integration::Integration;
 use crate::ports::{Outgoing, Ports};
 use crate::rounds::Standing;
@@ -23,10 +24,11 @@ pub enum Go {
 }
 
 /// Announces this agent's ports to the world and waits for its go.
-pub fn await_go(
+pub async fn await_go(
     world: &mut WorldLink,
     ports: &Ports,
     guard: &WaitSetGuard<'_, '_, Svc>,
+    host: &Host,
     run_id: &str,
 ) -> Result<Go, Failure> {
     world.notify_world();
@@ -46,7 +48,7 @@ pub fn await_go(
             Phase::Stop => return Ok(Go::Stopped),
             Phase::Joining => {}
         }
-        world.wait(&ports.inbox, guard)?;
+        host.wait(world, &ports.inbox, guard).await?;
         if ports.spread && announced.elapsed() >= join::ANNOUNCE_PERIOD {
             world.announce(ports.k);
             announced = std::time::Instant::now();

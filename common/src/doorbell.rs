@@ -160,32 +160,86 @@ impl<'a> Doorbell<'a> {
     /// counts them), a signal arrives or the timeout passes; on a shared word, also when
     /// another owner's bell woke it (look anyway). Only the owner waits.
     pub fn wait(&self, seen: u32, timeout: Duration) -> Sleep {
-        // Arms only if no ring came since `seen`: the word then says so to the next ringer.
-        let word = &self.cell.word;
-        let unrung = seen.wrapping_mul(ONE_RING) & !SLEEPING;
-        let armed = unrung | SLEEPING;
-        if word
-            .compare_exchange(unrung, armed, SeqCst, SeqCst)
-            .is_err()
-        {
-            return Sleep::Rung;
-        }
-        let outcome = match self.shared_sleep {
-            None => futex_wait(word, armed, timeout),
-            Some(shared) => {
-                // A ring after this read changes the shared word before it wakes, and one
-                // before it shows in the own word read next: neither is slept through.
-                let sleepers_seen = shared.load(SeqCst);
-                match word.load(SeqCst) == armed {
-                    true => futex_wait(shared, sleepers_seen, timeout),
-                    false => Sleep::Rung,
+        match self.shared_sleep {
+            None => {
+                if !self.arm(seen) {
+                    return Sleep::Rung;
                 }
+                let outcome = futex_wait(&self.cell.word, armed(seen), timeout);
+                self.disarm();
+                outcome
             }
-        };
-        // Awake: a ringer that finds the bit still set (a timeout, a signal) need not wake.
-        word.fetch_and(!SLEEPING, SeqCst);
-        outcome
+            Some(shared) => sleep_on_shared(shared, &[(*self, seen)], timeout),
+        }
     }
+
+    /// Arms the owner's sleep if no ring came since `seen`: the word then says so to the
+    /// next ringer. Whether it armed.
+    fn arm(&self, seen: u32) -> bool {
+        let unrung = seen.wrapping_mul(ONE_RING) & !SLEEPING;
+        self.cell
+            .word
+            .compare_exchange(unrung, armed(seen), SeqCst, SeqCst)
+            .is_ok()
+    }
+
+    /// Awake: a ringer that finds the bit still set (a timeout, a signal) need not wake.
+    fn disarm(&self) {
+        self.cell.word.fetch_and(!SLEEPING, SeqCst);
+    }
+}
+
+/// The word of a doorbell armed after `seen` rings.
+fn armed(seen: u32) -> u32 {
+    (seen.wrapping_mul(ONE_RING) & !SLEEPING) | SLEEPING
+}
+
+/// Sleeps until any of `bells` (each with the rings its owner has seen) rings, a signal
+/// arrives or the timeout passes; for a process that serves several agents' inboxes (see
+/// the agent's `host`). Every bell must be an agent's: they all sleep on the agents' shared
+/// word, which is what lets one sleep wait for any of them. Woken for another process's
+/// ring, it returns [`Sleep::Rung`] too: look anyway.
+pub fn wait_any(bells: &[(Doorbell<'_>, u32)], timeout: Duration) -> Sleep {
+    match bells.first().and_then(|(b, _)| b.shared_sleep) {
+        Some(shared) if bells.iter().all(|(b, _)| b.shared_sleep.is_some()) => {
+            sleep_on_shared(shared, bells, timeout)
+        }
+        // One owner's own word, or nothing to wait for.
+        _ => match bells {
+            [(bell, seen)] => bell.wait(*seen, timeout),
+            _ => Sleep::Rung,
+        },
+    }
+}
+
+/// Arms every bell, then sleeps on the shared word they ring. A ring after the shared word is
+/// read changes it before it wakes, and one before shows in the bells' words read next:
+/// neither is slept through.
+fn sleep_on_shared(shared: &AtomicU32, bells: &[(Doorbell<'_>, u32)], timeout: Duration) -> Sleep {
+    let mut armed_bells = 0;
+    for (bell, seen) in bells {
+        if !bell.arm(*seen) {
+            break;
+        }
+        armed_bells += 1;
+    }
+    let outcome = match armed_bells == bells.len() {
+        false => Sleep::Rung,
+        true => {
+            let sleepers_seen = shared.load(SeqCst);
+            let unrung = bells
+                .iter()
+                .all(|(bell, seen)| bell.cell.word.load(SeqCst) == armed(*seen));
+            match unrung {
+                true => futex_wait(shared, sleepers_seen, timeout),
+                false => Sleep::Rung,
+            }
+        }
+    };
+    for (bell, _) in &bells[..armed_bells] {
+        bell.disarm();
+    }
+    outcome
 }
 
 /// Rings several doorbells at once (a state that completes a round rings every peer): each
@@ -709,6 +763,50 @@ mod tests {
             assert!(sleep_until_rung(mine, seen) >= 1);
         });
         assert_eq!(other.rings(), other_seen.wrapping_add(1));
+    }
+
+    #[test]
+    fn one_sleep_on_several_bells_ends_with_a_ring_of_any_of_them() {
+        let bells = page();
+        let hosted: Vec<Doorbell<'_>> = (30..33)
+            .map(|k| bells.get(Bell::Agent(k)).expect("an agent"))
+            .collect();
+        for ringer in 0..hosted.len() {
+            let seen: Vec<(Doorbell<'_>, u32)> = hosted.iter().map(|&b| (b, b.rings())).collect();
+            std::thread::scope(|s| {
+                s.spawn(|| {
+                    for &bell in &hosted {
+                        until_asleep(bell);
+                    }
+                    hosted[ringer].ring();
+                });
+                let t = Instant::now();
+                assert_eq!(wait_any(&seen, Duration::from_secs(30)), Sleep::Rung);
+                assert!(t.elapsed() < Duration::from_secs(10), "a wake-up was lost");
+            });
+            // Awake, every bell is disarmed: the next ring to any of them makes no syscall.
+            assert!(hosted.iter().all(|b| !b.sleeping()));
+            assert_eq!(hosted[ringer].rings(), seen[ringer].1.wrapping_add(1));
+        }
+    }
+
+    #[test]
+    fn a_sleep_on_several_bells_does_not_begin_after_one_rang_and_leaves_none_armed() {
+        let bells = page();
+        let (a, b) = (
+            bells.get(Bell::Agent(40)).expect("agent 40"),
+            bells.get(Bell::Agent(41)).expect("agent 41"),
+        );
+        let seen = [(a, a.rings()), (b, b.rings())];
+        b.ring();
+        let t = Instant::now();
+        assert_eq!(wait_any(&seen, Duration::from_secs(30)), Sleep::Rung);
+        assert!(t.elapsed() < Duration::from_secs(10));
+        assert!(!a.sleeping() && !b.sleeping(), "nothing left armed");
+        // Unrung, it times out like one bell's wait.
+        let seen = [(a, a.rings()), (b, b.rings())];
+        assert_eq!(wait_any(&seen, Duration::from_millis(20)), Sleep::TimedOut);
+        assert!(!a.sleeping() && !b.sleeping());
     }
 
     #[test]

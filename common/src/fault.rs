@@ -154,7 +154,11 @@ impl AgentFault {
 
     /// Reads back what [`AgentFault::flag`] wrote.
     pub fn parse_flag(text: &str) -> Result<AgentFault, String> {
-        let spec = FaultSpec::parse(text)?;
+        Self::of(&FaultSpec::parse(text)?)
+    }
+
+    /// What an agent carries out of `spec` (its target aside).
+    pub fn of(spec: &FaultSpec) -> Result<AgentFault, String> {
         Ok(AgentFault {
             action: spec.action,
             step: spec.at_step.ok_or("an agent's fault needs at_step")?,

@@ -52,6 +52,16 @@ impl Recheck {
     }
 }
 
+/// A wait as [`WorldLink::plan_wait`] plans it.
+#[derive(Debug, Clone, Copy)]
+pub struct PlannedWait {
+    /// The longest the wait may sleep.
+    pub timeout: Duration,
+    /// Whether its timeout is the moment to check that the world still exists, rather than
+    /// a time something is due.
+    pub liveness: bool,
+}
+
 /// In a run spread over hosts, the world sends its clock at least this often, and a process
 /// that has not seen it for the scenario's `stall_timeout_ms` takes the world for gone: no
 /// node crosses a tunnel, so deadlines stand in for iceoryx2's dead-node detection.
@@ -263,12 +273,7 @@ impl WorldLink {
         inbox: &Inbox,
         guard: &iceoryx2::waitset::WaitSetGuard<'_, '_, Svc>,
     ) -> Result<Wake, Failure> {
-        let wake = inbox.wait(guard, self.recheck.timeout())?;
-        if self.domain.is_spread_over_hosts() {
-            self.recheck.after(wake);
-        }
-        self.check_wake(wake)?;
-        Ok(wake)
+        self.wait_until(inbox, guard, None)
     }
 
     /// [`WorldLink::wait`], but no later than `until` (Unix ns) if given: a state on its
@@ -279,22 +284,38 @@ impl WorldLink {
         guard: &iceoryx2::waitset::WaitSetGuard<'_, '_, Svc>,
         until: Option<u64>,
     ) -> Result<Wake, Failure> {
+        let plan = self.plan_wait(until);
+        let wake = inbox.wait(guard, plan.timeout)?;
+        self.after_wait(&plan, wake)
+    }
+
+    /// How long a wait until `until` (if given) may sleep, and what its timeout means.
+    pub fn plan_wait(&self, until: Option<u64>) -> PlannedWait {
         let period = self.recheck.timeout();
-        let Some(until) = until else {
-            return self.wait(inbox, guard);
-        };
-        let left = Duration::from_nanos(until.saturating_sub(crate::impairment::unix_now_ns()));
-        if left >= period {
-            return self.wait(inbox, guard);
+        let left = until
+            .map(|at| Duration::from_nanos(at.saturating_sub(crate::impairment::unix_now_ns())));
+        match left {
+            Some(left) if left < period => PlannedWait {
+                timeout: left,
+                liveness: false,
+            },
+            _ => PlannedWait {
+                timeout: period,
+                liveness: true,
+            },
         }
-        let wake = inbox.wait(guard, left)?;
-        match wake {
-            Wake::Timeout => Ok(Wake::Timeout),
-            other => {
-                self.check_wake(other)?;
-                Ok(other)
-            }
+    }
+
+    /// Checks how a wait planned as `plan` ended (see [`WorldLink::check_wake`]).
+    pub fn after_wait(&mut self, plan: &PlannedWait, wake: Wake) -> Result<Wake, Failure> {
+        if !plan.liveness && wake == Wake::Timeout {
+            return Ok(Wake::Timeout);
         }
+        if plan.liveness && self.domain.is_spread_over_hosts() {
+            self.recheck.after(wake);
+        }
+        self.check_wake(wake)?;
+        Ok(wake)
     }
 
     /// Handles a wait's outcome shared by agents and the monitor: a timeout is the moment to

@@ -587,10 +587,15 @@ fn ring_scenario(iso: &Isolated, swarms: usize, t_end: f64) -> std::path::PathBu
     iso.scratch.file(&format!("ring-{swarms}.toml"), &text)
 }
 
-/// K swarms on 2 cores, default supervision: the run starts (however long K processes take
-/// to open their K² ports) and ends bit-identical to the reference; the agents are spread
-/// over the CPUs (more than 4 small ones fill one CPU); returns the run directory.
-fn many_swarms(iso: &Isolated, swarms: usize, t_end: f64, extra: &[&str]) -> std::path::PathBuf {
+/// K swarms on 2 cores, default supervision: the run starts and ends bit-identical to the
+/// reference; the agent processes are spread over the CPUs (more than 4 small ones fill one
+/// CPU); returns the run directory and how many agent processes served the swarms.
+fn many_swarms(
+    iso: &Isolated,
+    swarms: usize,
+    t_end: f64,
+    extra: &[&str],
+) -> (std::path::PathBuf, usize) {
     let s = ring_scenario(iso, swarms, t_end);
     let reference = reference(iso, "reference", Some(&s), &[]);
     let out = distributed(iso, "run", Some(&s), extra);
@@ -603,7 +608,36 @@ fn many_swarms(iso: &Isolated, swarms: usize, t_end: f64, extra: &[&str]) -> std
     assert_eq!(meta(&out)["placement"], "spread");
     assert_eq!(meta(&out)["wake_ups"], "doorbells");
     assert_eq!(meta(&out)["peer_states"], "state board");
-    out
+    let processes = meta(&out)["agent_processes"]
+        .as_u64()
+        .expect("meta.json has agent_processes") as usize;
+    (out, processes)
+}
+
+/// The sleeps per agent process and round in the laps the agents of a run of `swarms` swarms
+/// served by `processes` processes wrote at `agent-{k}.laps` (a process that serves several
+/// swarms counts each sleep for one of them), after checking that every swarm did every
+/// round of `steps` rk4 steps.
+fn wake_ups_per_process_round(iso: &Isolated, swarms: usize, processes: usize, steps: u64) -> f64 {
+    let (mut sleeps, mut rounds) = (0u64, 0u64);
+    for k in 0..swarms {
+        let text = read(&iso.scratch.path, &format!("agent-{k}.laps"));
+        for line in text.lines().skip(1) {
+            let slept: u64 = line
+                .split_whitespace()
+                .nth(2)
+                .and_then(|s| s.parse().ok())
+                .unwrap_or_else(|| panic!("agent {k}: `{line}` has no sleep count"));
+            sleeps += slept;
+            rounds += 1;
+        }
+    }
+    assert_eq!(
+        rounds,
+        swarms as u64 * (steps * 4 - 1),
+        "every swarm's rounds but its first"
+    );
+    sleeps as f64 / (rounds as f64 * processes as f64 / swarms as f64)
 }
 
 #[test]
@@ -611,31 +645,24 @@ fn sixteen_swarms_are_bit_identical_and_wake_each_agent_about_once_a_round() {
     isolated("ring16", |iso| {
         let laps = iso.scratch.join("agent-{k}.laps");
         let laps_arg = format!("--agent-arg=--round-times={}", laps.display());
-        many_swarms(iso, 16, 0.1, &[&laps_arg]);
-        // Only the state that completes a round wakes the peers: each agent sleeps about once
-        // a round, where a ring from each of its 15 peers would wake it up to 15 times.
-        let (mut sleeps, mut rounds) = (0u64, 0u64);
-        for k in 0..16 {
-            let text = read(&iso.scratch.path, &format!("agent-{k}.laps"));
-            for line in text.lines().skip(1) {
-                let slept: u64 = line
-                    .split_whitespace()
-                    .nth(2)
-                    .and_then(|s| s.parse().ok())
-                    .unwrap_or_else(|| panic!("agent {k}: `{line}` has no sleep count"));
-                sleeps += slept;
-                rounds += 1;
-            }
-        }
-        assert_eq!(
-            rounds,
-            16 * (20 * 4 - 1),
-            "every agent's rounds but its first"
-        );
-        let per_round = sleeps as f64 / rounds as f64;
+        // One process per swarm: only the state that completes a round wakes the peers, so
+        // each agent sleeps about once a round, where a ring from each of its 15 peers would
+        // wake it up to 15 times.
+        let (_, processes) = many_swarms(iso, 16, 0.1, &[&laps_arg, "--swarms-per-agent", "1"]);
+        assert_eq!(processes, 16);
+        let per_round = wake_ups_per_process_round(iso, 16, processes, 20);
         assert!(
             per_round <= 1.5,
-            "{per_round:.2} wake-ups per agent and round ({sleeps} in {rounds} rounds)"
+            "{per_round:.2} wake-ups per agent and round"
+        );
+        // By default the 16 swarms share one agent process per CPU (8 each on 2 CPUs), each
+        // of which sleeps about once a round for all of its swarms.
+        let (_, processes) = many_swarms(iso, 16, 0.1, &[&laps_arg]);
+        assert!(processes < 16, "{processes} agent processes for 16 swarms");
+        let per_round = wake_ups_per_process_round(iso, 16, processes, 20);
+        assert!(
+            per_round <= 1.5,
+            "{per_round:.2} wake-ups per agent process and round"
         );
     });
 }
@@ -643,7 +670,39 @@ fn sixteen_swarms_are_bit_identical_and_wake_each_agent_about_once_a_round() {
 #[test]
 fn sixty_four_swarms_start_with_default_settings_and_are_bit_identical() {
     isolated("ring64", |iso| {
-        many_swarms(iso, 64, 0.1, &[]);
+        let (_, processes) = many_swarms(iso, 64, 0.1, &[]);
+        assert!(processes < 64, "{processes} agent processes for 64 swarms");
+    });
+}
+
+#[test]
+fn swarms_per_agent_that_a_run_cannot_honour_is_refused_naming_the_flag() {
+    isolated("shared-refused", |iso| {
+        let out = iso.scratch.join("run");
+        let refused = |extra: &[&str]| {
+            let mut args = vec![
+                "run",
+                "--out",
+                out.to_str().expect("utf-8 path"),
+                "--run-id",
+                &iso.run_id,
+            ];
+            args.extend_from_slice(extra);
+            let o = output(world(&args));
+            let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+            assert_eq!(o.status.code(), Some(2), "{extra:?}: {stderr}");
+            assert!(stderr.contains("--swarms-per-agent"), "{extra:?}: {stderr}");
+            stderr
+        };
+        let stderr = refused(&["--swarms-per-agent", "2", "--no-doorbells"]);
+        assert!(
+            stderr.contains("--no-doorbells") && stderr.contains("fix:"),
+            "{stderr}"
+        );
+        assert!(refused(&["--swarms-per-agent", "2", "--no-spawn"]).contains("--no-spawn"));
+        refused(&["--swarms-per-agent", "0"]);
+        refused(&["--swarms-per-agent", "many"]);
+        assert!(!out.join("summary.json").exists(), "nothing ran");
     });
 }
 

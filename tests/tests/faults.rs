@@ -398,6 +398,55 @@ fn delay_and_drop_change_nothing_and_nan_fails_the_verdict_at_its_step() {
     });
 }
 
+#[test]
+fn one_agent_process_serving_both_swarms_survives_kill_drop_and_delay_as_one() {
+    isolated("shared", |iso| {
+        let reference = reference(iso);
+        let shared = ["--swarms-per-agent", "2"];
+        fn with<'a>(shared: &[&'a str], fault: &'a str) -> Vec<&'a str> {
+            [shared, &["--fault", fault][..]].concat()
+        }
+        let processes = |r: &Run| {
+            let meta: serde_json::Value =
+                serde_json::from_str(&read(&r.out, "meta.json")).expect("meta.json is JSON");
+            meta["agent_processes"].clone()
+        };
+
+        // A kill aimed at one swarm's agent ends the process that serves both; its successor
+        // takes both over from the world's hand-over.
+        let kill = run(iso, "kill", &with(&shared, "kill agent:blue at_step=500"));
+        assert_recovered(&reference, &kill, "kill");
+        assert_eq!(processes(&kill), 1);
+        assert_eq!(summary(&kill.out)["restarts"], 1);
+        let restart = &kinds(&kill.out, "restart")[0];
+        let process = restart["process"].as_str().expect("a process label");
+        assert!(
+            process.contains("red") && process.contains("blue"),
+            "{restart}"
+        );
+
+        // A publish one swarm drops stalls the other, which waits for it in the same thread:
+        // the world kills the process that holds the run up and its successor recomputes.
+        let drop = run(iso, "drop", &with(&shared, "drop agent:red at_step=700"));
+        assert_recovered(&reference, &drop, "drop");
+        assert_eq!(
+            kinds(&drop.out, "stall").len(),
+            1,
+            "the lost publish is detected"
+        );
+        assert_eq!(summary(&drop.out)["restarts"], 1);
+
+        // A delay of one swarm holds up its process, and nothing else happens.
+        let delay = run(
+            iso,
+            "delay",
+            &with(&shared, "delay agent:blue at_step=100 duration_ms=200"),
+        );
+        assert_recovered(&reference, &delay, "delay");
+        assert_eq!(summary(&delay.out)["restarts"], 0);
+    });
+}
+
 /// Processes whose command line mentions `needle`.
 fn processes_with(needle: &str) -> Vec<u32> {
     let mut pids = Vec::new();

@@ -11,6 +11,8 @@ use lbcs::doorbell;
 use lbcs::error::{Failure, exit};
 use lbcs::scenario::Resolved;
 
+use crate::placement::{AgentProcesses, Placement};
+
 /// Time the children get to exit by themselves after the stop command.
 pub const STOP_GRACE: Duration = Duration::from_secs(2);
 /// Time between SIGTERM and SIGKILL on the stop ladder.
@@ -65,6 +67,9 @@ pub fn guard_child(cmd: &mut Command, fds: &[(i32, i32)], guard: OrphanGuard) {
     }
 }
 
+/// A process of the run. An agent process is named by the first swarm it serves (see
+/// [`Launcher::role_of`]); where it serves several, `Agent(k)` of any of them finds it in
+/// [`Children::pid_of`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Role {
     Monitor,
@@ -75,6 +80,8 @@ pub enum Role {
 struct ChildProc {
     role: Role,
     label: String,
+    /// The swarms it serves (none for the monitor).
+    swarms: Vec<usize>,
     child: Child,
     status: Option<ExitStatus>,
 }
@@ -115,6 +122,8 @@ pub struct Children {
 pub struct Exit {
     pub role: Role,
     pub label: String,
+    /// The swarms it served (none for the monitor).
+    pub swarms: Vec<usize>,
     pub pid: u32,
     pub status: ExitStatus,
 }
@@ -130,8 +139,7 @@ impl Children {
 
     fn spawn(
         &mut self,
-        role: Role,
-        label: String,
+        (role, label, swarms): (Role, String, Vec<usize>),
         program: &Path,
         args: &[String],
     ) -> Result<(), Failure> {
@@ -166,6 +174,7 @@ impl Children {
         self.procs.push(ChildProc {
             role,
             label,
+            swarms,
             child,
             status: None,
         });
@@ -184,6 +193,7 @@ impl Children {
                 self.unreported.push_back(Exit {
                     role: p.role,
                     label: p.label.clone(),
+                    swarms: p.swarms.clone(),
                     pid: p.child.id(),
                     status: s,
                 });
@@ -198,12 +208,17 @@ impl Children {
         !self.unreported.is_empty()
     }
 
-    /// Pid of the running incarnation of `role`.
+    /// Pid of the running incarnation of `role`: for an agent, the process that serves its
+    /// swarm.
     pub fn pid_of(&self, role: Role) -> Option<u32> {
+        let plays = |p: &ChildProc| match role {
+            Role::Monitor => p.role == role,
+            Role::Agent(k) => p.swarms.contains(&k),
+        };
         self.procs
             .iter()
             .rev()
-            .find(|p| p.role == role && p.status.is_none())
+            .find(|p| plays(p) && p.status.is_none())
             .map(|p| p.child.id())
     }
 
@@ -258,7 +273,9 @@ pub struct Launcher {
     monitor_bin: PathBuf,
     agent_bin: PathBuf,
     monitor_args: Vec<String>,
+    /// Each agent process's arguments.
     agent_args: Vec<Vec<String>>,
+    processes: AgentProcesses,
     names: Vec<String>,
     run_id: String,
     /// Faults an agent carries out itself (`--fault` of lbcs-agent), by swarm. Only the first
@@ -270,9 +287,11 @@ pub struct Launcher {
 pub struct LaunchArgs<'a> {
     /// This world's iceoryx2 domain in a run spread over hosts (`--domain`).
     pub domain: Option<&'a str>,
-    /// Appended to every agent's command line, `{k}` replaced by the swarm index (the
-    /// bench's hidden agent flags).
+    /// Appended to every agent's command line (the bench's hidden agent flags).
     pub extra_agent_args: &'a [String],
+    /// Which swarms each agent process serves, and where each runs.
+    pub processes: AgentProcesses,
+    pub placement: Placement,
     /// Appended to the monitor's command line (the bench's hidden monitor flags).
     pub extra_monitor_args: &'a [String],
     /// The `--fault` values of each swarm's first agent.
@@ -290,7 +309,6 @@ impl Launcher {
         if let Some(dir) = args.trace {
             domain_args.extend(["--trace".into(), dir.display().to_string()]);
         }
-        let swarms = r.model.swarm_count();
         Launcher {
             monitor_bin: sibling_binary("lbcs-monitor"),
             agent_bin: sibling_binary("lbcs-agent"),
@@ -304,23 +322,19 @@ impl Launcher {
             .chain(domain_args.iter().cloned())
             .chain(args.extra_monitor_args.iter().cloned())
             .collect(),
-            agent_args: (0..swarms)
-                .map(|k| {
-                    let mut agent = vec![
-                        "--run".to_string(),
-                        run_id.to_string(),
-                        "--swarm".into(),
-                        r.scenario.swarm[k].name.clone(),
-                    ];
+            agent_args: (0..args.processes.count())
+                .map(|p| {
+                    let mut agent = vec!["--run".to_string(), run_id.to_string()];
+                    for &k in args.processes.swarms(p) {
+                        agent.extend(["--swarm".into(), r.scenario.swarm[k].name.clone()]);
+                    }
                     agent.extend(domain_args.iter().cloned());
-                    agent.extend(
-                        args.extra_agent_args
-                            .iter()
-                            .map(|a| a.replace("{k}", &k.to_string())),
-                    );
+                    agent.extend(args.placement.agent_args(p));
+                    agent.extend(args.extra_agent_args.iter().cloned());
                     agent
                 })
                 .collect(),
+            processes: args.processes,
             names: r.scenario.swarm.iter().map(|s| s.name.clone()).collect(),
             run_id: run_id.to_string(),
             agent_faults: args.agent_faults,
@@ -335,17 +349,55 @@ impl Launcher {
         )
     }
 
+    /// The role of the agent process that serves swarm k: `Agent` of its first swarm.
+    pub fn role_of(&self, k: usize) -> Role {
+        Role::Agent(self.processes.swarms(self.processes.process_of(k))[0])
+    }
+
+    /// The agent processes that serve the swarms of `local`, each once, in order.
+    pub fn agent_roles(&self, local: &[usize]) -> Vec<Role> {
+        let mut roles: Vec<Role> = local.iter().map(|&k| self.role_of(k)).collect();
+        roles.dedup();
+        roles
+    }
+
+    /// How `role` is named in messages: `agent `red``, or for a process that serves several
+    /// swarms `agent `s0` … `s7` (8 swarms)`.
     pub fn label(&self, role: Role) -> String {
-        match role {
-            Role::Monitor => "the monitor".into(),
-            Role::Agent(k) => format!("agent `{}`", self.names[k]),
+        let k = match role {
+            Role::Monitor => return "the monitor".into(),
+            Role::Agent(k) => k,
+        };
+        match self.swarms_of(k) {
+            [one] => format!("agent `{}`", self.names[*one]),
+            [first, .., last] if self.swarms_of(k).len() > 3 => format!(
+                "agent `{}` … `{}` ({} swarms)",
+                self.names[*first],
+                self.names[*last],
+                self.swarms_of(k).len()
+            ),
+            several => {
+                let names: Vec<String> = several
+                    .iter()
+                    .map(|&s| format!("`{}`", self.names[s]))
+                    .collect();
+                format!("agent {}", names.join(", "))
+            }
         }
+    }
+
+    /// The swarms served by the process that serves swarm k.
+    pub fn swarms_of(&self, k: usize) -> &[usize] {
+        self.processes.swarms(self.processes.process_of(k))
     }
 
     fn program_and_args(&self, role: Role) -> (&Path, &[String]) {
         match role {
             Role::Monitor => (&self.monitor_bin, &self.monitor_args),
-            Role::Agent(k) => (&self.agent_bin, &self.agent_args[k]),
+            Role::Agent(k) => (
+                &self.agent_bin,
+                &self.agent_args[self.processes.process_of(k)],
+            ),
         }
     }
 
@@ -361,14 +413,22 @@ impl Launcher {
         let mut args = args.to_vec();
         // Spawned children report only warnings and errors: the world speaks for the run.
         args.push("-q".into());
+        let swarms = match role {
+            Role::Monitor => Vec::new(),
+            Role::Agent(k) => self.swarms_of(k).to_vec(),
+        };
         if resume {
             args.push("--resume".into());
-        } else if let Role::Agent(k) = role {
-            for f in &self.agent_faults[k] {
+        } else {
+            for f in swarms.iter().flat_map(|&k| &self.agent_faults[k]) {
                 args.extend(["--fault".to_string(), f.clone()]);
             }
         }
-        children.spawn(role, self.label(role), program, &args)
+        let role = match role {
+            Role::Agent(k) => self.role_of(k),
+            monitor => monitor,
+        };
+        children.spawn((role, self.label(role), swarms), program, &args)
     }
 }
 

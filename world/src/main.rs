@@ -132,6 +132,13 @@ struct RunCommand {
     /// them).
     #[arg(long, value_enum, default_value_t = placement::Placement::Auto)]
     placement: placement::Placement,
+    /// How many swarms each agent process serves: `auto` gives each swarm its own process up
+    /// to 4 swarms (or when a swarm's round is large), and past that splits the swarms over
+    /// one process per CPU, which then sleeps once a round for all of its swarms rather than
+    /// once per swarm. Several swarms share a process only in a run spawned on one host with
+    /// doorbells. A fault aimed at one of them (kill, stop, a stall) hits the whole process.
+    #[arg(long, default_value = "auto", value_parser = placement::SwarmsPerAgent::parse)]
+    swarms_per_agent: placement::SwarmsPerAgent,
     /// Wake the agents and the monitor through iceoryx2's event services, as a run with
     /// --no-spawn or across hosts does, instead of the doorbell page the world hands the
     /// processes it spawns (for comparison, or for outside tools that listen to every
@@ -146,7 +153,8 @@ struct RunCommand {
     /// does not spawn it and waits for it to join through the link.
     #[arg(long = "remote", requires = "domain")]
     remote: Vec<String>,
-    /// Benchmarks only: an extra argument for every agent (`{k}` becomes its index).
+    /// Benchmarks only: an extra argument for every agent (in `--round-times`, `{k}`
+    /// becomes each swarm's index).
     #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
     agent_args: Vec<String>,
     /// Benchmarks only: an extra argument for the monitor.
@@ -232,10 +240,11 @@ fn run_command(cmd: RunCommand) -> CommandResult {
         run_id,
         pin,
         placement,
+        swarms_per_agent,
         no_doorbells,
         domain,
         remote,
-        mut agent_args,
+        agent_args,
         monitor_args,
         trace,
     } = cmd;
@@ -262,7 +271,6 @@ fn run_command(cmd: RunCommand) -> CommandResult {
         (false, true) => placement::Placement::Spread,
         (false, false) => placement.resolve(&r.model),
     };
-    agent_args.extend(placement.agent_args());
     let opts = run::RunOptions {
         out: args.out_dir(&r),
         run_id,
@@ -271,6 +279,7 @@ fn run_command(cmd: RunCommand) -> CommandResult {
         domain,
         remote,
         agent_args,
+        swarms_per_agent,
         monitor_args,
         placement,
         trace,

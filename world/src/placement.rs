@@ -1,4 +1,5 @@
-//! Where `lbcs-world run` puts the agents it spawns.
+//! Where `lbcs-world run` puts the agents it spawns: how many swarms each agent process
+//! serves ([`SwarmsPerAgent`]) and on which CPU each process runs ([`Placement`]).
 //!
 //! A lockstep round costs the slower agent's work plus, whenever an agent has to sleep until
 //! its peers' states come, a wake-up. Across CPUs a wake-up is an inter-processor interrupt
@@ -47,16 +48,113 @@ pub const PACK_MAX_PAIRS: usize = 8_192;
 /// against 663–820.
 pub const PACK_MAX_AGENTS: usize = 4;
 
+/// The most pairs any agent evaluates in a round: its individuals times all individuals.
+fn most_pairs(model: &Model) -> usize {
+    let total = model.individual_count();
+    model
+        .swarms
+        .iter()
+        .map(|s| s.count * total)
+        .max()
+        .unwrap_or(0)
+}
+
+/// How many swarms each agent process `lbcs-world run` spawns serves (`--swarms-per-agent`).
+///
+/// One process per swarm costs every swarm a sleep and a wake-up per lockstep round, and
+/// with more swarms than CPUs those switches are most of the round: at K = 32 on 2 cores the
+/// futex barrier of 32 processes alone took as long as `reference`'s whole round. An agent
+/// process that serves several swarms (see the agent's `host` module) sleeps once a round
+/// for all of them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SwarmsPerAgent {
+    /// One per swarm up to [`PACK_MAX_AGENTS`] swarms or with large rounds (as `pack` and
+    /// `scheduler` are chosen); past that, the swarms split evenly over one agent process per
+    /// CPU the world may use. Always one per swarm where sharing is impossible (see
+    /// [`SwarmsPerAgent::resolve`]).
+    Auto,
+    Exactly(usize),
+}
+
+impl SwarmsPerAgent {
+    /// Reads `auto` or a whole number of at least 1 (`--swarms-per-agent`).
+    pub fn parse(text: &str) -> Result<Self, String> {
+        match text {
+            "auto" => Ok(SwarmsPerAgent::Auto),
+            _ => match text.parse::<usize>() {
+                Ok(n) if n >= 1 => Ok(SwarmsPerAgent::Exactly(n)),
+                _ => Err(format!(
+                    "expected `auto` or a whole number of at least 1, got `{text}`"
+                )),
+            },
+        }
+    }
+
+    /// How many swarms each agent process serves in a run of `model` on `cpus` CPUs.
+    /// Several only where `can_share`: the run's processes are spawned on one host with
+    /// doorbells, since only doorbells let one sleep wait for several inboxes.
+    pub fn resolve(self, model: &Model, can_share: bool, cpus: usize) -> usize {
+        let swarms = model.swarm_count();
+        let per = match self {
+            _ if !can_share => 1,
+            SwarmsPerAgent::Exactly(n) => n,
+            SwarmsPerAgent::Auto
+                if swarms <= PACK_MAX_AGENTS || most_pairs(model) > PACK_MAX_PAIRS =>
+            {
+                1
+            }
+            SwarmsPerAgent::Auto => swarms.div_ceil(cpus.max(1)),
+        };
+        per.clamp(1, swarms.max(1))
+    }
+}
+
+/// The agent processes of a run: which swarms each serves, in order (consecutive swarms, as
+/// evenly as `per` allows).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AgentProcesses {
+    swarms: Vec<Vec<usize>>,
+    process_of: Vec<usize>,
+}
+
+impl AgentProcesses {
+    pub fn new(swarms: usize, per: usize) -> Self {
+        let count = swarms.div_ceil(per.max(1));
+        // Evenly: 10 swarms at 4 a process are 4 + 3 + 3, not 4 + 4 + 2.
+        let processes: Vec<Vec<usize>> = (0..count)
+            .map(|p| (p * swarms / count..(p + 1) * swarms / count).collect())
+            .collect();
+        let mut process_of = vec![0; swarms];
+        for (p, served) in processes.iter().enumerate() {
+            for &k in served {
+                process_of[k] = p;
+            }
+        }
+        AgentProcesses {
+            swarms: processes,
+            process_of,
+        }
+    }
+
+    pub fn count(&self) -> usize {
+        self.swarms.len()
+    }
+
+    /// The swarms the `p`-th process serves.
+    pub fn swarms(&self, p: usize) -> &[usize] {
+        &self.swarms[p]
+    }
+
+    /// The process that serves swarm k.
+    pub fn process_of(&self, k: usize) -> usize {
+        self.process_of[k]
+    }
+}
+
 impl Placement {
     /// What `auto` means for `model`; every other placement stands for itself.
     pub fn resolve(self, model: &Model) -> Placement {
-        let total = model.individual_count();
-        let most_pairs = model
-            .swarms
-            .iter()
-            .map(|s| s.count * total)
-            .max()
-            .unwrap_or(0);
+        let most_pairs = most_pairs(model);
         let few = model.swarm_count() <= PACK_MAX_AGENTS;
         match self {
             Placement::Auto if most_pairs > PACK_MAX_PAIRS => Placement::Scheduler,
@@ -66,10 +164,11 @@ impl Placement {
         }
     }
 
-    /// The flag that puts agent `k` where this placement says (`Auto` must be resolved first).
-    pub fn agent_args(self) -> Vec<String> {
+    /// The flag that puts the `p`-th agent process where this placement says (`Auto` must be
+    /// resolved first).
+    pub fn agent_args(self, p: usize) -> Vec<String> {
         match self {
-            Placement::Spread => vec!["--cpu-slot={k}".into()],
+            Placement::Spread => vec![format!("--cpu-slot={p}")],
             Placement::Pack => vec!["--cpu-slot=0".into()],
             Placement::Scheduler | Placement::Auto => Vec::new(),
         }
@@ -142,8 +241,44 @@ mod tests {
 
     #[test]
     fn spread_gives_each_agent_its_slot_and_pack_gives_all_the_first() {
-        assert_eq!(Placement::Spread.agent_args(), ["--cpu-slot={k}"]);
-        assert_eq!(Placement::Pack.agent_args(), ["--cpu-slot=0"]);
-        assert!(Placement::Scheduler.agent_args().is_empty());
+        assert_eq!(Placement::Spread.agent_args(3), ["--cpu-slot=3"]);
+        assert_eq!(Placement::Pack.agent_args(3), ["--cpu-slot=0"]);
+        assert!(Placement::Scheduler.agent_args(3).is_empty());
+    }
+
+    #[test]
+    fn auto_shares_processes_only_past_a_few_small_swarms_and_only_where_it_can() {
+        let auto = SwarmsPerAgent::Auto;
+        assert_eq!(auto.resolve(&model(&[8; 4]), true, 2), 1);
+        assert_eq!(auto.resolve(&model(&[8; 5]), true, 2), 3);
+        assert_eq!(auto.resolve(&model(&[8; 16]), true, 2), 8);
+        assert_eq!(auto.resolve(&model(&[8; 64]), true, 4), 16);
+        // Large rounds, or no doorbells: one process per swarm.
+        assert_eq!(auto.resolve(&model(&[256; 8]), true, 2), 1);
+        assert_eq!(auto.resolve(&model(&[8; 16]), false, 2), 1);
+        let four = SwarmsPerAgent::Exactly(4);
+        assert_eq!(
+            four.resolve(&model(&[8; 3]), true, 2),
+            3,
+            "at most every swarm"
+        );
+        assert_eq!(four.resolve(&model(&[8; 16]), false, 2), 1);
+        assert_eq!(SwarmsPerAgent::parse("auto"), Ok(auto));
+        assert_eq!(SwarmsPerAgent::parse("4"), Ok(four));
+        assert!(SwarmsPerAgent::parse("0").is_err());
+        assert!(SwarmsPerAgent::parse("two").is_err());
+    }
+
+    #[test]
+    fn processes_take_consecutive_swarms_as_evenly_as_they_can() {
+        let p = AgentProcesses::new(10, 4);
+        assert_eq!(p.count(), 3);
+        assert_eq!(p.swarms(0), [0, 1, 2]);
+        assert_eq!(p.swarms(1), [3, 4, 5]);
+        assert_eq!(p.swarms(2), [6, 7, 8, 9]);
+        assert_eq!(p.process_of(5), 1);
+        let one_each = AgentProcesses::new(3, 1);
+        assert_eq!(one_each.count(), 3);
+        assert_eq!(one_each.swarms(2), [2]);
     }
 }

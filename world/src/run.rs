@@ -20,7 +20,7 @@ use lbcs::transport::{self, Wakeups};
 use crate::children::{Children, LaunchArgs, Launcher, Role, STOP_GRACE};
 use crate::events::EventLog;
 use crate::faults;
-use crate::placement::Placement;
+use crate::placement::{AgentProcesses, Placement, SwarmsPerAgent};
 use crate::ports::WorldPorts;
 use crate::supervise::{ByHand, Ending, Supervisor};
 use crate::timeline::Timeline;
@@ -40,9 +40,11 @@ pub struct RunOptions {
     pub domain: Option<String>,
     /// Swarms whose agents run on other hosts (`--remote`): never spawned, never restarted.
     pub remote: Vec<usize>,
-    /// Extra arguments for every spawned agent (`lbcs-world bench`: the null controller;
-    /// the placement's CPU slot).
+    /// Extra arguments for every spawned agent (`lbcs-world bench`: the null controller,
+    /// the round times).
     pub agent_args: Vec<String>,
+    /// How many swarms each spawned agent process serves (`--swarms-per-agent`).
+    pub swarms_per_agent: SwarmsPerAgent,
     /// Extra arguments for the monitor (`lbcs-world bench`: `--trust-agents`).
     pub monitor_args: Vec<String>,
     /// Where the spawned agents run, resolved (see `crate::placement`); `meta.json` records it.
@@ -51,9 +53,18 @@ pub struct RunOptions {
     pub trace: bool,
 }
 
+impl RunOptions {
+    /// Whether the run's processes share a doorbell page: all of them spawned by this world,
+    /// on one host, with doorbells not turned off.
+    fn spawns_with_doorbells(&self) -> bool {
+        self.doorbells && !self.no_spawn && self.domain.is_none() && self.remote.is_empty()
+    }
+}
+
 pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     faults::check(r)?;
     refuse_remote_faults(r, opts)?;
+    let processes = agent_processes(r, opts)?;
     lbcs::cli::private_files();
     crate::clean::before_starting();
     let mut log = EventLog::start();
@@ -65,7 +76,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     let summary_path = out.join(SUMMARY_JSON);
     let _ = std::fs::remove_file(&summary_path);
     let (domain, bells_fd) = run_domain(&run_id, opts, r)?;
-    write_meta(r, opts, &domain)?;
+    write_meta(r, opts, &domain, &processes)?;
 
     let started = Instant::now();
     let mut timeline = opts.trace.then(|| Timeline::start(out)).transpose()?;
@@ -78,6 +89,8 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
         LaunchArgs {
             domain: opts.domain.as_deref(),
             extra_agent_args: &opts.agent_args,
+            processes,
+            placement: opts.placement,
             extra_monitor_args: &opts.monitor_args,
             agent_faults: faults::agent_flags(r),
             trace: timeline.as_ref().map(Timeline::parts_dir),
@@ -92,8 +105,11 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
         spawn_everyone(&mut ports, &mut children, &launcher, &local)?;
     }
     tracing::info!(
-        "run {run_id}: {} agents and a monitor, results in {}",
+        "run {run_id}: {} swarms, {} agent processes and a monitor, results in {}",
         r.model.swarm_count(),
+        launcher
+            .agent_roles(&(0..r.model.swarm_count()).collect::<Vec<_>>())
+            .len(),
         out.display()
     );
 
@@ -129,6 +145,27 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
         );
     }
     finish(r, out, &summary_path, &ending, started, json)
+}
+
+/// Which swarms each agent process serves: several only in a run spawned on one host with
+/// doorbells (see [`SwarmsPerAgent::resolve`]); a number the user gave that this run cannot
+/// honour is refused, not ignored.
+fn agent_processes(r: &Resolved, opts: &RunOptions) -> Result<AgentProcesses, Failure> {
+    let can_share = opts.spawns_with_doorbells();
+    if let (SwarmsPerAgent::Exactly(n @ 2..), false) = (opts.swarms_per_agent, can_share) {
+        let why = match () {
+            _ if opts.no_spawn => "--no-spawn",
+            _ if !opts.remote.is_empty() => "--remote",
+            _ if opts.domain.is_some() => "--domain",
+            _ => "--no-doorbells",
+        };
+        return Err(Failure::bad_input(format!(
+            "error: flag `--swarms-per-agent`: {n} swarms per agent process need a run whose processes the world spawns on one host with doorbells, which {why} rules out\n  fix: drop `--swarms-per-agent` (or give 1), or drop {why}"
+        )));
+    }
+    let cpus = lbcs::affinity::allowed_cpus().map_or(1, |c| c.len());
+    let per = opts.swarms_per_agent.resolve(&r.model, can_share, cpus);
+    Ok(AgentProcesses::new(r.model.swarm_count(), per))
 }
 
 /// A fault aimed at an agent on another host cannot be carried out from here.
@@ -168,19 +205,20 @@ fn run_domain(
         transport::Domain::new(run_id, opts.domain.as_deref())?.with_swarms(r.model.swarm_count());
     // One host and every process spawned here: they share a doorbell page, handed to each
     // child (see lbcs::doorbell), and a lockstep's state board after it (lbcs::board).
-    let wakeups = match !opts.doorbells
-        || opts.no_spawn
-        || domain.is_spread_over_hosts()
-        || !opts.remote.is_empty()
-    {
-        true => Wakeups::Events,
-        false => Wakeups::fresh_doorbells(lbcs::board::counts_on_board(r).as_deref())?,
+    let wakeups = match opts.spawns_with_doorbells() {
+        false => Wakeups::Events,
+        true => Wakeups::fresh_doorbells(lbcs::board::counts_on_board(r).as_deref())?,
     };
     let bells_fd = wakeups.doorbells().map(doorbell::Doorbells::fd);
     Ok((domain.with_wakeups(wakeups), bells_fd))
 }
 
-fn write_meta(r: &Resolved, opts: &RunOptions, domain: &transport::Domain) -> Result<(), Failure> {
+fn write_meta(
+    r: &Resolved,
+    opts: &RunOptions,
+    domain: &transport::Domain,
+    processes: &AgentProcesses,
+) -> Result<(), Failure> {
     let name = |s: &str| Some(s.to_string());
     let meta = Meta {
         iceoryx2_prefix: Some(domain.prefix().to_string()),
@@ -193,6 +231,7 @@ fn write_meta(r: &Resolved, opts: &RunOptions, domain: &transport::Domain) -> Re
             false => name("subscriptions"),
         },
         placement: Some(opts.placement.name()),
+        agent_processes: Some(processes.count()),
         ..Meta::new(domain.run_id(), "run", r)
     };
     write_json(&opts.out.join(META_JSON), &meta)
@@ -253,8 +292,8 @@ fn spawn_everyone(
 ) -> Result<(), Failure> {
     let spawned = (|| {
         launcher.start(children, Role::Monitor, false)?;
-        for &k in local {
-            launcher.start(children, Role::Agent(k), false)?;
+        for role in launcher.agent_roles(local) {
+            launcher.start(children, role, false)?;
         }
         Ok::<(), Failure>(())
     })();

@@ -543,30 +543,35 @@ impl<'a> Supervisor<'a> {
         Ok(None)
     }
 
-    /// Restarts a lost child that was restarted `done` times before; a lost agent's swarm is
-    /// handed over to its successor first.
+    /// Restarts a lost child that was restarted `done` times before; a lost agent's swarms
+    /// are handed over to its successor first.
     fn restart(&mut self, exit: &Exit, done: u32, step: u64) -> Result<(), Failure> {
         let detected = Instant::now();
         let role = exit.role;
-        if let Role::Agent(k) = role {
+        for &k in &exit.swarms {
             self.ports.stash_recent(k);
         }
         // The dead process's ports block its successor (one publisher per service).
         self.ports.node.domain().cleanup_dead_nodes();
-        if let Role::Agent(k) = role {
+        for &k in &exit.swarms {
             self.ports.hand_over(k)?;
         }
         // Back off a little more with every restart of the same process.
         std::thread::sleep(Duration::from_millis(20 << done.min(6)));
         // A predecessor that published nothing leaves nothing to resume from.
         let resume = match role {
-            Role::Agent(k) => !self.ports.recent[k].is_empty(),
+            Role::Agent(_) => exit
+                .swarms
+                .iter()
+                .any(|&k| !self.ports.recent[k].is_empty()),
             Role::Monitor => true,
         };
         self.launcher.start(self.children, role, resume)?;
         self.restarts_of.insert(role, done + 1);
-        if let (Role::Agent(k), true) = (role, self.spread && resume) {
-            self.await_hand_over(k, done + 1, None);
+        if self.spread && resume {
+            for &k in &exit.swarms {
+                self.await_hand_over(k, done + 1, None);
+            }
         }
         self.ports.clock.restarts += 1;
         self.ports.publish_clock()?;
@@ -611,7 +616,10 @@ impl<'a> Supervisor<'a> {
     /// so restarted) or awaited on another host; Some when the run must stop.
     fn stall(&mut self, step: u64) -> Result<Option<Ending>, Failure> {
         let rounds = self.ports.agent_rounds();
-        let laggard = stalled_process(&rounds, self.ports.clock.horizon);
+        let laggard = match stalled_process(&rounds, self.ports.clock.horizon) {
+            Role::Agent(k) if !self.by_hand.remote.contains(&k) => self.launcher.role_of(k),
+            other => other,
+        };
         let message = self.stall_message(&rounds);
         let pid = self.children.pid_of(laggard);
         if let Role::Agent(k) = laggard

@@ -36,6 +36,10 @@ pub struct Meta {
     /// one CPU) or `scheduler` (not pinned); `lbcs-world run --placement`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub placement: Option<String>,
+    /// How many agent processes served a distributed run's spawned swarms: one per swarm, or
+    /// fewer where each served several (`lbcs-world run --swarms-per-agent`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub agent_processes: Option<usize>,
 }
 
 impl Meta {
@@ -56,6 +60,7 @@ impl Meta {
             wake_ups: None,
             peer_states: None,
             placement: None,
+            agent_processes: None,
         }
     }
 }

@@ -178,6 +178,9 @@ impl Inbox {
             Sleep::Rung
         } else if terminating() {
             return Ok(Wake::Terminate);
+        } else if timeout.is_zero() {
+            // A look, not a sleep (a host's swarm whose time is up, see the agent's `host`).
+            Sleep::TimedOut
         } else {
             self.sleeps.set(self.sleeps.get() + 1);
             let slept = bell.wait(seen, timeout);
@@ -198,6 +201,24 @@ impl Inbox {
             Sleep::TimedOut if rings == seen => Wake::Timeout,
             _ => Wake::Event,
         })
+    }
+
+    /// The doorbell and the rings its owner has looked at, for a process that sleeps for
+    /// several inboxes at once (see [`crate::doorbell::wait_any`]); None without doorbells.
+    pub fn doorbell_seen(&self) -> Option<(Doorbell<'static>, u32)> {
+        self.bell.map(|b| (b, self.seen.get()))
+    }
+
+    /// Whether a wait now would end at once: the doorbell rang since the owner last looked,
+    /// or a termination request is pending (always true without a doorbell: look).
+    pub fn rung(&self) -> bool {
+        self.bell.is_none_or(|b| b.rings() != self.seen.get())
+            || iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+    }
+
+    /// Counts a sleep that a process serving several inboxes made for this one.
+    pub fn count_sleep(&self) {
+        self.sleeps.set(self.sleeps.get() + 1);
     }
 
     /// How many waits so far went to sleep in the kernel rather than finding a notification

@@ -1,7 +1,9 @@
 //! (f) Many swarms on few cores: K swarms of 8 individuals (a ring of starts, each heading
 //! for the opposite side) for K = 2 … 64, `run` against `reference`, and the round against
 //! the floor of K processes that do nothing but a futex barrier (`super::barrier`), placed as
-//! `run` places its agents.
+//! `run` places its agents: the floor of one process per swarm. Where `run` gives its agent
+//! processes several swarms each (past 4 swarms, see `placement::SwarmsPerAgent`), the row
+//! also has the barrier of as many processes as `run` had, its own floor.
 //!
 //! `run`'s rate "after start-up" comes from the agents' own round times (`--round-times`):
 //! the rounds after the first over the slowest agent's time for them, as the model rows
@@ -20,7 +22,7 @@ use lbcs::rundir::Summary;
 use serde::Serialize;
 
 use super::payload::{PeerCpus, Transport};
-use super::runs::{finish, read_placement, read_summary, world};
+use super::runs::{finish, read_agent_processes, read_placement, read_summary, world};
 use super::stats::read_agent_laps;
 
 pub const INDIVIDUALS: usize = 8;
@@ -29,16 +31,21 @@ pub const INDIVIDUALS: usize = 8;
 pub struct KRow {
     pub swarms: usize,
     pub placement: String,
+    /// The agent processes that served the K swarms.
+    pub agent_processes: usize,
     /// Spawn to exit of a `run` of one step.
     pub startup_s: f64,
     pub run_rounds_per_s: f64,
     pub reference_rounds_per_s: f64,
     pub ratio: f64,
-    /// Sleeps in the kernel per agent and round (each ended by one wake-up).
+    /// Sleeps in the kernel per agent process and round (each ended by one wake-up).
     pub wake_ups_per_round: f64,
-    /// The mean round of `run` after start-up, and of the futex barrier.
+    /// The mean round of `run` after start-up, and of the futex barrier of K processes.
     pub run_round_us: f64,
     pub floor_round_us: f64,
+    /// The mean round of the futex barrier of `agent_processes` processes (the same as
+    /// `floor_round_us` where that is K).
+    pub processes_floor_round_us: f64,
     /// The futex barrier's rounds/s over `reference`'s: the run / reference that a run whose
     /// rounds cost nothing but the barrier would reach, no model work nor exchange. A
     /// target above it cannot be met on this machine.
@@ -118,10 +125,15 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
     let run_one = timed(&dir, "run-one", "run", &one, &run_ids(run_id, "one"))?;
     let long = long_runs(&dir, run_id, swarms, &long)?;
     let floor_round_us = barrier_floor(run_id, swarms, &long, &dir)?;
+    let processes_floor_round_us = match long.agent_processes {
+        p if p == swarms => floor_round_us,
+        p => barrier_floor(&format!("{run_id}-p"), p, &long, &dir)?,
+    };
     let _ = std::fs::remove_dir_all(&dir);
     Ok(KRow {
         swarms,
         placement: long.placement,
+        agent_processes: long.agent_processes,
         startup_s: run_one.0,
         run_rounds_per_s: long.run_rate,
         reference_rounds_per_s: long.reference_rate,
@@ -129,6 +141,7 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
         wake_ups_per_round: long.wake_ups_per_round,
         run_round_us: 1e6 / long.run_rate,
         floor_round_us,
+        processes_floor_round_us,
         barrier_bound: 1e6 / floor_round_us / long.reference_rate,
         identical: long.identical,
         violations: long.violations,
@@ -142,10 +155,12 @@ fn run_ids(run_id: &str, tag: &str) -> Vec<String> {
 /// What the long ring's `reference` and `run` measured.
 struct LongRuns {
     reference_rate: f64,
-    /// The faster run's rounds/s after start-up, its wake-ups, its placement and rounds.
+    /// The faster run's rounds/s after start-up, its wake-ups, its placement, its agent
+    /// processes and rounds.
     run_rate: f64,
     wake_ups_per_round: f64,
     placement: String,
+    agent_processes: usize,
     rounds: u64,
     identical: bool,
     violations: u64,
@@ -171,7 +186,11 @@ fn long_runs(dir: &Path, run_id: &str, swarms: usize, long: &Path) -> Result<Lon
         reference_log.is_some() && outs[1..].iter().all(|out| lyapunov(out) == reference_log);
     let (first, second) = (read_summary(&outs[0])?, read_summary(&outs[3])?);
     let rate = |s: &Summary| s.rounds as f64 / s.wall_s.max(1e-9);
-    let (a, b) = (agent_rounds(dir, 1, swarms)?, agent_rounds(dir, 2, swarms)?);
+    let processes = read_agent_processes(&outs[1])?;
+    let (a, b) = (
+        agent_rounds(dir, 1, swarms, processes)?,
+        agent_rounds(dir, 2, swarms, processes)?,
+    );
     // `outs[n]` is the n-th run.
     let (wake_ups_per_round, run_rate, n) = if a.1 >= b.1 {
         (a.0, a.1, 1)
@@ -183,16 +202,22 @@ fn long_runs(dir: &Path, run_id: &str, swarms: usize, long: &Path) -> Result<Lon
         run_rate,
         wake_ups_per_round,
         placement: read_placement(&outs[n])?,
+        agent_processes: processes,
         rounds: read_summary(&outs[n])?.rounds,
         identical,
         violations: first.violations,
     })
 }
 
-/// The mean round of the same K processes doing only the futex barrier, placed as `run`
+/// The mean round of `processes` processes doing only the futex barrier, placed as `run`
 /// placed its agents, for about as many rounds; the faster of two, as a floor should be (a
 /// single one, slowed by a neighbour, once put a run above its bound).
-fn barrier_floor(run_id: &str, swarms: usize, long: &LongRuns, dir: &Path) -> Result<f64, Failure> {
+fn barrier_floor(
+    run_id: &str,
+    processes: usize,
+    long: &LongRuns,
+    dir: &Path,
+) -> Result<f64, Failure> {
     let cpus = match long.placement.as_str() {
         "pack" => PeerCpus::Shared,
         "spread" => PeerCpus::OnePerPeer,
@@ -202,7 +227,7 @@ fn barrier_floor(run_id: &str, swarms: usize, long: &LongRuns, dir: &Path) -> Re
         super::payload::measure(
             Transport::Barrier,
             &format!("{run_id}-floor-{n}"),
-            swarms,
+            processes,
             // The barrier exchanges no state; a peer still takes an individual count.
             1,
             (long.rounds as usize).clamp(200, 4_000),
@@ -214,10 +239,16 @@ fn barrier_floor(run_id: &str, swarms: usize, long: &LongRuns, dir: &Path) -> Re
     Ok(barrier(1)?.min(barrier(2)?))
 }
 
-/// From every agent's rounds after the first in the `n`-th run: the sleeps per agent and
-/// round, and the rounds per second of the slowest agent (in lockstep every agent does every
-/// round, and the run goes at the pace of the one that took longest).
-fn agent_rounds(dir: &Path, n: usize, swarms: usize) -> Result<(f64, f64), Failure> {
+/// From every swarm's rounds after the first in the `n`-th run: the sleeps per agent process
+/// and round (a process that serves several swarms counts each of its sleeps once, for one
+/// of them), and the rounds per second of the slowest swarm (in lockstep every swarm does
+/// every round, and the run goes at the pace of the one that took longest).
+fn agent_rounds(
+    dir: &Path,
+    n: usize,
+    swarms: usize,
+    processes: usize,
+) -> Result<(f64, f64), Failure> {
     let (mut sleeps, mut rounds) = (0u64, 0u64);
     let mut slowest = (0u64, 0usize);
     for k in 0..swarms {
@@ -237,5 +268,7 @@ fn agent_rounds(dir: &Path, n: usize, swarms: usize) -> Result<(f64, f64), Failu
         ));
     }
     let rate = slowest.1 as f64 / (slowest.0 as f64 * 1e-9);
-    Ok((sleeps as f64 / rounds.max(1) as f64, rate))
+    // `rounds` counts every swarm's; each process did a K-th of them per swarm it serves.
+    let process_rounds = rounds as f64 * processes as f64 / swarms as f64;
+    Ok((sleeps as f64 / process_rounds.max(1.0), rate))
 }

@@ -71,6 +71,17 @@ pub(crate) fn read_placement(dir: &Path) -> Result<String, Failure> {
     })
 }
 
+/// How many agent processes served the run in `dir` (`meta.json`).
+pub(crate) fn read_agent_processes(dir: &Path) -> Result<usize, Failure> {
+    let meta: Meta = read_run_file(dir, META_JSON)?;
+    meta.agent_processes.ok_or_else(|| {
+        Failure::runtime(format!(
+            "bench: `{}` has no agent_processes",
+            dir.join(META_JSON).display()
+        ))
+    })
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Lockstep {
     pub swarms: usize,
