@@ -186,3 +186,70 @@ impl Host {
         Ok(outcome)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn life<'a>(f: impl Future<Output = CommandResult> + 'a) -> Life<'a> {
+        Box::pin(f)
+    }
+
+    /// Pending `times` times before it is ready, as a swarm that waits is.
+    async fn yields(times: usize) {
+        let mut left = times;
+        std::future::poll_fn(|_| match left {
+            0 => Poll::Ready(()),
+            _ => {
+                left -= 1;
+                Poll::Pending
+            }
+        })
+        .await
+    }
+
+    #[test]
+    fn every_life_runs_to_its_end_and_the_first_exit_code_other_than_ok_counts() {
+        let host = Host::new(3);
+        let order = RefCell::new(Vec::new());
+        let swarm = |k: usize, waits: usize, code: i32| {
+            let order = &order;
+            life(async move {
+                for _ in 0..waits {
+                    order.borrow_mut().push(k);
+                    yields(1).await;
+                }
+                Ok(code)
+            })
+        };
+        let lives = vec![swarm(0, 2, exit::OK), swarm(1, 3, 7), swarm(2, 1, 9)];
+        // Swarm 2 ends first (in the second pass), with 9.
+        assert_eq!(host.run(lives), Ok(9));
+        // Each pass gives every waiting swarm its turn: none runs ahead of the others.
+        assert_eq!(*order.borrow(), [0, 1, 2, 0, 1, 1]);
+    }
+
+    #[test]
+    fn a_failure_ends_the_process_at_once() {
+        let host = Host::new(2);
+        let lives = vec![
+            life(async {
+                yields(usize::MAX).await;
+                Ok(exit::OK)
+            }),
+            life(async {
+                yields(2).await;
+                Err(Failure::runtime("lost"))
+            }),
+        ];
+        assert_eq!(host.run(lives), Err(Failure::runtime("lost")));
+    }
+
+    #[test]
+    fn the_last_swarm_to_open_its_ports_is_told_so() {
+        let host = Host::new(2);
+        assert!(!host.ports_opened());
+        assert!(host.ports_opened());
+        assert!(Host::new(1).ports_opened());
+    }
+}

@@ -18,7 +18,9 @@
 //!   first round and reused; publishing writes straight into a loaned shared-memory sample
 //!   (a `latest` agent's copies of states on their links are reused too, and only grow
 //!   while more are in flight than ever before);
-//! - make a syscall beyond the wake-up: the wait in its inbox and the doorbells it rings
+//! - make a syscall beyond the wake-up: the wait in its inbox (or, where its process serves
+//!   several swarms, the process's one sleep for all of them, see [`crate::host`]) and the
+//!   doorbells it rings
 //!   (reading the wall clock, which states carry and links delay, is a vDSO call; a traced
 //!   agent hands its rounds' stamps to its trace writer every 4,096 rounds, a lock and a
 //!   wake-up, see [`crate::trace_writer`]);
