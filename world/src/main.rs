@@ -133,9 +133,10 @@ struct RunCommand {
     #[arg(long, value_enum, default_value_t = placement::Placement::Auto)]
     placement: placement::Placement,
     /// How many swarms each agent process serves: `auto` gives each swarm its own process up
-    /// to 4 swarms (or when a swarm's round is large), and past that splits the swarms over
-    /// one process per CPU, which then sleeps once a round for all of its swarms rather than
-    /// once per swarm. Several swarms share a process only in a run spawned on one host with
+    /// to 4 swarms (or when a swarm's round is large); past that one process serves them all
+    /// while the whole round is small (at most 8,192 pairs), else they split over one
+    /// process per CPU. A process sleeps once a round for all of its swarms rather than once
+    /// per swarm. Several swarms share a process only in a run spawned on one host with
     /// doorbells. A fault aimed at one of them (kill, stop, a stall) hits the whole process.
     #[arg(long, default_value = "auto", value_parser = placement::SwarmsPerAgent::parse)]
     swarms_per_agent: placement::SwarmsPerAgent,

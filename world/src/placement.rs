@@ -69,9 +69,15 @@ fn most_pairs(model: &Model) -> usize {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SwarmsPerAgent {
     /// One per swarm up to [`PACK_MAX_AGENTS`] swarms or with large rounds (as `pack` and
-    /// `scheduler` are chosen); past that, the swarms split evenly over one agent process per
-    /// CPU the world may use. Always one per swarm where sharing is impossible (see
-    /// [`SwarmsPerAgent::resolve`]).
+    /// `scheduler` are chosen). Past that, one agent process for all swarms while the whole
+    /// round is no more than [`PACK_MAX_PAIRS`] pairs (the largest round `auto` packs onto
+    /// one CPU: waking a process on the other CPU would cost more than the half of the round
+    /// it takes over), else the swarms split evenly over one agent process per CPU the world
+    /// may use. Measured on the 2-core VM, rounds/s of the rings of 8 individuals a swarm
+    /// (dt 0.005, the second half of t_end 20, two runs each): K = 8 (4,096 pairs) one
+    /// process 41,785–43,024 against two 32,842–33,279; K = 16 (16,384) one 14,625–14,782
+    /// against two 15,691–15,763; K = 32 one 4,212–4,585 against two 5,901–5,946. Always one
+    /// per swarm where sharing is impossible (see [`SwarmsPerAgent::resolve`]).
     Auto,
     Exactly(usize),
 }
@@ -103,6 +109,7 @@ impl SwarmsPerAgent {
             {
                 1
             }
+            SwarmsPerAgent::Auto if model.individual_count().pow(2) <= PACK_MAX_PAIRS => swarms,
             SwarmsPerAgent::Auto => swarms.div_ceil(cpus.max(1)),
         };
         per.clamp(1, swarms.max(1))
@@ -250,7 +257,10 @@ mod tests {
     fn auto_shares_processes_only_past_a_few_small_swarms_and_only_where_it_can() {
         let auto = SwarmsPerAgent::Auto;
         assert_eq!(auto.resolve(&model(&[8; 4]), true, 2), 1);
-        assert_eq!(auto.resolve(&model(&[8; 5]), true, 2), 3);
+        // A whole round of at most 8,192 pairs: one process for every swarm.
+        assert_eq!(auto.resolve(&model(&[8; 5]), true, 2), 5);
+        assert_eq!(auto.resolve(&model(&[8; 11]), true, 2), 11);
+        assert_eq!(auto.resolve(&model(&[8; 12]), true, 2), 6);
         assert_eq!(auto.resolve(&model(&[8; 16]), true, 2), 8);
         assert_eq!(auto.resolve(&model(&[8; 64]), true, 4), 16);
         // Large rounds, or no doorbells: one process per swarm.

@@ -44,8 +44,8 @@ pub struct KRow {
     pub run_round_us: f64,
     pub floor_round_us: f64,
     /// The mean round of the futex barrier of `agent_processes` processes (the same as
-    /// `floor_round_us` where that is K).
-    pub processes_floor_round_us: f64,
+    /// `floor_round_us` where that is K; none for a single process, which has no barrier).
+    pub processes_floor_round_us: Option<f64>,
     /// The futex barrier's rounds/s over `reference`'s: the run / reference that a run whose
     /// rounds cost nothing but the barrier would reach, no model work nor exchange. A
     /// target above it cannot be met on this machine.
@@ -126,8 +126,9 @@ pub fn measure(run_id: &str, swarms: usize, steps: u64, scratch: &Path) -> Resul
     let long = long_runs(&dir, run_id, swarms, &long)?;
     let floor_round_us = barrier_floor(run_id, swarms, &long, &dir)?;
     let processes_floor_round_us = match long.agent_processes {
-        p if p == swarms => floor_round_us,
-        p => barrier_floor(&format!("{run_id}-p"), p, &long, &dir)?,
+        1 => None,
+        p if p == swarms => Some(floor_round_us),
+        p => Some(barrier_floor(&format!("{run_id}-p"), p, &long, &dir)?),
     };
     let _ = std::fs::remove_dir_all(&dir);
     Ok(KRow {

@@ -1065,14 +1065,14 @@ fn markdown(report: &serde_json::Value, r: &Results, targets: &[Target]) -> Stri
 fn kscale_markdown(rows: &[kscale::KRow]) -> String {
     let mut s = format!(
         "\n### Many swarms: K swarms of {} individuals, rk4 (rounds/s after start-up)\n\n\
-         *barrier / reference* is the futex barrier's rounds/s (K processes) over `reference`'s: what run / reference would be if a round cost only the barrier of one process per swarm, with no model work and no exchange. Past 4 swarms `run` gives each agent process several swarms (*processes*), which sleeps once a round for all of them; *its barrier* is the barrier of that many processes, the floor of such a run.\n\n\
+         *barrier / reference* is the futex barrier's rounds/s (K processes) over `reference`'s: what run / reference would be if a round cost only the barrier of one process per swarm, with no model work and no exchange. Past 4 swarms `run` gives each agent process several swarms (*processes*), which sleeps once a round for all of them; *its barrier* is the barrier of that many processes, the floor of such a run (none for a single process).\n\n\
          | K | placement | processes | start-up (s) | `run` rounds/s | `reference` rounds/s | run / reference | barrier / reference | wake-ups per process and round | `run` round (µs) | futex barrier round (µs) | round / barrier | its barrier round (µs) | round / its barrier | bit-identical | violations |\n\
          |---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|\n",
         kscale::INDIVIDUALS
     );
     for r in rows {
         s.push_str(&format!(
-            "| {} | {} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {:.2} | {:.0} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} |\n",
+            "| {} | {} | {} | {:.2} | {:.0} | {:.0} | {:.2} | {:.2} | {:.2} | {:.0} | {:.1} | {:.1} | {} | {} | {} | {} |\n",
             r.swarms,
             r.placement,
             r.agent_processes,
@@ -1085,8 +1085,10 @@ fn kscale_markdown(rows: &[kscale::KRow]) -> String {
             r.run_round_us,
             r.floor_round_us,
             r.run_round_us / r.floor_round_us,
-            r.processes_floor_round_us,
-            r.run_round_us / r.processes_floor_round_us,
+            r.processes_floor_round_us
+                .map_or("—".to_string(), |f| format!("{f:.1}")),
+            r.processes_floor_round_us
+                .map_or("—".to_string(), |f| format!("{:.1}", r.run_round_us / f)),
             if r.identical { "yes" } else { "**no**" },
             r.violations
         ));

@@ -62,21 +62,23 @@ pub(crate) fn read_summary(dir: &Path) -> Result<Summary, Failure> {
 
 /// The placement a run's `meta.json` records.
 pub(crate) fn read_placement(dir: &Path) -> Result<String, Failure> {
-    let meta: Meta = read_run_file(dir, META_JSON)?;
-    meta.placement.ok_or_else(|| {
-        Failure::runtime(format!(
-            "bench: `{}` has no placement",
-            dir.join(META_JSON).display()
-        ))
-    })
+    read_meta(dir, "placement", |m| m.placement)
 }
 
 /// How many agent processes served the run in `dir` (`meta.json`).
 pub(crate) fn read_agent_processes(dir: &Path) -> Result<usize, Failure> {
-    let meta: Meta = read_run_file(dir, META_JSON)?;
-    meta.agent_processes.ok_or_else(|| {
+    read_meta(dir, "agent_processes", |m| m.agent_processes)
+}
+
+/// A field of a run's `meta.json` that a distributed run always records.
+fn read_meta<T>(
+    dir: &Path,
+    field: &str,
+    get: impl FnOnce(Meta) -> Option<T>,
+) -> Result<T, Failure> {
+    get(read_run_file(dir, META_JSON)?).ok_or_else(|| {
         Failure::runtime(format!(
-            "bench: `{}` has no agent_processes",
+            "bench: `{}` has no {field}",
             dir.join(META_JSON).display()
         ))
     })
