@@ -208,6 +208,7 @@ mod tests {
     use super::*;
     use crate::doorbell::{map_shared, memfd};
     use std::os::fd::AsRawFd;
+    use std::sync::atomic::AtomicUsize;
 
     fn board(counts: &[usize]) -> StateBoard {
         let len = bytes_for(counts);
@@ -281,27 +282,40 @@ mod tests {
     #[test]
     fn a_reader_never_sees_half_a_state_while_it_is_rewritten() {
         // One writer posts the same label again and again with the slot's values changing
-        // together; every read that succeeds holds one write's values throughout.
+        // together; every read that succeeds holds one write's values throughout. The writer
+        // goes on until the reader has had enough whole reads among its writes (on a loaded
+        // machine a fixed number of writes can end before the reader ran at all), or until a
+        // deadline, after which the test fails for want of reads.
+        const WHOLE_READS: usize = 200;
         let b = board(&[64]);
+        let whole = AtomicUsize::new(0);
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
         std::thread::scope(|s| {
             let writer = s.spawn(|| {
-                for v in 1..=20_000u64 {
+                let mut v = 0u64;
+                while (v < 20_000 || whole.load(Ordering::Relaxed) < WHOLE_READS)
+                    && std::time::Instant::now() < deadline
+                {
+                    v += 1;
                     b.post(0, posted(2), |i| (v as f64, (v + i as u64) as f64));
                 }
             });
             let mut into = SwarmPositions::zeros(64);
-            let mut whole = 0;
             while !writer.is_finished() {
                 if let Some(p) = b.read(0, 2, &mut into).unwrap() {
                     assert_eq!(p, posted(2));
                     let v = into.xs[0];
                     assert!(into.xs.iter().all(|&x| x == v), "xs of two writes");
                     assert!(into.ys.iter().enumerate().all(|(i, &y)| y == v + i as f64));
-                    whole += 1;
+                    whole.fetch_add(1, Ordering::Relaxed);
                 }
             }
-            assert!(whole > 0, "no read succeeded");
         });
+        assert!(
+            whole.load(Ordering::Relaxed) >= WHOLE_READS,
+            "only {} reads succeeded while the state was rewritten",
+            whole.load(Ordering::Relaxed)
+        );
     }
 
     #[test]
