@@ -145,7 +145,7 @@ impl Host {
     /// Every swarm waits: sleeps until one of their doorbells rings or the earliest of their
     /// waits is up (no sleep at all if either has happened already).
     fn sleep(&self) {
-        let bells = std::mem::take(&mut *self.waiting.borrow_mut());
+        let mut bells = self.waiting.borrow_mut();
         let left = self.earliest.take().map_or(Duration::ZERO, |e| {
             e.saturating_duration_since(Instant::now())
         });
@@ -153,10 +153,8 @@ impl Host {
             self.sleep_uncounted.set(true);
             doorbell::wait_any(&bells, left);
         }
-        // The buffer is kept: no allocation from one round to the next.
-        let mut waiting = self.waiting.borrow_mut();
-        *waiting = bells;
-        waiting.clear();
+        // Cleared, not dropped: no allocation from one round to the next.
+        bells.clear();
     }
 
     /// Runs every swarm's life to its end; the process's outcome is the first failure, else

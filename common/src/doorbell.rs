@@ -176,10 +176,9 @@ impl<'a> Doorbell<'a> {
     /// Arms the owner's sleep if no ring came since `seen`: the word then says so to the
     /// next ringer. Whether it armed.
     fn arm(&self, seen: u32) -> bool {
-        let unrung = seen.wrapping_mul(ONE_RING) & !SLEEPING;
         self.cell
             .word
-            .compare_exchange(unrung, armed(seen), SeqCst, SeqCst)
+            .compare_exchange(unrung(seen), armed(seen), SeqCst, SeqCst)
             .is_ok()
     }
 
@@ -189,9 +188,14 @@ impl<'a> Doorbell<'a> {
     }
 }
 
-/// The word of a doorbell armed after `seen` rings.
+/// The word of a doorbell rung `seen` times whose owner is awake.
+fn unrung(seen: u32) -> u32 {
+    seen.wrapping_mul(ONE_RING) & !SLEEPING
+}
+
+/// The word of a doorbell rung `seen` times whose owner is armed to sleep.
 fn armed(seen: u32) -> u32 {
-    (seen.wrapping_mul(ONE_RING) & !SLEEPING) | SLEEPING
+    unrung(seen) | SLEEPING
 }
 
 /// Sleeps until any of `bells` (each with the rings its owner has seen) rings, a signal

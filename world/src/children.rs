@@ -368,13 +368,14 @@ impl Launcher {
             Role::Monitor => return "the monitor".into(),
             Role::Agent(k) => k,
         };
-        match self.swarms_of(k) {
+        let served = self.swarms_of(k);
+        match served {
             [one] => format!("agent `{}`", self.names[*one]),
-            [first, .., last] if self.swarms_of(k).len() > 3 => format!(
+            [first, .., last] if served.len() > 3 => format!(
                 "agent `{}` … `{}` ({} swarms)",
                 self.names[*first],
                 self.names[*last],
-                self.swarms_of(k).len()
+                served.len()
             ),
             several => {
                 let names: Vec<String> = several

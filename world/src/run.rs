@@ -65,6 +65,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     faults::check(r)?;
     refuse_remote_faults(r, opts)?;
     let processes = agent_processes(r, opts)?;
+    let process_count = processes.count();
     lbcs::cli::private_files();
     crate::clean::before_starting();
     let mut log = EventLog::start();
@@ -76,7 +77,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     let summary_path = out.join(SUMMARY_JSON);
     let _ = std::fs::remove_file(&summary_path);
     let (domain, bells_fd) = run_domain(&run_id, opts, r)?;
-    write_meta(r, opts, &domain, &processes)?;
+    write_meta(r, opts, &domain, process_count)?;
 
     let started = Instant::now();
     let mut timeline = opts.trace.then(|| Timeline::start(out)).transpose()?;
@@ -107,9 +108,7 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
     tracing::info!(
         "run {run_id}: {} swarms, {} agent processes and a monitor, results in {}",
         r.model.swarm_count(),
-        launcher
-            .agent_roles(&(0..r.model.swarm_count()).collect::<Vec<_>>())
-            .len(),
+        process_count,
         out.display()
     );
 
@@ -153,11 +152,14 @@ pub fn run(r: &Resolved, opts: &RunOptions, json: bool) -> CommandResult {
 fn agent_processes(r: &Resolved, opts: &RunOptions) -> Result<AgentProcesses, Failure> {
     let can_share = opts.spawns_with_doorbells();
     if let (SwarmsPerAgent::Exactly(n @ 2..), false) = (opts.swarms_per_agent, can_share) {
-        let why = match () {
-            _ if opts.no_spawn => "--no-spawn",
-            _ if !opts.remote.is_empty() => "--remote",
-            _ if opts.domain.is_some() => "--domain",
-            _ => "--no-doorbells",
+        let why = if opts.no_spawn {
+            "--no-spawn"
+        } else if !opts.remote.is_empty() {
+            "--remote"
+        } else if opts.domain.is_some() {
+            "--domain"
+        } else {
+            "--no-doorbells"
         };
         return Err(Failure::bad_input(format!(
             "error: flag `--swarms-per-agent`: {n} swarms per agent process need a run whose processes the world spawns on one host with doorbells, which {why} rules out\n  fix: drop `--swarms-per-agent` (or give 1), or drop {why}"
@@ -217,7 +219,7 @@ fn write_meta(
     r: &Resolved,
     opts: &RunOptions,
     domain: &transport::Domain,
-    processes: &AgentProcesses,
+    agent_processes: usize,
 ) -> Result<(), Failure> {
     let name = |s: &str| Some(s.to_string());
     let meta = Meta {
@@ -231,7 +233,7 @@ fn write_meta(
             false => name("subscriptions"),
         },
         placement: Some(opts.placement.name()),
-        agent_processes: Some(processes.count()),
+        agent_processes: Some(agent_processes),
         ..Meta::new(domain.run_id(), "run", r)
     };
     write_json(&opts.out.join(META_JSON), &meta)

@@ -170,7 +170,6 @@ impl Inbox {
     }
 
     fn wait_on_bell(&self, bell: Doorbell<'static>, timeout: Duration) -> Result<Wake, Failure> {
-        let terminating = iceoryx2_bb_posix::signal::SignalHandler::termination_requested;
         let seen = self.seen.get();
         let mut rings = bell.rings();
         let slept = if rings != seen {
@@ -212,8 +211,7 @@ impl Inbox {
     /// Whether a wait now would end at once: the doorbell rang since the owner last looked,
     /// or a termination request is pending (always true without a doorbell: look).
     pub fn rung(&self) -> bool {
-        self.bell.is_none_or(|b| b.rings() != self.seen.get())
-            || iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+        self.bell.is_none_or(|b| b.rings() != self.seen.get()) || terminating()
     }
 
     /// Counts a sleep that a process serving several inboxes made for this one.
@@ -339,4 +337,9 @@ impl Notifier {
             bell.ring_with_id();
         }
     }
+}
+
+/// Whether a termination signal (SIGINT, SIGTERM) is pending: every wait ends on it.
+fn terminating() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
 }

@@ -292,9 +292,9 @@ fn model_scenario(individuals: usize, steps: u64, swarms: usize) -> String {
 
 /// This machine's own ceiling for two processes of the model at once: the steps per second
 /// of two `reference`s of one swarm of N/2 each, started together, summed (the faster of two
-/// such pairs), against one alone (the faster of one before and one after). It is what two processes get from two
-/// cores that share caches, memory and a power budget: the most a `run` of two swarms (two
-/// agents) could reach against `reference` of both in one process.
+/// such pairs), against one alone (the faster of one before and one after). It is what two
+/// processes get from two cores that share caches, memory and a power budget: the most a
+/// `run` of two swarms (two agents) could reach against `reference` of both in one process.
 fn two_process_ceiling(individuals: usize, steps: u64, dir: &Path) -> Result<f64, Failure> {
     let file = dir.join("one-swarm.toml");
     std::fs::write(&file, model_scenario(individuals, steps, 1))
