@@ -88,6 +88,9 @@ pub struct Links {
     /// By receiver: the links into `to` are `table[to * swarms..][..swarms]`, the ones an
     /// agent looks up every round, side by side.
     table: Vec<Impairment>,
+    /// No link changes anything (the usual run): what a round asks of every peer's state,
+    /// answered without a look at the table.
+    all_ideal: bool,
 }
 
 impl Links {
@@ -115,6 +118,7 @@ impl Links {
         Links {
             swarms: k,
             seed: s.seed,
+            all_ideal: table.iter().all(Impairment::is_ideal),
             table,
         }
     }
@@ -135,6 +139,9 @@ impl Links {
         published_ns: u64,
         lossless: bool,
     ) -> Option<u64> {
+        if self.all_ideal {
+            return Some(0);
+        }
         let link = self.of_link(from, to);
         if link.is_ideal() {
             return Some(0);
@@ -153,7 +160,7 @@ impl Links {
 
     /// Whether no link changes anything.
     pub fn all_ideal(&self) -> bool {
-        self.table.iter().all(Impairment::is_ideal)
+        self.all_ideal
     }
 }
 
@@ -266,6 +273,20 @@ mod tests {
         let links = Links::of(&scenario(""));
         assert!(links.all_ideal());
         assert_eq!(links.fate(2, 0, 3), Fate::Arrives { after_ns: 0 });
+    }
+
+    #[test]
+    fn one_impaired_link_is_looked_up_and_the_others_deliver_at_once() {
+        let links = Links::of(&scenario(
+            "[[link]]\nfrom = \"red\"\nto = \"blue\"\ndelay_ms = 2\n",
+        ));
+        assert!(!links.all_ideal());
+        let at = |from, to| links.delivery((from, to), 9, 1_000, true);
+        assert_eq!(at(0, 1), Some(2_001_000), "red → blue is delayed");
+        assert_eq!(at(1, 0), Some(0), "blue → red is ideal");
+        assert_eq!(at(2, 1), Some(0), "green → blue is ideal");
+        let ideal = Links::of(&scenario(""));
+        assert_eq!(ideal.delivery((0, 1), 9, 1_000, true), Some(0));
     }
 
     #[test]
