@@ -150,8 +150,10 @@ impl Host {
             e.saturating_duration_since(Instant::now())
         });
         if !left.is_zero() && !bells.is_empty() {
-            self.sleep_uncounted.set(true);
-            doorbell::wait_any(&bells, left);
+            // Counted only if it slept: a swarm later in the pass often rang the others.
+            if doorbell::wait_any(&bells, left) != doorbell::Sleep::Already {
+                self.sleep_uncounted.set(true);
+            }
         }
         // Cleared, not dropped: no allocation from one round to the next.
         bells.clear();

@@ -163,7 +163,7 @@ impl<'a> Doorbell<'a> {
         match self.shared_sleep {
             None => {
                 if !self.arm(seen) {
-                    return Sleep::Rung;
+                    return Sleep::Already;
                 }
                 let outcome = futex_wait(&self.cell.word, armed(seen), timeout);
                 self.disarm();
@@ -202,7 +202,8 @@ fn armed(seen: u32) -> u32 {
 /// arrives or the timeout passes; for a process that serves several agents' inboxes (see
 /// the agent's `host`). Every bell must be an agent's: they all sleep on the agents' shared
 /// word, which is what lets one sleep wait for any of them. Woken for another process's
-/// ring, it returns [`Sleep::Rung`] too: look anyway.
+/// ring, it returns [`Sleep::Rung`] too: look anyway. [`Sleep::Already`] when a bell had
+/// rung before the sleep began (or there is nothing to wait for).
 pub fn wait_any(bells: &[(Doorbell<'_>, u32)], timeout: Duration) -> Sleep {
     match bells.first().and_then(|(b, _)| b.shared_sleep) {
         Some(shared) if bells.iter().all(|(b, _)| b.shared_sleep.is_some()) => {
@@ -211,7 +212,7 @@ pub fn wait_any(bells: &[(Doorbell<'_>, u32)], timeout: Duration) -> Sleep {
         // One owner's own word, or nothing to wait for.
         _ => match bells {
             [(bell, seen)] => bell.wait(*seen, timeout),
-            _ => Sleep::Rung,
+            _ => Sleep::Already,
         },
     }
 }
@@ -228,7 +229,7 @@ fn sleep_on_shared(shared: &AtomicU32, bells: &[(Doorbell<'_>, u32)], timeout: D
         armed_bells += 1;
     }
     let outcome = match armed_bells == bells.len() {
-        false => Sleep::Rung,
+        false => Sleep::Already,
         true => {
             let sleepers_seen = shared.load(SeqCst);
             let unrung = bells
@@ -236,7 +237,7 @@ fn sleep_on_shared(shared: &AtomicU32, bells: &[(Doorbell<'_>, u32)], timeout: D
                 .all(|(bell, seen)| bell.cell.word.load(SeqCst) == armed(*seen));
             match unrung {
                 true => futex_wait(shared, sleepers_seen, timeout),
-                false => Sleep::Rung,
+                false => Sleep::Already,
             }
         }
     };
@@ -328,6 +329,8 @@ impl Arrivals<'_> {
 pub enum Sleep {
     /// Rung (or woken for no reason: look anyway).
     Rung,
+    /// Rung before the sleep could begin: no sleep at all (what a count of sleeps leaves out).
+    Already,
     TimedOut,
     /// A signal arrived.
     Interrupted,
@@ -618,7 +621,7 @@ mod tests {
         let seen = bell.rings();
         bell.ring();
         let t = Instant::now();
-        assert_eq!(bell.wait(seen, Duration::from_secs(30)), Sleep::Rung);
+        assert_eq!(bell.wait(seen, Duration::from_secs(30)), Sleep::Already);
         assert!(t.elapsed() < Duration::from_secs(10));
         assert_eq!(bell.rings(), seen.wrapping_add(1));
     }
@@ -804,7 +807,7 @@ mod tests {
         let seen = [(a, a.rings()), (b, b.rings())];
         b.ring();
         let t = Instant::now();
-        assert_eq!(wait_any(&seen, Duration::from_secs(30)), Sleep::Rung);
+        assert_eq!(wait_any(&seen, Duration::from_secs(30)), Sleep::Already);
         assert!(t.elapsed() < Duration::from_secs(10));
         assert!(!a.sleeping() && !b.sleeping(), "nothing left armed");
         // Unrung, it times out like one bell's wait.

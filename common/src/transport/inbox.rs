@@ -174,15 +174,17 @@ impl Inbox {
         let mut rings = bell.rings();
         let slept = if rings != seen {
             // Rung since the caller last looked: no sleep.
-            Sleep::Rung
+            Sleep::Already
         } else if terminating() {
             return Ok(Wake::Terminate);
         } else if timeout.is_zero() {
             // A look, not a sleep (a host's swarm whose time is up, see the agent's `host`).
             Sleep::TimedOut
         } else {
-            self.sleeps.set(self.sleeps.get() + 1);
             let slept = bell.wait(seen, timeout);
+            if slept != Sleep::Already {
+                self.sleeps.set(self.sleeps.get() + 1);
+            }
             rings = bell.rings();
             slept
         };
