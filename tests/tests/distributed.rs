@@ -656,7 +656,7 @@ fn sixteen_swarms_are_bit_identical_and_wake_each_agent_about_once_a_round() {
             "{per_round:.2} wake-ups per agent and round"
         );
         // By default the 16 swarms share one agent process per CPU (8 each on 2 CPUs), each
-        // of which sleeps about once a round for all of its swarms.
+        // of which sleeps at most about once a round for all of its swarms.
         let (_, processes) = many_swarms(iso, 16, 0.1, &[&laps_arg]);
         assert!(processes < 16, "{processes} agent processes for 16 swarms");
         let per_round = wake_ups_per_process_round(iso, 16, processes, 20);
