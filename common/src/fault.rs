@@ -152,12 +152,8 @@ impl AgentFault {
         spec.to_flag()
     }
 
-    /// Reads back what [`AgentFault::flag`] wrote.
-    pub fn parse_flag(text: &str) -> Result<AgentFault, String> {
-        Self::of(&FaultSpec::parse(text)?)
-    }
-
-    /// What an agent carries out of `spec` (its target aside).
+    /// What an agent carries out of `spec` (its target aside): of [`AgentFault::flag`]
+    /// read back with [`FaultSpec::parse`], what the world asked of it.
     pub fn of(spec: &FaultSpec) -> Result<AgentFault, String> {
         Ok(AgentFault {
             action: spec.action,
@@ -182,10 +178,10 @@ mod tests {
             assert_eq!(spec.to_flag(), text);
             assert_eq!(FaultSpec::parse(&spec.to_flag()).expect("again"), spec);
         }
-        let f = AgentFault::parse_flag(&AgentFault::flag(
+        let flag = AgentFault::flag(
             &FaultSpec::parse("delay agent:red at_step=9 duration_ms=40").expect("valid"),
-        ))
-        .expect("agent flag");
+        );
+        let f = AgentFault::of(&FaultSpec::parse(&flag).expect("read back")).expect("agent flag");
         assert_eq!(
             f,
             AgentFault {

@@ -351,7 +351,7 @@ impl Launcher {
 
     /// The role of the agent process that serves swarm k: `Agent` of its first swarm.
     pub fn role_of(&self, k: usize) -> Role {
-        Role::Agent(self.processes.swarms(self.processes.process_of(k))[0])
+        Role::Agent(self.swarms_of(k)[0])
     }
 
     /// The agent processes that serve the swarms of `local`, each once, in order.
@@ -414,9 +414,9 @@ impl Launcher {
         let mut args = args.to_vec();
         // Spawned children report only warnings and errors: the world speaks for the run.
         args.push("-q".into());
-        let swarms = match role {
-            Role::Monitor => Vec::new(),
-            Role::Agent(k) => self.swarms_of(k).to_vec(),
+        let (role, swarms) = match role {
+            Role::Monitor => (role, Vec::new()),
+            Role::Agent(k) => (self.role_of(k), self.swarms_of(k).to_vec()),
         };
         if resume {
             args.push("--resume".into());
@@ -425,10 +425,6 @@ impl Launcher {
                 args.extend(["--fault".to_string(), f.clone()]);
             }
         }
-        let role = match role {
-            Role::Agent(k) => self.role_of(k),
-            monitor => monitor,
-        };
         children.spawn((role, self.label(role), swarms), program, &args)
     }
 }
