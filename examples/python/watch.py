@@ -161,6 +161,11 @@ def fnv1a64(data: bytes) -> int:
 LAYOUT_HASH = fnv1a64(LAYOUT_DESCRIPTION.encode())
 
 
+# iceoryx2's root path in every lbcs domain, as `lbcs::transport::leftovers::ROOT_PATH` (with
+# the separator iceoryx2 expects at its end): a tmpfs, not iceoryx2's default /tmp/iceoryx2.
+ROOT_PATH = "/dev/shm/lbcs-iceoryx2/"
+
+
 def prefix_for(run_id: str) -> str:
     """iceoryx2 prefix of a run, as `lbcs::transport::prefix_for`."""
     return "lbcs_{:016x}_".format(fnv1a64(run_id.encode()))
@@ -523,8 +528,10 @@ def main(argv=None) -> int:
             print(e, file=sys.stderr)
             return e.code
     iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
-    # The run's domain: iceoryx2's defaults with the run's prefix (as lbcs::transport::Domain).
+    # The run's domain: iceoryx2's defaults with lbcs's root path and the run's prefix (as
+    # lbcs::transport::Domain).
     cfg = iox2.config.default()
+    cfg.global_cfg.root_path = iox2.Path.new(ROOT_PATH)
     cfg.global_cfg.prefix = iox2.FileName.new(prefix_for(args.run_id))
     out = sys.stdout
     try:

@@ -6,6 +6,7 @@ use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use lbcs::transport::leftovers;
 use lbcs_tests::{Isolated, isolated, output, read, summary, world};
 
 /// Logs that a recovered run must reproduce exactly.
@@ -508,9 +509,9 @@ fn everything_a_run_creates_is_private_to_its_owner() {
         let mut checked = 0;
         for dir in [
             "/dev/shm",
-            "/tmp/iceoryx2",
-            "/tmp/iceoryx2/nodes",
-            "/tmp/iceoryx2/services",
+            leftovers::ROOT_PATH,
+            leftovers::NODES,
+            leftovers::SERVICES,
         ] {
             for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
                 let name = e.file_name().to_string_lossy().into_owned();

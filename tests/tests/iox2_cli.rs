@@ -12,10 +12,11 @@
 //! target/debug/lbcs-world run --no-spawn --run-id demo --out /tmp/lbcs-demo/run &
 //!
 //! # iox2 has no --config flag: it reads ./config/iceoryx2.toml (then
-//! # ~/.config/iceoryx2/iceoryx2.toml, /etc/iceoryx2/iceoryx2.toml). Give it the run's prefix:
+//! # ~/.config/iceoryx2/iceoryx2.toml, /etc/iceoryx2/iceoryx2.toml). Give it lbcs's root
+//! # path and the run's prefix:
 //! mkdir -p /tmp/lbcs-demo/config
-//! printf '[global]\nprefix = "%s"\n' "$(python3 examples/python/watch.py demo --prefix)" \
-//!     > /tmp/lbcs-demo/config/iceoryx2.toml
+//! printf '[global]\nroot-path = "/dev/shm/lbcs-iceoryx2/"\nprefix = "%s"\n' \
+//!     "$(python3 examples/python/watch.py demo --prefix)" > /tmp/lbcs-demo/config/iceoryx2.toml
 //! cd /tmp/lbcs-demo
 //! iox2 service list                          # lbcs/clock, lbcs/scenario, lbcs/swarm/0/state, ...
 //! iox2 node list                             # lbcs-world (and the agents and monitor, once started)
@@ -66,12 +67,17 @@ fn iox2_lists_the_services_and_nodes_of_a_live_run() {
     isolated("iox2cli", |iso| {
         let world_pid = live_world(iso);
 
-        // The CLI reads ./config/iceoryx2.toml: a directory whose config holds the run's prefix.
+        // The CLI reads ./config/iceoryx2.toml: a directory whose config holds lbcs's root path
+        // and the run's prefix.
         let dir = iso.scratch.join("inspect");
         std::fs::create_dir_all(dir.join("config")).expect("mkdir");
         std::fs::write(
             dir.join("config/iceoryx2.toml"),
-            format!("[global]\nprefix = \"{}\"\n", iso.prefix),
+            format!(
+                "[global]\nroot-path = \"{}/\"\nprefix = \"{}\"\n",
+                lbcs::transport::leftovers::ROOT_PATH,
+                iso.prefix
+            ),
         )
         .expect("write config");
 

@@ -135,7 +135,7 @@ fn a_killed_world_is_not_listed() {
         assert!(
             killed_world_files
                 .iter()
-                .any(|p| p.starts_with("/tmp/iceoryx2/nodes")),
+                .any(|p| p.starts_with(lbcs::transport::leftovers::NODES)),
             "the killed world left its node files: {killed_world_files:?}"
         );
         let (_, text, stderr) = stdout_of(watch(&registry, &[]));
