@@ -29,7 +29,7 @@
 
 use std::time::Duration;
 
-use lbcs_tests::{Isolated, isolated, tools};
+use lbcs_tests::{Isolated, isolated, read, tools};
 use serde_json::Value;
 
 /// Starts `lbcs-world run --no-spawn`; it stays in the Joining phase until stopped.
@@ -68,14 +68,18 @@ fn iox2_lists_the_services_and_nodes_of_a_live_run() {
         let world_pid = live_world(iso);
 
         // The CLI reads ./config/iceoryx2.toml: a directory whose config holds lbcs's root path
-        // and the run's prefix.
+        // and the run's prefix, as the run's meta.json gives them.
+        let meta: Value =
+            serde_json::from_str(&read(&iso.scratch.join("run"), "meta.json")).expect("meta.json");
+        assert_eq!(meta["iceoryx2_prefix"], iso.prefix.as_str(), "{meta}");
+        let root = meta["iceoryx2_root_path"].as_str().expect("a root path");
+        assert_eq!(root, format!("{}/", lbcs::transport::leftovers::ROOT_PATH));
         let dir = iso.scratch.join("inspect");
         std::fs::create_dir_all(dir.join("config")).expect("mkdir");
         std::fs::write(
             dir.join("config/iceoryx2.toml"),
             format!(
-                "[global]\nroot-path = \"{}/\"\nprefix = \"{}\"\n",
-                lbcs::transport::leftovers::ROOT_PATH,
+                "[global]\nroot-path = \"{root}\"\nprefix = \"{}\"\n",
                 iso.prefix
             ),
         )

@@ -24,6 +24,10 @@ pub struct Meta {
     /// outside tools); absent for a reference run, which has none.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub iceoryx2_prefix: Option<String>,
+    /// The iceoryx2 `global.root-path` of that domain (`lbcs::transport::leftovers::ROOT_PATH`,
+    /// not iceoryx2's default): outside tools need it with the prefix.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub iceoryx2_root_path: Option<String>,
     /// How a distributed run's agents and monitor are woken: `doorbells` (every process
     /// spawned by the world on one host, see `doorbell`) or `iceoryx2 events`.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -57,6 +61,7 @@ impl Meta {
             swarms: resolved.model.swarm_count(),
             individuals: resolved.model.individual_count(),
             iceoryx2_prefix: None,
+            iceoryx2_root_path: None,
             wake_ups: None,
             peer_states: None,
             placement: None,
