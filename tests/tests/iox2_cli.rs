@@ -73,7 +73,7 @@ fn iox2_lists_the_services_and_nodes_of_a_live_run() {
             serde_json::from_str(&read(&iso.scratch.join("run"), "meta.json")).expect("meta.json");
         assert_eq!(meta["iceoryx2_prefix"], iso.prefix.as_str(), "{meta}");
         let root = meta["iceoryx2_root_path"].as_str().expect("a root path");
-        assert_eq!(root, format!("{}/", lbcs::transport::leftovers::ROOT_PATH));
+        assert_eq!(root, lbcs::transport::leftovers::ICEORYX2_ROOT_PATH);
         let dir = iso.scratch.join("inspect");
         std::fs::create_dir_all(dir.join("config")).expect("mkdir");
         std::fs::write(

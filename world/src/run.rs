@@ -224,7 +224,7 @@ fn write_meta(
     let name = |s: &str| Some(s.to_string());
     let meta = Meta {
         iceoryx2_prefix: Some(domain.prefix().to_string()),
-        iceoryx2_root_path: Some(format!("{}/", transport::leftovers::ROOT_PATH)),
+        iceoryx2_root_path: Some(transport::leftovers::ICEORYX2_ROOT_PATH.into()),
         wake_ups: match domain.wakeups().doorbells() {
             Some(_) => name("doorbells"),
             None => name("iceoryx2 events"),

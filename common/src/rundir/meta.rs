@@ -24,7 +24,7 @@ pub struct Meta {
     /// outside tools); absent for a reference run, which has none.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub iceoryx2_prefix: Option<String>,
-    /// The iceoryx2 `global.root-path` of that domain (`lbcs::transport::leftovers::ROOT_PATH`,
+    /// The iceoryx2 `global.root-path` of that domain (`lbcs::transport::leftovers::ICEORYX2_ROOT_PATH`,
     /// not iceoryx2's default): outside tools need it with the prefix.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub iceoryx2_root_path: Option<String>,

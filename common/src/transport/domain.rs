@@ -3,7 +3,7 @@
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
-use super::leftovers::ROOT_PATH;
+use super::leftovers::ICEORYX2_ROOT_PATH;
 use super::types::Svc;
 use crate::board::{StateBoard, counts_on_board};
 use crate::cli::{validate_domain, validate_run_id};
@@ -301,15 +301,14 @@ fn config_for(run_id: &str, domain: Option<&str>) -> Result<Config, Failure> {
     Ok(cfg)
 }
 
-/// iceoryx2's default configuration with `prefix` and lbcs's root path ([`ROOT_PATH`]):
-/// enough to list a domain's nodes and clean up after them (see [`super::cleanup`]), which is
-/// all a process that only has the prefix can do with a domain.
+/// iceoryx2's default configuration with `prefix` and lbcs's root path
+/// ([`ICEORYX2_ROOT_PATH`]): enough to list a domain's nodes and clean up after them (see
+/// [`super::cleanup`]), which is all a process that only has the prefix can do with a domain.
 pub(super) fn config_with_prefix(prefix: &str) -> Result<Config, SemanticStringError> {
     let mut cfg = Config::default();
     cfg.global.prefix = FileName::new(prefix.as_bytes())?;
-    // iceoryx2 joins file names to the root path as given: it ends with the separator.
     cfg.global
-        .set_root_path(&Path::new(format!("{ROOT_PATH}/").as_bytes())?);
+        .set_root_path(&Path::new(ICEORYX2_ROOT_PATH.as_bytes())?);
     Ok(cfg)
 }
 

@@ -6,18 +6,28 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// The one spelling of [`ROOT_PATH`], for the constants built from it.
+macro_rules! root_path {
+    () => {
+        "/dev/shm/lbcs-iceoryx2"
+    };
+}
+
 /// iceoryx2's root path in every lbcs domain: a directory in /dev/shm, not iceoryx2's default
 /// `/tmp/iceoryx2`. Every node, service and port of a run is a file there (about 30 for each
 /// swarm), and where `/tmp` is on a disk each is an inode the file system allocates and frees:
 /// on this project's ext4 `/tmp` a run of one step took 1.2–2.6 s at K = 64, 0.7–0.8 s on a
 /// tmpfs (`BENCHMARKS.md`). /dev/shm is a tmpfs on every Linux system (POSIX shared memory
 /// lives there, iceoryx2's own segments included), so no user has to mount one.
-pub const ROOT_PATH: &str = "/dev/shm/lbcs-iceoryx2";
+pub const ROOT_PATH: &str = root_path!();
+/// [`ROOT_PATH`] as iceoryx2's configuration takes it (`global.root-path`): iceoryx2 joins
+/// file names to it as given, so it ends with the separator.
+pub const ICEORYX2_ROOT_PATH: &str = concat!(root_path!(), "/");
 /// Where iceoryx2 keeps one directory per node (named by its id, not by the prefix), and
 /// next to them each node's monitor files (`<prefix><id>.node_monitor` and the like).
-pub const NODES: &str = "/dev/shm/lbcs-iceoryx2/nodes";
+pub const NODES: &str = concat!(root_path!(), "/nodes");
 /// Where iceoryx2 keeps each service's static configuration and tags.
-pub const SERVICES: &str = "/dev/shm/lbcs-iceoryx2/services";
+pub const SERVICES: &str = concat!(root_path!(), "/services");
 
 /// Every file and socket whose name starts with `prefix`, in /dev/shm, in iceoryx2's root
 /// path, its `services` directory and every node's directory. The plain prefix of a run
