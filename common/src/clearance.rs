@@ -247,6 +247,8 @@ fn could_beat(d2: f64, contact: f64, best: f64) -> bool {
 #[derive(Debug, Default)]
 pub struct Clearance {
     trees: Vec<Tree>,
+    /// The pairs of swarms of the last step, by distance (reused: the monitor asks every step).
+    pairs: Vec<(f64, usize, usize)>,
 }
 
 impl Clearance {
@@ -267,7 +269,9 @@ impl Clearance {
             minima.gap_q = edge_gap(minima.min_q, 2.0 * r);
             (minima.min_o, minima.gap_o) = obstacles(model, k, &all[k]);
         }
-        self.between_swarms(model, &mut out);
+        let mut pairs = std::mem::take(&mut self.pairs);
+        self.between_swarms(model, &mut out, &mut pairs);
+        self.pairs = pairs;
         out
     }
 
@@ -288,8 +292,13 @@ impl Clearance {
 
     /// W and its gaps: every pair of swarms, unless their boxes show that neither swarm's
     /// minima could fall. Nearer pairs of swarms go first, so the bounds tighten early.
-    fn between_swarms(&self, model: &Model, out: &mut [SetMinima]) {
-        let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    fn between_swarms(
+        &self,
+        model: &Model,
+        out: &mut [SetMinima],
+        pairs: &mut Vec<(f64, usize, usize)>,
+    ) {
+        pairs.clear();
         for k in 0..out.len() {
             for l in k + 1..out.len() {
                 if let (Some(bk), Some(bl)) = (self.trees[k].bounds(), self.trees[l].bounds()) {
@@ -298,7 +307,7 @@ impl Clearance {
             }
         }
         pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-        for (d2, k, l) in pairs {
+        for &(d2, k, l) in pairs.iter() {
             let rsum = model.swarms[k].radius + model.swarms[l].radius;
             let helps =
                 |m: &SetMinima| could_beat(d2, rsum, m.min_w) || could_beat_gap(d2, rsum, m.gap_w);

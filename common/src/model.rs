@@ -59,10 +59,26 @@ pub struct Obstacle {
 }
 
 /// Positions (or velocities, or gradients) of one swarm, as two coordinate arrays.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Default, PartialEq)]
 pub struct SwarmPositions {
     pub xs: Vec<f64>,
     pub ys: Vec<f64>,
+}
+
+/// By hand for `clone_from`, which the derive leaves to allocate: copying into buffers that
+/// are already there is how the monitor keeps a step's copies.
+impl Clone for SwarmPositions {
+    fn clone(&self) -> Self {
+        SwarmPositions {
+            xs: self.xs.clone(),
+            ys: self.ys.clone(),
+        }
+    }
+
+    fn clone_from(&mut self, source: &Self) {
+        self.xs.clone_from(&source.xs);
+        self.ys.clone_from(&source.ys);
+    }
 }
 
 impl SwarmPositions {

@@ -66,6 +66,10 @@ struct Samples {
     pending_positions: Vec<SwarmPositions>,
     /// The digests the agents published with `pending_positions`.
     pending_digests: Vec<u64>,
+    /// The digests of the step being logged, and the headers of a label once handed back:
+    /// reused, since a label is collected every round.
+    digests: Vec<u64>,
+    spare_headers: Vec<StateHeader>,
 }
 
 impl Samples {
@@ -79,7 +83,20 @@ impl Samples {
             have: vec![None; start.len()],
             pending_positions: start.to_vec(),
             pending_digests: vec![0; start.len()],
+            digests: Vec::with_capacity(start.len()),
+            spare_headers: Vec::with_capacity(start.len()),
         }
+    }
+
+    /// Takes back the headers [`Samples::collect`] gave, for the next label.
+    fn recycle(&mut self, headers: Vec<StateHeader>) {
+        self.spare_headers = headers;
+    }
+
+    /// The digests of `headers`, in swarm order, into [`Samples::digests`].
+    fn take_digests(&mut self, headers: &[StateHeader]) {
+        self.digests.clear();
+        self.digests.extend(headers.iter().map(|h| h.digest));
     }
 
     /// Reads the sample labelled `label` of every swarm not yet read; once all are there, their
@@ -108,7 +125,9 @@ impl Samples {
         if !self.have.iter().all(Option::is_some) {
             return Ok(None);
         }
-        let headers: Vec<StateHeader> = self.have.iter().flatten().copied().collect();
+        let mut headers = std::mem::take(&mut self.spare_headers);
+        headers.clear();
+        headers.extend(self.have.iter().flatten().copied());
         self.have.fill(None);
         Ok(Some(headers))
     }
@@ -275,9 +294,11 @@ impl<'a> Follower<'a> {
             let step = label / per;
             let t = integrate::step_time(step, self.dt);
             self.note_deadline_misses(step, t, &headers)?;
-            let digests: Vec<u64> = headers.iter().map(|h| h.digest).collect();
+            self.samples.take_digests(&headers);
+            let s = &self.samples;
             self.logger
-                .log_evaluated(step, t, &self.samples.positions, &digests)?;
+                .log_evaluated(step, t, &s.positions, &s.digests)?;
+            self.samples.recycle(headers);
             let final_round = self.world.clock.final_round;
             let progress = &mut self.logger.progress;
             progress.next_round = label + 1;
@@ -382,6 +403,7 @@ impl<'a> Follower<'a> {
             if last_fixed && progress.flags & PROGRESS_ABORT == 0 {
                 progress.flags |= PROGRESS_FINISHED;
             }
+            self.samples.recycle(headers);
             if self.logger.is_done() {
                 return Ok(());
             }
@@ -430,11 +452,11 @@ impl<'a> Follower<'a> {
         headers: &[StateHeader],
     ) -> Result<(), Failure> {
         let s = &mut self.samples;
-        let digests: Vec<u64> = headers.iter().map(|h| h.digest).collect();
+        s.take_digests(headers);
         let aborted = if carries_own {
             let published = Published {
                 positions: &s.positions,
-                digests: &digests,
+                digests: &s.digests,
                 evaluation: headers,
                 velocities: &s.velocities,
             };
@@ -443,11 +465,12 @@ impl<'a> Follower<'a> {
         } else if last_fixed || !self.abort_reason.is_empty() {
             // No agent evaluates these positions (the run ends here): the one full
             // evaluation of the run in the monitor.
-            self.logger.log_evaluated(step, t, &s.positions, &digests)?
+            self.logger
+                .log_evaluated(step, t, &s.positions, &s.digests)?
         } else {
             self.pending = Some((step, t));
             std::mem::swap(&mut s.positions, &mut s.pending_positions);
-            s.pending_digests = digests;
+            std::mem::swap(&mut s.digests, &mut s.pending_digests);
             false
         };
         if aborted {

@@ -63,7 +63,9 @@ impl<'a> Logger<'a> {
         last: bool,
     ) -> Result<bool, Failure> {
         let verified = self.verifier.verify(step, published, last);
-        self.log_step(step, t, published.positions, &verified)
+        let aborted = self.log_step(step, t, published.positions, &verified);
+        self.verifier.recycle(verified);
+        aborted
     }
 
     /// Logs a step no agent evaluates (the run ends there) from the one full evaluation of

@@ -42,6 +42,9 @@ pub struct Verifier<'a> {
     verify_every: u64,
     /// Off only in benchmarks (`--trust-agents`): the agents' headers are logged as they are.
     checks: bool,
+    /// The last step's evaluation, handed back once logged: its vectors hold the next
+    /// step's, so judging a step allocates nothing.
+    spare: Option<Evaluation>,
 }
 
 fn same(a: f64, b: f64) -> bool {
@@ -59,6 +62,7 @@ impl<'a> Verifier<'a> {
             clearance: Clearance::new(),
             verify_every: verify_every.max(1),
             checks: true,
+            spare: None,
         }
     }
 
@@ -85,7 +89,7 @@ impl<'a> Verifier<'a> {
         let full = (last || step.is_multiple_of(self.verify_every))
             .then(|| self.model.evaluate(positions));
         let minima = self.clearance.minima(self.model, positions);
-        let mut swarms = Vec::with_capacity(positions.len());
+        let (mut swarms, mut velocities) = self.spare_vectors();
         for (k, header) in published.evaluation.iter().enumerate() {
             let centre = self.model.centre(k, &positions[k]);
             let claimed = header.previous_eval(centre.centroid);
@@ -111,11 +115,33 @@ impl<'a> Verifier<'a> {
             }
             swarms.push(own);
         }
+        velocities.resize_with(published.velocities.len(), SwarmPositions::default);
+        for (mine, theirs) in velocities.iter_mut().zip(published.velocities) {
+            mine.clone_from(theirs);
+        }
         Verified {
-            eval: self
-                .model
-                .evaluation_of(swarms, Vec::new(), published.velocities.to_vec()),
+            eval: self.model.evaluation_of(swarms, Vec::new(), velocities),
             mismatches,
+        }
+    }
+
+    /// Takes back a step's evaluation once it is logged, for the next step's vectors.
+    pub fn recycle(&mut self, verified: Verified) {
+        self.spare = Some(verified.eval);
+    }
+
+    /// The per-swarm evaluations and velocities of the last step, emptied, to fill again.
+    fn spare_vectors(&mut self) -> (Vec<SwarmEval>, Vec<SwarmPositions>) {
+        match self.spare.take() {
+            Some(Evaluation {
+                mut swarms,
+                velocities,
+                ..
+            }) => {
+                swarms.clear();
+                (swarms, velocities)
+            }
+            None => (Vec::new(), Vec::new()),
         }
     }
 

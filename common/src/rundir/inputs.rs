@@ -15,6 +15,9 @@ use crate::protocol::PeerInput;
 /// One swarm's record of a step: its start time and the peer states it used.
 type StepRecord = (f64, Vec<PeerInput>);
 
+/// The file's buffer: K (K − 1) rows a step make it the run directory's largest file.
+const OUT_CAPACITY: usize = 1 << 16;
+
 /// The writer of `inputs.csv`: the rows of a step are written, in step order, once every
 /// swarm's record of it is in and the step after it is logged — only then is it certain that
 /// no successor of a lost agent computes the step again (with a record of its own).
@@ -30,6 +33,10 @@ pub struct InputsLog {
     next: u64,
     /// A row as it is put together (reused).
     line: Vec<u8>,
+    /// Records and steps already written, emptied, to hold the next ones: K records come in
+    /// every step.
+    free_records: Vec<Vec<PeerInput>>,
+    free_steps: Vec<Vec<Option<StepRecord>>>,
 }
 
 impl InputsLog {
@@ -37,7 +44,7 @@ impl InputsLog {
     pub fn create(dir: &Path, names: Vec<String>) -> Result<Self, Failure> {
         let path = dir.join(INPUTS_CSV);
         let file = File::create(&path).map_err(|e| io_failure("create", &path, e))?;
-        let mut out = BufWriter::new(file);
+        let mut out = BufWriter::with_capacity(OUT_CAPACITY, file);
         writeln!(out, "{}", INPUTS_HEADER.join(",")).map_err(|e| io_failure("write", &path, e))?;
         Ok(InputsLog {
             out,
@@ -46,6 +53,8 @@ impl InputsLog {
             waiting: BTreeMap::new(),
             next: 0,
             line: Vec::new(),
+            free_records: Vec::new(),
+            free_steps: Vec::new(),
         })
     }
 
@@ -75,12 +84,14 @@ impl InputsLog {
             .open(&path)
             .map_err(|e| io_failure("open", &path, e))?;
         Ok(InputsLog {
-            out: BufWriter::new(file),
+            out: BufWriter::with_capacity(OUT_CAPACITY, file),
             path,
             names,
             waiting: BTreeMap::new(),
             next: from_step,
             line: Vec::new(),
+            free_records: Vec::new(),
+            free_steps: Vec::new(),
         })
     }
 
@@ -91,11 +102,15 @@ impl InputsLog {
             return;
         }
         let swarms = self.names.len();
+        let free_steps = &mut self.free_steps;
         let row = self
             .waiting
             .entry(step)
-            .or_insert_with(|| vec![None; swarms]);
-        row[swarm] = Some((t, inputs.to_vec()));
+            .or_insert_with(|| free_steps.pop().unwrap_or_else(|| vec![None; swarms]));
+        let mut record = self.free_records.pop().unwrap_or_default();
+        record.clear();
+        record.extend_from_slice(inputs);
+        row[swarm] = Some((t, record));
     }
 
     /// Writes the rows of every complete step before `logged`, the latest step logged.
@@ -115,10 +130,14 @@ impl InputsLog {
     /// Writes the rows of one complete step: K (K − 1) a step, the monitor's largest write at
     /// many swarms, each put together in one reused line from bytes, with no formatting
     /// machinery.
-    fn write_step(&mut self, step: u64, records: Vec<Option<StepRecord>>) -> Result<(), Failure> {
+    fn write_step(
+        &mut self,
+        step: u64,
+        mut records: Vec<Option<StepRecord>>,
+    ) -> Result<(), Failure> {
         let (line, names) = (&mut self.line, &self.names);
         let mut digits = itoa::Buffer::new();
-        for (k, (t, inputs)) in records.into_iter().flatten().enumerate() {
+        for (k, (t, inputs)) in records.iter_mut().filter_map(Option::take).enumerate() {
             line.clear();
             line.extend_from_slice(digits.format(step).as_bytes());
             line.push(b',');
@@ -127,7 +146,7 @@ impl InputsLog {
             line.extend_from_slice(names[k].as_bytes());
             line.push(b',');
             let prefix = line.len();
-            for p in inputs {
+            for p in &inputs {
                 line.truncate(prefix);
                 let peer = names.get(p.peer as usize).map_or("?", String::as_str);
                 line.extend_from_slice(peer.as_bytes());
@@ -140,7 +159,9 @@ impl InputsLog {
                     .write_all(line)
                     .map_err(|e| io_failure("write", &self.path, e))?;
             }
+            self.free_records.push(inputs);
         }
+        self.free_steps.push(records);
         Ok(())
     }
 

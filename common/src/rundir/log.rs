@@ -105,14 +105,75 @@ pub(super) struct Stats {
 
 /// Formats f64 so it reads back to the same value (shortest round trip).
 pub fn num(v: f64) -> String {
+    num_in(&mut ryu::Buffer::new(), v).to_string()
+}
+
+/// [`num`] into `buffer`, allocating nothing.
+pub fn num_in(buffer: &mut ryu::Buffer, v: f64) -> &str {
     if v.is_finite() {
-        ryu::Buffer::new().format_finite(v).to_string()
+        buffer.format_finite(v)
     } else if v.is_nan() {
-        "NaN".into()
+        "NaN"
     } else if v > 0.0 {
-        "inf".into()
+        "inf"
     } else {
-        "-inf".into()
+        "-inf"
+    }
+}
+
+/// One row of a CSV log, written field by field with its numbers formatted on the stack: the
+/// monitor logs every step, and a `String` for every number was most of its allocations.
+struct Row<'w> {
+    log: &'w mut CsvLog,
+    file: &'static str,
+    digits: ryu::Buffer,
+    integer: itoa::Buffer,
+    failed: Option<csv::Error>,
+}
+
+impl<'w> Row<'w> {
+    fn of(log: &'w mut CsvLog, file: &'static str) -> Self {
+        Row {
+            log,
+            file,
+            digits: ryu::Buffer::new(),
+            integer: itoa::Buffer::new(),
+            failed: None,
+        }
+    }
+
+    fn text(mut self, field: &str) -> Self {
+        self.put(field.as_bytes());
+        self
+    }
+
+    fn num(mut self, v: f64) -> Self {
+        if self.failed.is_none() {
+            self.failed = self.log.write_field(num_in(&mut self.digits, v)).err();
+        }
+        self
+    }
+
+    fn int(mut self, v: u64) -> Self {
+        if self.failed.is_none() {
+            self.failed = self.log.write_field(self.integer.format(v)).err();
+        }
+        self
+    }
+
+    fn put(&mut self, field: &[u8]) {
+        if self.failed.is_none() {
+            self.failed = self.log.write_field(field).err();
+        }
+    }
+
+    /// Ends the record (the first failure of any field is the row's).
+    fn end(self) -> Result<(), Failure> {
+        let ended = match self.failed {
+            Some(e) => Err(e),
+            None => self.log.write_record(None::<&[u8]>),
+        };
+        ended.map_err(|e| csv_err(self.file, e))
     }
 }
 
@@ -211,31 +272,23 @@ impl RunLog {
         positions: &[SwarmPositions],
         eval: &Evaluation,
     ) -> Result<StepCheck, Failure> {
-        let step_s = step.to_string();
-        let t_s = num(t);
-        let max_speed = eval.max_speed();
-        let row = [
-            step_s.as_str(),
-            t_s.as_str(),
-            &num(eval.lyapunov),
-            &num(eval.min_q),
-            &num(eval.min_w),
-            &num(eval.min_o),
-            &num(max_speed),
-        ];
-        self.lyapunov
-            .write_record(row)
-            .map_err(|e| csv_err(LYAPUNOV_CSV, e))?;
-        self.log_swarms(&step_s, &t_s, t, eval)?;
-        self.clearance
-            .write_record([
-                step_s.as_str(),
-                t_s.as_str(),
-                &num(eval.gap_q),
-                &num(eval.gap_w),
-                &num(eval.gap_o),
-            ])
-            .map_err(|e| csv_err(CLEARANCE_CSV, e))?;
+        Row::of(&mut self.lyapunov, LYAPUNOV_CSV)
+            .int(step)
+            .num(t)
+            .num(eval.lyapunov)
+            .num(eval.min_q)
+            .num(eval.min_w)
+            .num(eval.min_o)
+            .num(eval.max_speed())
+            .end()?;
+        self.log_swarms(step, t, eval)?;
+        Row::of(&mut self.clearance, CLEARANCE_CSV)
+            .int(step)
+            .num(t)
+            .num(eval.gap_q)
+            .num(eval.gap_w)
+            .num(eval.gap_o)
+            .end()?;
         let c = &mut self.stats.clearance;
         Closest::update(&mut c.within_swarm, eval.gap_q, step, t);
         Closest::update(&mut c.between_swarms, eval.gap_w, step, t);
@@ -249,27 +302,18 @@ impl RunLog {
     }
 
     /// One row per swarm in `swarms.csv`; keeps each swarm's distance and arrival.
-    fn log_swarms(
-        &mut self,
-        step_s: &str,
-        t_s: &str,
-        t: f64,
-        eval: &Evaluation,
-    ) -> Result<(), Failure> {
+    fn log_swarms(&mut self, step: u64, t: f64, eval: &Evaluation) -> Result<(), Failure> {
         for (k, sw) in eval.swarms.iter().enumerate() {
             let dist = (sw.centroid - self.model.swarms[k].target).norm();
-            let row = [
-                step_s,
-                t_s,
-                self.names[k].as_str(),
-                &num(sw.centroid.x),
-                &num(sw.centroid.y),
-                &num(dist),
-                &num(sw.t),
-            ];
-            self.swarms
-                .write_record(row)
-                .map_err(|e| csv_err(SWARMS_CSV, e))?;
+            Row::of(&mut self.swarms, SWARMS_CSV)
+                .int(step)
+                .num(t)
+                .text(&self.names[k])
+                .num(sw.centroid.x)
+                .num(sw.centroid.y)
+                .num(dist)
+                .num(sw.t)
+                .end()?;
             let arrived = self.model.arrived(k, sw.centroid);
             self.stats.distances[k] = dist;
             self.stats.arrived[k] = arrived;
@@ -320,23 +364,18 @@ impl RunLog {
         positions: &[SwarmPositions],
         velocities: &[SwarmPositions],
     ) -> Result<(), Failure> {
-        let step_s = step.to_string();
-        let t_s = num(t);
         for (k, (pos, vel)) in positions.iter().zip(velocities).enumerate() {
             for i in 0..pos.len() {
-                let row = [
-                    step_s.clone(),
-                    t_s.clone(),
-                    self.names[k].clone(),
-                    i.to_string(),
-                    num(pos.xs[i]),
-                    num(pos.ys[i]),
-                    num(vel.xs[i]),
-                    num(vel.ys[i]),
-                ];
-                self.trajectory
-                    .write_record(&row)
-                    .map_err(|e| csv_err(TRAJECTORY_CSV, e))?;
+                Row::of(&mut self.trajectory, TRAJECTORY_CSV)
+                    .int(step)
+                    .num(t)
+                    .text(&self.names[k])
+                    .int(i as u64)
+                    .num(pos.xs[i])
+                    .num(pos.ys[i])
+                    .num(vel.xs[i])
+                    .num(vel.ys[i])
+                    .end()?;
             }
         }
         Ok(())
@@ -479,15 +518,14 @@ impl RunLog {
         let Some(w) = &mut self.trials else {
             return Ok(());
         };
-        w.write_record([
-            row.trial.to_string(),
-            num(row.t),
-            num(row.dt),
-            num(row.error),
-            u8::from(row.accepted).to_string(),
-            row.step.to_string(),
-        ])
-        .map_err(|e| csv_err(TRIALS_CSV, e))
+        Row::of(w, TRIALS_CSV)
+            .int(row.trial)
+            .num(row.t)
+            .num(row.dt)
+            .num(row.error)
+            .int(u64::from(row.accepted))
+            .int(row.step)
+            .end()
     }
 
     pub fn event(&mut self, ev: &Value) -> Result<(), Failure> {
