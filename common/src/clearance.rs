@@ -20,6 +20,7 @@
 //! wins), and a pair with an infinite coordinate values +∞ or NaN, which never wins either.
 
 use crate::model::{Model, SwarmEval, SwarmPositions, edge_gap, half_gap};
+use crate::split::Split;
 use nalgebra::Point2;
 
 /// Points per leaf of a tree: small enough that a leaf is cheap to scan, large enough that
@@ -244,16 +245,32 @@ fn could_beat(d2: f64, contact: f64, best: f64) -> bool {
 }
 
 /// The search, with its trees kept from one configuration to the next.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Clearance {
     trees: Vec<Tree>,
     /// The pairs of swarms of the last step, by distance (reused: the monitor asks every step).
     pairs: Vec<(f64, usize, usize)>,
+    split: Split,
+}
+
+impl Default for Clearance {
+    fn default() -> Self {
+        Clearance {
+            trees: Vec::new(),
+            pairs: Vec::new(),
+            split: Split::NONE,
+        }
+    }
 }
 
 impl Clearance {
     pub fn new() -> Self {
         Clearance::default()
+    }
+
+    /// A search whose trees are searched on the threads of `split`.
+    pub fn split_by(self, split: Split) -> Self {
+        Clearance { split, ..self }
     }
 
     /// Every swarm's minima at `all`, the same bits as [`Model::evaluate`] gives.
@@ -277,17 +294,25 @@ impl Clearance {
 
     /// The smallest value between the points of swarm `a` and those of swarm `b` (pairs
     /// within one swarm when `a == b`) below `best`, else `best`.
-    fn smallest(&self, a: usize, b: usize, contact: f64, mut best: f64) -> f64 {
+    ///
+    /// The points of `a` may search in parts, on the threads of the clearance's [`Split`]:
+    /// each part's minimum is exact, so their minimum is the same value.
+    fn smallest(&self, a: usize, b: usize, contact: f64, best: f64) -> f64 {
         let (from, into) = (&self.trees[a], &self.trees[b]);
         let Some(into_bounds) = into.bounds() else {
             return best;
         };
-        for &(p, id) in &from.points {
-            if could_beat(into_bounds.dist2(p), contact, best) {
-                into.nearest(p, (a == b).then_some(id), contact, &mut best);
+        let search = |part: std::ops::Range<usize>| {
+            let mut best = best;
+            for &(p, id) in &from.points[part] {
+                if could_beat(into_bounds.dist2(p), contact, best) {
+                    into.nearest(p, (a == b).then_some(id), contact, &mut best);
+                }
             }
-        }
-        best
+            best
+        };
+        let parts = self.split.map(from.points.len(), |_| 1, search);
+        parts.into_iter().fold(best, min_blind)
     }
 
     /// W and its gaps: every pair of swarms, unless their boxes show that neither swarm's
@@ -411,8 +436,12 @@ mod tests {
     }
 
     fn assert_same_bits(model: &Model, all: &[SwarmPositions]) {
+        assert_same_bits_split(model, all, Split::NONE);
+    }
+
+    fn assert_same_bits_split(model: &Model, all: &[SwarmPositions], split: Split) {
         let want = model.evaluate(all);
-        let got = Clearance::new().minima(model, all);
+        let got = Clearance::new().split_by(split).minima(model, all);
         for (k, (w, g)) in want.swarms.iter().zip(&got).enumerate() {
             for ((name, a), (_, b)) in SetMinima::of(w).named().iter().zip(g.named()) {
                 assert!(
@@ -450,6 +479,17 @@ mod tests {
             for _ in 0..5 {
                 assert_same_bits(&m, &positions(&mut rng, counts, spread, offsets));
             }
+        }
+    }
+
+    #[test]
+    fn a_search_split_among_threads_gives_the_same_bits() {
+        let mut rng = Rng(0x2545_f491_4f6c_dd1d);
+        let counts = [1500, 1100];
+        let m = model(&counts, &[0.5, 0.4], 1);
+        for threads in [2, 3] {
+            let all = positions(&mut rng, &counts, 400.0, &[0.0, 150.0]);
+            assert_same_bits_split(&m, &all, Split::of(threads));
         }
     }
 

@@ -36,6 +36,7 @@
 //! - [`error`]: `Failure`, the exit codes and the [`error::Context`] of a failed step.
 //! - [`cli`]: logging, exit codes and the checks of the names users give (run ids, domains).
 //! - [`affinity`]: pinning a process to a CPU.
+//! - [`split`]: the monitor's large checks shared among the CPUs, with the bits of one thread.
 //! - [`trace`]: the timeline of a traced run (`trace.json`, Chrome trace events for Perfetto).
 
 pub mod affinity;
@@ -53,5 +54,6 @@ pub mod protocol;
 pub mod rundir;
 pub mod runs;
 pub mod scenario;
+pub mod split;
 pub mod trace;
 pub mod transport;

@@ -11,6 +11,7 @@
 //! Positions are kept as structure-of-arrays ([`SwarmPositions`]) so the pair loops vectorise;
 //! the public API also speaks nalgebra vectors.
 
+use crate::split::Split;
 use nalgebra::{Point2, Vector2};
 
 use lanes::{Isa, LANES};
@@ -585,15 +586,31 @@ impl Model {
 
     /// Evaluates every swarm: L, the collision-set minima, gradients and velocities.
     pub fn evaluate(&self, all: &[SwarmPositions]) -> Evaluation {
+        self.evaluate_split(all, Split::NONE)
+    }
+
+    /// [`Model::evaluate`] with the swarms shared among the threads of `split`, with the
+    /// same bits: each swarm's part is computed alone from the same centres, and the parts
+    /// are folded in swarm order.
+    pub fn evaluate_split(&self, all: &[SwarmPositions], split: Split) -> Evaluation {
         let centres = self.centres(all);
+        let part = |swarms: std::ops::Range<usize>| {
+            let mut out = Vec::with_capacity(swarms.len());
+            for p in swarms {
+                let mut grad = SwarmPositions::default();
+                let mut vel = SwarmPositions::default();
+                let eval = self.eval_swarm(p, all, &centres, &mut grad);
+                self.gradient_to_velocity(p, &grad, &mut vel);
+                out.push((eval, grad, vel));
+            }
+            out
+        };
+        let parts = split.map(all.len(), |p| all[p].len(), part);
         let mut swarms = Vec::with_capacity(all.len());
         let mut gradients = Vec::with_capacity(all.len());
         let mut velocities = Vec::with_capacity(all.len());
-        for p in 0..all.len() {
-            let mut grad = SwarmPositions::default();
-            let mut vel = SwarmPositions::default();
-            swarms.push(self.eval_swarm(p, all, &centres, &mut grad));
-            self.gradient_to_velocity(p, &grad, &mut vel);
+        for (eval, grad, vel) in parts.into_iter().flatten() {
+            swarms.push(eval);
             gradients.push(grad);
             velocities.push(vel);
         }
@@ -1381,6 +1398,31 @@ mod tests {
             })
             .collect();
         (Model::new(swarms, obstacles), all)
+    }
+
+    #[test]
+    fn an_evaluation_split_among_threads_has_the_bits_of_one() {
+        let mut rng = Rng(0x0000_ddb1_a5e5);
+        for counts in [&[700, 500, 300][..], &[1100, 1100]] {
+            let (model, all) = random_case(&mut rng, counts, 2, 300.0);
+            let one = model.evaluate(&all);
+            for threads in [2, 3] {
+                let split = model.evaluate_split(&all, Split::of(threads));
+                let bits = |e: &Evaluation| {
+                    let mut v = vec![e.lyapunov, e.min_q, e.min_w, e.min_o, e.gap_q, e.gap_w];
+                    v.push(e.gap_o);
+                    for s in &e.swarms {
+                        v.extend([s.s, s.t, s.min_q, s.min_w, s.min_o, s.gap_q, s.gap_w]);
+                        v.extend([s.gap_o, s.centroid.x, s.centroid.y]);
+                    }
+                    for p in e.gradients.iter().chain(&e.velocities) {
+                        v.extend(p.xs.iter().chain(&p.ys));
+                    }
+                    v.into_iter().map(f64::to_bits).collect::<Vec<u64>>()
+                };
+                assert_eq!(bits(&one), bits(&split), "{counts:?} on {threads} threads");
+            }
+        }
     }
 
     /// `eval_swarm` of swarm `p` on every instruction set this CPU has, plain scalar first.

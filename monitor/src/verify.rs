@@ -18,6 +18,7 @@ use lbcs::clearance::{Clearance, SetMinima};
 use lbcs::model::{Evaluation, Model, SwarmEval, SwarmPositions};
 use lbcs::protocol::{StateHeader, positions_digest};
 use lbcs::rundir::{Mismatch, json_number};
+use lbcs::split::Split;
 use serde_json::{Value, json};
 
 /// A step as the monitor judges it.
@@ -39,6 +40,8 @@ pub struct Published<'p> {
 pub struct Verifier<'a> {
     model: &'a Model,
     clearance: Clearance,
+    /// The CPUs the large checks are shared among (see [`lbcs::split`]).
+    split: Split,
     verify_every: u64,
     /// Off only in benchmarks (`--trust-agents`): the agents' headers are logged as they are.
     checks: bool,
@@ -57,9 +60,11 @@ fn hex(v: u64) -> Value {
 
 impl<'a> Verifier<'a> {
     pub fn new(model: &'a Model, verify_every: u64) -> Self {
+        let split = Split::across_cpus();
         Verifier {
             model,
-            clearance: Clearance::new(),
+            clearance: Clearance::new().split_by(split),
+            split,
             verify_every: verify_every.max(1),
             checks: true,
             spare: None,
@@ -87,7 +92,7 @@ impl<'a> Verifier<'a> {
         let mut mismatches = self.digests(published.positions, published.digests);
         let positions = published.positions;
         let full = (last || step.is_multiple_of(self.verify_every))
-            .then(|| self.model.evaluate(positions));
+            .then(|| self.model.evaluate_split(positions, self.split));
         let minima = self.clearance.minima(self.model, positions);
         let (mut swarms, mut velocities) = self.spare_vectors();
         for (k, header) in published.evaluation.iter().enumerate() {
@@ -154,7 +159,7 @@ impl<'a> Verifier<'a> {
             Vec::new()
         };
         Verified {
-            eval: self.model.evaluate(positions),
+            eval: self.model.evaluate_split(positions, self.split),
             mismatches,
         }
     }
