@@ -242,6 +242,12 @@ fn quick_bench_writes_sane_results() {
                 let ceiling = number(&m["two_process_ceiling"], "two-process ceiling");
                 let of = number(&m["ratio_of_ceiling"], "ratio of the ceiling");
                 assert!((of - ratio / ceiling).abs() <= 1e-9 * of, "{m}");
+                // Flagged exactly when it is more than two processes get from two CPUs.
+                let above = m["ceiling_above_cpus"]
+                    .as_bool()
+                    .expect("ceiling_above_cpus");
+                let cpus = std::thread::available_parallelism().map_or(1, usize::from);
+                assert_eq!(above, ceiling > cpus.min(2) as f64, "{m}");
             } else {
                 assert!(m["two_process_ceiling"].is_null(), "{m}");
             }
@@ -330,6 +336,9 @@ fn quick_bench_writes_sane_results() {
             number(&t["value"], "target value");
             number(&t["limit"], "target limit");
             assert!(t["met"].is_boolean());
+            // A target without a result is never met.
+            let measured = t["measured"].as_bool().expect("measured");
+            assert!(measured || t["met"] == false, "{t}");
         }
         let md = lbcs_tests::read(&out, "bench.md");
         assert!(md.contains("each agent's rounds, work and waits"), "{md}");

@@ -140,6 +140,9 @@ pub struct Target {
     pub limit: f64,
     pub at_most: bool,
     pub met: bool,
+    /// False when the measurement behind `value` came out beyond what the machine allows:
+    /// then it is no result, and not met.
+    pub measured: bool,
 }
 
 impl Target {
@@ -154,6 +157,16 @@ impl Target {
             } else {
                 value >= limit
             },
+            measured: true,
+        }
+    }
+
+    /// A target whose `value` rests on a measurement beyond its physical bound.
+    fn no_result(self) -> Self {
+        Target {
+            met: false,
+            measured: false,
+            ..self
         }
     }
 }
@@ -634,12 +647,16 @@ fn targets(r: &Results) -> Vec<Target> {
             false,
         ));
         if let Some(of_ceiling) = m.ratio_of_ceiling {
-            targets.push(Target::new(
+            let target = Target::new(
                 "model N=2x2,048: run / reference against two references at once / one alone",
                 of_ceiling,
                 0.9,
                 false,
-            ));
+            );
+            targets.push(match m.ceiling_above_cpus {
+                true => target.no_result(),
+                false => target,
+            });
         }
     }
     targets.push(Target::new(
@@ -951,6 +968,13 @@ fn model_note(m: &runs::ModelSpeed) -> String {
         v.join(" and ")
     };
     let ceiling = match (m.two_process_ceiling, m.ratio_of_ceiling) {
+        (Some(c), Some(_)) if m.ceiling_above_cpus => format!(
+            " This machine's two-process ceiling (two `reference`s of one swarm of 2,048 at once, \
+             against one alone) read {c:.2}× in each of its tries, more than two processes can \
+             get from this machine's CPUs: the references alone were slowed, and `run`'s {:.2}× \
+             of `reference` has no ceiling to be measured against in this bench.",
+            m.ratio
+        ),
         (Some(c), Some(of)) => format!(
             " This machine's two-process ceiling (two `reference`s of one swarm of 2,048 at once, \
              against one alone): {c:.2}×; `run` with default flags reaches {:.2}× of \
@@ -1225,7 +1249,11 @@ fn targets_markdown(targets: &[Target]) -> String {
             t.value,
             if t.at_most { "≤" } else { "≥" },
             t.limit,
-            if t.met { "yes" } else { "**no**" }
+            match (t.measured, t.met) {
+                (false, _) => "no result",
+                (true, true) => "yes",
+                (true, false) => "**no**",
+            }
         ));
     }
     s

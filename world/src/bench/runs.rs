@@ -250,6 +250,9 @@ pub struct ModelSpeed {
     /// the model's work outweighs the exchange; and `ratio` against it.
     pub two_process_ceiling: Option<f64>,
     pub ratio_of_ceiling: Option<f64>,
+    /// The ceiling came out above the CPUs the bench may use in every try: a neighbour
+    /// slowed the references that ran alone, and the ratio against it is no result.
+    pub ceiling_above_cpus: bool,
 }
 
 /// Two swarms of N/2 in boxes sized for a sparse start, heading for each other's side. The
@@ -295,7 +298,31 @@ fn model_scenario(individuals: usize, steps: u64, swarms: usize) -> String {
 /// such pairs), against one alone (the faster of one before and one after). It is what two
 /// processes get from two cores that share caches, memory and a power budget: the most a
 /// `run` of two swarms (two agents) could reach against `reference` of both in one process.
+///
+/// Two processes cannot get more than twice what one gets, nor more than the CPUs there are.
+/// A ceiling above that means the references alone were slowed (on this VM a neighbour once
+/// gave 2.14×), so it is measured again, up to [`CEILING_TRIES`] times; the last one counts.
 fn two_process_ceiling(individuals: usize, steps: u64, dir: &Path) -> Result<f64, Failure> {
+    let mut ceiling = ceiling_once(individuals, steps, dir)?;
+    for _ in 1..CEILING_TRIES {
+        if !above_cpus(ceiling) {
+            break;
+        }
+        ceiling = ceiling_once(individuals, steps, dir)?;
+    }
+    Ok(ceiling)
+}
+
+/// Measurements of the ceiling before one within what the CPUs allow is given up on.
+const CEILING_TRIES: usize = 3;
+
+/// Whether `ceiling` is more than two processes can get from this machine's CPUs.
+pub fn above_cpus(ceiling: f64) -> bool {
+    let cpus = std::thread::available_parallelism().map_or(1, usize::from);
+    ceiling > cpus.min(2) as f64
+}
+
+fn ceiling_once(individuals: usize, steps: u64, dir: &Path) -> Result<f64, Failure> {
     let file = dir.join("one-swarm.toml");
     std::fs::write(&file, model_scenario(individuals, steps, 1))
         .map_err(|e| lbcs::error::io_failure("write", &file, e))?;
@@ -421,6 +448,7 @@ pub fn model_speed(
         ratio: unpinned.steps_per_s / reference_steps_per_s,
         two_process_ceiling: ceiling,
         ratio_of_ceiling: ceiling.map(|c| unpinned.steps_per_s / reference_steps_per_s / c),
+        ceiling_above_cpus: ceiling.is_some_and(above_cpus),
         ratio_pinned: pinned.steps_per_s / reference_steps_per_s,
         reference_cores,
         run_cores,
