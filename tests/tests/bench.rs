@@ -242,12 +242,12 @@ fn quick_bench_writes_sane_results() {
                 let ceiling = number(&m["two_process_ceiling"], "two-process ceiling");
                 let of = number(&m["ratio_of_ceiling"], "ratio of the ceiling");
                 assert!((of - ratio / ceiling).abs() <= 1e-9 * of, "{m}");
-                // Flagged exactly when it is more than two processes get from two CPUs.
-                let above = m["ceiling_above_cpus"]
-                    .as_bool()
-                    .expect("ceiling_above_cpus");
+                // Flagged exactly when it is more than two processes get from the CPUs, or
+                // less than `run` reached against `reference`.
+                let flagged = m["ceiling_implausible"].as_bool().expect("ceiling flag");
                 let cpus = std::thread::available_parallelism().map_or(1, usize::from);
-                assert_eq!(above, ceiling > cpus.min(2) as f64, "{m}");
+                let beyond = ceiling > cpus.min(2) as f64 || ceiling < ratio;
+                assert_eq!(flagged, beyond, "{m}");
             } else {
                 assert!(m["two_process_ceiling"].is_null(), "{m}");
             }

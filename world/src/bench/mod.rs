@@ -653,7 +653,7 @@ fn targets(r: &Results) -> Vec<Target> {
                 0.9,
                 false,
             );
-            targets.push(match m.ceiling_above_cpus {
+            targets.push(match m.ceiling_implausible {
                 true => target.no_result(),
                 false => target,
             });
@@ -968,11 +968,12 @@ fn model_note(m: &runs::ModelSpeed) -> String {
         v.join(" and ")
     };
     let ceiling = match (m.two_process_ceiling, m.ratio_of_ceiling) {
-        (Some(c), Some(_)) if m.ceiling_above_cpus => format!(
+        (Some(c), Some(_)) if m.ceiling_implausible => format!(
             " This machine's two-process ceiling (two `reference`s of one swarm of 2,048 at once, \
-             against one alone) read {c:.2}× in each of its tries, more than two processes can \
-             get from this machine's CPUs: the references alone were slowed, and `run`'s {:.2}× \
-             of `reference` has no ceiling to be measured against in this bench.",
+             against one alone) read {c:.2}× in the last of its tries, each beyond its bounds \
+             (more than two processes get from this machine's CPUs, or less than `run` \
+             reached): a neighbour slowed some of its references, and `run`'s {:.2}× of \
+             `reference` has no ceiling to be measured against in this bench.",
             m.ratio
         ),
         (Some(c), Some(of)) => format!(

@@ -250,9 +250,9 @@ pub struct ModelSpeed {
     /// the model's work outweighs the exchange; and `ratio` against it.
     pub two_process_ceiling: Option<f64>,
     pub ratio_of_ceiling: Option<f64>,
-    /// The ceiling came out above the CPUs the bench may use in every try: a neighbour
-    /// slowed the references that ran alone, and the ratio against it is no result.
-    pub ceiling_above_cpus: bool,
+    /// The ceiling came out beyond its bounds in every try (see [`implausible`]): a
+    /// neighbour slowed some of its references, and the ratio against it is no result.
+    pub ceiling_implausible: bool,
 }
 
 /// Two swarms of N/2 in boxes sized for a sparse start, heading for each other's side. The
@@ -299,13 +299,17 @@ fn model_scenario(individuals: usize, steps: u64, swarms: usize) -> String {
 /// processes get from two cores that share caches, memory and a power budget: the most a
 /// `run` of two swarms (two agents) could reach against `reference` of both in one process.
 ///
-/// Two processes cannot get more than twice what one gets, nor more than the CPUs there are.
-/// A ceiling above that means the references alone were slowed (on this VM a neighbour once
-/// gave 2.14×), so it is measured again, up to [`CEILING_TRIES`] times; the last one counts.
-fn two_process_ceiling(individuals: usize, steps: u64, dir: &Path) -> Result<f64, Failure> {
+/// A ceiling out of its bounds (see [`implausible`]) is measured again, up to
+/// [`CEILING_TRIES`] times; the last one counts.
+fn two_process_ceiling(
+    individuals: usize,
+    steps: u64,
+    dir: &Path,
+    run_ratio: f64,
+) -> Result<f64, Failure> {
     let mut ceiling = ceiling_once(individuals, steps, dir)?;
     for _ in 1..CEILING_TRIES {
-        if !above_cpus(ceiling) {
+        if !implausible(ceiling, run_ratio) {
             break;
         }
         ceiling = ceiling_once(individuals, steps, dir)?;
@@ -313,13 +317,16 @@ fn two_process_ceiling(individuals: usize, steps: u64, dir: &Path) -> Result<f64
     Ok(ceiling)
 }
 
-/// Measurements of the ceiling before one within what the CPUs allow is given up on.
+/// Measurements of the ceiling before one within its bounds is given up on.
 const CEILING_TRIES: usize = 3;
 
-/// Whether `ceiling` is more than two processes can get from this machine's CPUs.
-pub fn above_cpus(ceiling: f64) -> bool {
+/// Whether `ceiling` is beyond what it can be: more than two processes get from this
+/// machine's CPUs (the references alone were slowed: on this VM a neighbour once gave 2.14×),
+/// or less than the `run_ratio` that `run` reached against `reference` (the references
+/// together were: once 1.72× against a `run` of 1.77×).
+pub fn implausible(ceiling: f64, run_ratio: f64) -> bool {
     let cpus = std::thread::available_parallelism().map_or(1, usize::from);
-    ceiling > cpus.min(2) as f64
+    ceiling > cpus.min(2) as f64 || ceiling < run_ratio
 }
 
 fn ceiling_once(individuals: usize, steps: u64, dir: &Path) -> Result<f64, Failure> {
@@ -408,20 +415,15 @@ pub fn model_speed(
     let unpinned_second = timed_run(run_id, &file, &dir, false)?;
     let pinned_second = timed_run(run_id, &file, &dir, true)?;
     let after = reference("reference-after")?;
-    // Twice the steps: one swarm's step is half the work of two.
-    let ceiling = (individuals >= 2_048)
-        .then(|| two_process_ceiling(individuals, 2 * steps, &dir))
-        .transpose()?;
+    let faster = |a: TimedRun, b: TimedRun| if b.steps_per_s > a.steps_per_s { b } else { a };
+    let run_runs_steps_per_s = vec![unpinned_first.steps_per_s, unpinned_second.steps_per_s];
     let pinned_runs_steps_per_s = vec![pinned_first.steps_per_s, pinned_second.steps_per_s];
     let identical = [&after.0, &unpinned_first.summary, &unpinned_second.summary]
         .into_iter()
         .chain([&pinned_first.summary, &pinned_second.summary])
         .all(|s| s.steps == before.0.steps && s.l_final.to_bits() == before.0.l_final.to_bits());
-    let run_runs_steps_per_s = vec![unpinned_first.steps_per_s, unpinned_second.steps_per_s];
-    let faster = |a: TimedRun, b: TimedRun| if b.steps_per_s > a.steps_per_s { b } else { a };
     let unpinned = faster(unpinned_first, unpinned_second);
     let pinned = faster(pinned_first, pinned_second);
-    let _ = std::fs::remove_dir_all(&dir);
     let steps_per_s = |s: &Summary| s.steps as f64 / s.wall_s;
     let reference_runs_steps_per_s = vec![steps_per_s(&before.0), steps_per_s(&after.0)];
     let (ref_summary, reference_wall_s, reference_cores) =
@@ -431,6 +433,12 @@ pub fn model_speed(
             before
         };
     let reference_steps_per_s = steps_per_s(&ref_summary);
+    let ratio = unpinned.steps_per_s / reference_steps_per_s;
+    // Twice the steps: one swarm's step is half the work of two.
+    let ceiling = (individuals >= 2_048)
+        .then(|| two_process_ceiling(individuals, 2 * steps, &dir, ratio))
+        .transpose()?;
+    let _ = std::fs::remove_dir_all(&dir);
     let rounds_per_step = lbcs::integrate::rounds_per_step(lbcs::integrate::Integrator::Rk4);
     Ok(ModelSpeed {
         individuals,
@@ -445,10 +453,10 @@ pub fn model_speed(
         reference_steps_per_s,
         reference_round_ms_per_swarm: 1e3 / reference_steps_per_s / rounds_per_step as f64 / 2.0,
         reference_wall_s,
-        ratio: unpinned.steps_per_s / reference_steps_per_s,
+        ratio,
         two_process_ceiling: ceiling,
-        ratio_of_ceiling: ceiling.map(|c| unpinned.steps_per_s / reference_steps_per_s / c),
-        ceiling_above_cpus: ceiling.is_some_and(above_cpus),
+        ratio_of_ceiling: ceiling.map(|c| ratio / c),
+        ceiling_implausible: ceiling.is_some_and(|c| implausible(c, ratio)),
         ratio_pinned: pinned.steps_per_s / reference_steps_per_s,
         reference_cores,
         run_cores,
