@@ -121,6 +121,13 @@ pub fn num_in(buffer: &mut ryu::Buffer, v: f64) -> &str {
     }
 }
 
+/// Writes one field of a row unless an earlier field of it failed.
+fn put(log: &mut CsvLog, failed: &mut Option<csv::Error>, field: &str) {
+    if failed.is_none() {
+        *failed = log.write_field(field).err();
+    }
+}
+
 /// One row of a CSV log, written field by field with its numbers formatted on the stack: the
 /// monitor logs every step, and a `String` for every number was most of its allocations.
 struct Row<'w> {
@@ -143,28 +150,18 @@ impl<'w> Row<'w> {
     }
 
     fn text(mut self, field: &str) -> Self {
-        self.put(field.as_bytes());
+        put(self.log, &mut self.failed, field);
         self
     }
 
     fn num(mut self, v: f64) -> Self {
-        if self.failed.is_none() {
-            self.failed = self.log.write_field(num_in(&mut self.digits, v)).err();
-        }
+        put(self.log, &mut self.failed, num_in(&mut self.digits, v));
         self
     }
 
     fn int(mut self, v: u64) -> Self {
-        if self.failed.is_none() {
-            self.failed = self.log.write_field(self.integer.format(v)).err();
-        }
+        put(self.log, &mut self.failed, self.integer.format(v));
         self
-    }
-
-    fn put(&mut self, field: &[u8]) {
-        if self.failed.is_none() {
-            self.failed = self.log.write_field(field).err();
-        }
     }
 
     /// Ends the record (the first failure of any field is the row's).
