@@ -245,22 +245,13 @@ fn could_beat(d2: f64, contact: f64, best: f64) -> bool {
 }
 
 /// The search, with its trees kept from one configuration to the next.
-#[derive(Debug)]
+#[derive(Debug, Default)]
 pub struct Clearance {
     trees: Vec<Tree>,
     /// The pairs of swarms of the last step, by distance (reused: the monitor asks every step).
     pairs: Vec<(f64, usize, usize)>,
+    /// The threads its searches run on (see [`Clearance::split_by`]).
     split: Split,
-}
-
-impl Default for Clearance {
-    fn default() -> Self {
-        Clearance {
-            trees: Vec::new(),
-            pairs: Vec::new(),
-            split: Split::NONE,
-        }
-    }
 }
 
 impl Clearance {

@@ -14,10 +14,16 @@
 
 use std::ops::Range;
 
-/// How many threads a check may use.
+/// How many threads a check may use; one by default.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Split {
     threads: usize,
+}
+
+impl Default for Split {
+    fn default() -> Self {
+        Split::NONE
+    }
 }
 
 /// The individuals of work per part (the swarms' individuals of an evaluation, the points
@@ -39,10 +45,6 @@ impl Split {
     #[cfg(test)]
     pub(crate) fn of(threads: usize) -> Split {
         Split { threads }
-    }
-
-    pub fn threads(self) -> usize {
-        self.threads
     }
 
     /// `f` of contiguous parts of `0..n`, each of about the same total `weight` (in

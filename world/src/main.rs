@@ -92,8 +92,8 @@ enum Command {
     ///
     /// Removes the iceoryx2 files in /dev/shm (lbcs's iceoryx2 root path included) and the run
     /// registry entries of runs whose world is gone, and says what it removed (run id, files,
-    /// bytes) and the total. A run that is alive, or another user's, is never touched. Every `run`, `link`
-    /// and `lbcs-monitor watch` does this first.
+    /// bytes) and the total. A run that is alive, or another user's, is never touched. Every
+    /// `run`, `link` and `lbcs-monitor watch` does this first.
     Clean {
         /// Only list what would be removed; change nothing.
         #[arg(long)]

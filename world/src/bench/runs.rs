@@ -324,7 +324,7 @@ const CEILING_TRIES: usize = 3;
 /// machine's CPUs (the references alone were slowed: on this VM a neighbour once gave 2.14×),
 /// or less than the `run_ratio` that `run` reached against `reference` (the references
 /// together were: once 1.72× against a `run` of 1.77×).
-pub fn implausible(ceiling: f64, run_ratio: f64) -> bool {
+fn implausible(ceiling: f64, run_ratio: f64) -> bool {
     let cpus = std::thread::available_parallelism().map_or(1, usize::from);
     ceiling > cpus.min(2) as f64 || ceiling < run_ratio
 }
